@@ -1,0 +1,105 @@
+"""`datagen`: procedural meshes, mean-shape priors and NOCS-format renders.
+
+    datagen meshes --category all --split train --count 20 --out data/meshes
+    datagen priors --per-category 50 --out data/priors.npy
+    datagen render --config configs/tiny.yaml --shard 0 --num-shards 1 --out data/tiny
+
+Importing this module never parses arguments; handlers import their stage lazily.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from datagen.errors import UserError
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got '{text}'") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _non_negative(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got '{text}'") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
+    return v
+
+
+def _meshes(args: argparse.Namespace) -> None:
+    from datagen.library_cli import make_meshes
+
+    make_meshes(category=args.category, split=args.split, count=args.count, out=args.out, seed=args.seed)
+
+
+def _priors(args: argparse.Namespace) -> None:
+    from datagen.priors import make_priors
+
+    make_priors(per_category=args.per_category, out=args.out, seed=args.seed, iterations=args.iterations)
+
+
+def _render(args: argparse.Namespace) -> None:
+    from datagen.shards import render_shard
+
+    render_shard(config=args.config, shard=args.shard, num_shards=args.num_shards, out=args.out,
+                 frames=args.frames, workers=args.workers, seed=args.seed, split=args.split)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="datagen", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+
+    p = sub.add_parser("meshes", help="write procedural category meshes and SPD point sets", formatter_class=fmt)
+    p.add_argument("--category", default="all", help="bottle, bowl, camera, can, laptop, mug or all")
+    p.add_argument("--split", default="train", help="train, val or test (disjoint instance sets)")
+    p.add_argument("--count", type=_positive, required=True, help="instances per category")
+    p.add_argument("--out", required=True, help="library root folder")
+    p.add_argument("--seed", type=_non_negative, default=0, help="library seed")
+    p.set_defaults(func=_meshes)
+
+    p = sub.add_parser("priors", help="category mean shapes (6, 1024, 3) from training instances",
+                       formatter_class=fmt)
+    p.add_argument("--per-category", type=_positive, required=True, help="training instances per category")
+    p.add_argument("--out", required=True, help="output .npy file")
+    p.add_argument("--seed", type=_non_negative, default=0, help="library seed of the training instances")
+    p.add_argument("--iterations", type=_positive, default=30, help="Chamfer-barycentre iterations")
+    p.set_defaults(func=_priors)
+
+    p = sub.add_parser("render", help="render one shard of the dataset a config describes", formatter_class=fmt)
+    p.add_argument("--config", required=True, help="dataset config (YAML)")
+    p.add_argument("--shard", type=_non_negative, default=0, help="shard index I in [0, N)")
+    p.add_argument("--num-shards", type=_positive, default=1, help="number of shards N")
+    p.add_argument("--out", required=True, help="dataset root folder")
+    p.add_argument("--frames", type=_positive, default=None, help="override the config's frame count")
+    p.add_argument("--workers", type=_positive, default=1, help="rendering processes on this machine")
+    p.add_argument("--seed", type=_non_negative, default=None, help="override the config's seed")
+    p.add_argument("--split", default=None, help="render only this split (default: every split in the config)")
+    p.set_defaults(func=_render)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

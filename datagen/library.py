@@ -1,0 +1,291 @@
+"""The mesh library on disk: procedural instances written, listed and read back.
+
+Layout under a library root::
+
+    models/<split>/<category>/<model_id>/model.glb    parts with PBR materials and textures
+                                        /points.npy   (1024, 3) float32 surface points, NOCS frame
+                                        /meta.json    InstanceMeta (written last: marks completion)
+    obj_models/<split>.pkl                           {model_id: (1024, 3) points}, SPD's format
+    obj_models/mug_meta.pkl                          {model_id: [T0 (3,), s0]}, SPD's mug frame
+
+Conventions. Mesh vertices are in the NOCS canonical frame: y up, tight bounding box centred at
+the origin, box diagonal 1, mug handle on +x. ``meta.scale`` is the metric box diagonal in
+metres (NOCS unit -> metres). For mugs, SPD's mug frame re-centres the origin on the body axis:
+``p_mug = s0 (p_nocs + T0)``; ``obj_models/*.pkl`` hold mug points in that frame (as SPD's
+``camera_*.pkl`` do), while ``points.npy`` and the meshes stay in the plain NOCS frame.
+
+An instance is a pure function of (category, split, index, seed): its random stream is seeded
+by exactly those four values, so the same arguments give byte-identical files and the splits
+draw disjoint instances.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from PIL import Image
+
+from datagen.categories import CATEGORIES, CLASS_IDS, SPLITS, SYNSETS, check_category, check_split
+from datagen.errors import UserError
+from datagen.fileio import atomic_pickle, ensure_dir
+from datagen.shapes.base import Part, Shape, normalise
+
+LIBRARY_VERSION = "1"
+N_SURFACE_SAMPLES = 3072  # SPD: area-weighted samples before farthest-point sampling
+N_MODEL_POINTS = 1024
+
+
+@dataclass(frozen=True)
+class InstanceMeta:
+    """What a later stage needs to know of one instance without loading its mesh."""
+
+    model_id: str
+    category: str
+    class_id: int
+    synset: str
+    split: str
+    index: int
+    seed: int
+    style: str
+    scale: float  # metres per NOCS unit (metric diagonal of the tight box)
+    extent: tuple[float, float, float]  # tight-box size in NOCS units
+    mug_T0: tuple[float, float, float] | None
+    mug_s0: float | None
+    params: dict
+    version: str = LIBRARY_VERSION
+
+    @staticmethod
+    def from_json(data: dict) -> InstanceMeta:
+        data = dict(data)
+        data["extent"] = tuple(data["extent"])
+        if data.get("mug_T0") is not None:
+            data["mug_T0"] = tuple(data["mug_T0"])
+        return InstanceMeta(**data)
+
+
+def model_id(category: str, split: str, index: int, seed: int) -> str:
+    return f"{category}_{split}_s{seed}_{index:04d}"
+
+
+def instance_rng(category: str, split: str, index: int, seed: int) -> np.random.Generator:
+    """The random stream of one instance: seeded by (seed, category, split, index) only."""
+    key = [int(seed), CATEGORIES.index(category), SPLITS.index(split), int(index)]
+    return np.random.default_rng(np.random.SeedSequence(key))
+
+
+# ---------------------------------------------------------------------------------------------
+# Point sampling (SPD's recipe)
+
+
+def sample_surface(parts: list[Part], n: int, rng: np.random.Generator) -> np.ndarray:
+    """Area-weighted uniform samples on the union of the parts' triangles. (n, 3)."""
+    tris = np.concatenate([p.vertices[p.faces] for p in parts])  # (F, 3, 3)
+    area = 0.5 * np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1)
+    face = rng.choice(len(tris), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    a, b, c = 1 - s, s * (1 - r2), s * r2
+    t = tris[face]
+    return a[:, None] * t[:, 0] + b[:, None] * t[:, 1] + c[:, None] * t[:, 2]
+
+
+def farthest_point_sampling(points: np.ndarray, k: int, start: int = 0) -> np.ndarray:
+    """Indices of ``k`` points chosen greedily, each the farthest from those already chosen."""
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {points.shape}")
+    if k > len(points):
+        raise ValueError(f"cannot pick {k} of {len(points)} points")
+    chosen = np.empty(k, dtype=np.int64)
+    chosen[0] = start
+    dist = np.sum((points - points[start]) ** 2, axis=1)
+    for i in range(1, k):
+        chosen[i] = int(np.argmax(dist))
+        dist = np.minimum(dist, np.sum((points - points[chosen[i]]) ** 2, axis=1))
+    return chosen
+
+
+def model_points(parts: list[Part], rng: np.random.Generator) -> np.ndarray:
+    """SPD's model point set: 3072 area-weighted samples, then FPS down to 1024. (1024, 3)."""
+    dense = sample_surface(parts, N_SURFACE_SAMPLES, rng)
+    return dense[farthest_point_sampling(dense, N_MODEL_POINTS)]
+
+
+def mug_frame(points: np.ndarray, body_axis_x: float) -> tuple[np.ndarray, float]:
+    """SPD's mug frame: shift the body axis onto the origin, rescale the symmetric box to diagonal 1.
+
+    Returns (T0, s0) with p_mug = s0 (p + T0).
+    """
+    T0 = np.array([-body_axis_x, 0.0, 0.0])
+    size = 2 * np.abs(points + T0).max(axis=0)
+    return T0, float(1.0 / np.linalg.norm(size))
+
+
+# ---------------------------------------------------------------------------------------------
+# Generation
+
+
+@dataclass
+class Instance:
+    meta: InstanceMeta
+    shape: Shape  # normalised: NOCS frame
+    points: np.ndarray  # (1024, 3) NOCS frame
+
+
+def generate_instance(category: str, split: str, index: int, seed: int = 0) -> Instance:
+    """Draws one instance: a pure function of its four arguments."""
+    from datagen.shapes import GENERATORS
+
+    check_category(category)
+    check_split(split)
+    rng = instance_rng(category, split, index, seed)
+    raw = GENERATORS[category](rng)
+    shape, _, factor = normalise(raw)
+    pts = model_points(shape.parts, rng)
+    lo = np.concatenate([p.vertices for p in shape.parts]).min(0)
+    hi = np.concatenate([p.vertices for p in shape.parts]).max(0)
+    T0 = s0 = None
+    if category == "mug":
+        T0_arr, s0 = mug_frame(np.concatenate([p.vertices for p in shape.parts]), shape.body_axis_x)
+        T0 = tuple(float(x) for x in T0_arr)
+    meta = InstanceMeta(
+        model_id=model_id(category, split, index, seed), category=category, class_id=CLASS_IDS[category],
+        synset=SYNSETS[category], split=split, index=int(index), seed=int(seed), style=shape.style,
+        scale=float(round(1.0 / factor, 6)), extent=tuple(float(x) for x in (hi - lo)),
+        mug_T0=T0, mug_s0=s0, params=_plain(shape.params))
+    return Instance(meta, shape, pts.astype(np.float32))
+
+
+def _plain(v):
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_plain(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        return round(float(v), 6)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    return v
+
+
+def shape_to_scene(shape: Shape) -> trimesh.Scene:
+    """The parts as a trimesh scene with PBR materials (what model.glb holds)."""
+    from trimesh.visual import TextureVisuals
+    from trimesh.visual.material import PBRMaterial
+
+    scene = trimesh.Scene()
+    for part in shape.parts:
+        m = part.material
+        color = [int(round(255 * c)) for c in m.base_color] + [255]
+        kwargs = dict(baseColorFactor=color, metallicFactor=float(m.metallic), roughnessFactor=float(m.roughness),
+                      name=part.name)
+        if m.texture is not None:
+            kwargs["baseColorTexture"] = Image.fromarray(m.texture)
+            kwargs["baseColorFactor"] = [255, 255, 255, 255]
+        mesh = trimesh.Trimesh(part.vertices, part.faces, process=False)
+        mesh.visual = TextureVisuals(uv=part.uv if m.texture is not None else None, material=PBRMaterial(**kwargs))
+        scene.add_geometry(mesh, geom_name=part.name, node_name=part.name)
+    return scene
+
+
+def write_instance(root: str | Path, inst: Instance) -> Path:
+    """Writes one instance folder atomically (temporary folder, then rename)."""
+    meta = inst.meta
+    final = Path(root) / "models" / meta.split / meta.category / meta.model_id
+    ensure_dir(final.parent)
+    tmp = Path(tempfile.mkdtemp(prefix="." + meta.model_id + ".", dir=final.parent))
+    try:
+        (tmp / "model.glb").write_bytes(shape_to_scene(inst.shape).export(file_type="glb"))
+        np.save(tmp / "points.npy", inst.points)
+        (tmp / "meta.json").write_text(json.dumps(asdict(meta), indent=1, sort_keys=True) + "\n")
+        if final.exists():  # an incomplete folder from an interrupted run
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final
+
+
+def is_complete(root: str | Path, category: str, split: str, index: int, seed: int) -> bool:
+    d = Path(root) / "models" / split / category / model_id(category, split, index, seed)
+    return all((d / f).is_file() for f in ("model.glb", "points.npy", "meta.json"))
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+
+
+class MeshLibrary:
+    """Read access to a library root written by ``datagen meshes``."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        if not (self.root / "models").is_dir():
+            raise UserError(f"no mesh library at {self.root} (make one with: datagen meshes --out {self.root} ...)")
+
+    def instances(self, split: str, category: str | None = None) -> list[InstanceMeta]:
+        """Complete instances of a split (and category), sorted by category order then index."""
+        check_split(split)
+        cats = CATEGORIES if category is None else (check_category(category),)
+        out = []
+        for cat in cats:
+            d = self.root / "models" / split / cat
+            if not d.is_dir():
+                continue
+            for sub in sorted(d.iterdir()):
+                if sub.name.startswith(".") or not (sub / "meta.json").is_file():
+                    continue
+                out.append(self.meta(sub))
+        out.sort(key=lambda m: (CATEGORIES.index(m.category), m.seed, m.index))
+        return out
+
+    def folder(self, meta: InstanceMeta) -> Path:
+        return self.root / "models" / meta.split / meta.category / meta.model_id
+
+    @staticmethod
+    def meta(folder: Path) -> InstanceMeta:
+        try:
+            return InstanceMeta.from_json(json.loads((folder / "meta.json").read_text()))
+        except (ValueError, TypeError, KeyError) as e:
+            raise UserError(f"instance metadata does not parse: {folder / 'meta.json'} ({e})") from None
+
+    def load_scene(self, meta: InstanceMeta) -> trimesh.Scene:
+        """The instance's parts (NOCS frame) with their materials."""
+        path = self.folder(meta) / "model.glb"
+        try:
+            scene = trimesh.load(path, file_type="glb", force="scene", process=False)
+        except Exception as e:  # trimesh raises many types for a corrupt file
+            raise UserError(f"mesh file does not parse: {path} ({type(e).__name__}: {e})") from None
+        if not scene.geometry:
+            raise UserError(f"mesh file has no geometry: {path}")
+        return scene
+
+    def points(self, meta: InstanceMeta) -> np.ndarray:
+        """(1024, 3) float32 surface points in the NOCS frame (not the mug frame)."""
+        return np.load(self.folder(meta) / "points.npy")
+
+
+def write_obj_models(root: str | Path, split: str) -> Path:
+    """Rebuilds obj_models/<split>.pkl and obj_models/mug_meta.pkl from the instances on disk."""
+    lib = MeshLibrary(root)
+    models = {}
+    for meta in lib.instances(split):
+        pts = lib.points(meta).astype(np.float32)
+        if meta.category == "mug":
+            pts = (meta.mug_s0 * (pts + np.asarray(meta.mug_T0))).astype(np.float32)
+        models[meta.model_id] = pts
+    out = Path(root) / "obj_models" / f"{split}.pkl"
+    atomic_pickle(out, models)
+    mug_meta = {}
+    for s in SPLITS:
+        for meta in lib.instances(s, "mug"):
+            mug_meta[meta.model_id] = [np.asarray(meta.mug_T0, dtype=np.float64), float(meta.mug_s0)]
+    atomic_pickle(Path(root) / "obj_models" / "mug_meta.pkl", mug_meta)
+    return out

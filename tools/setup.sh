@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# Creates .venv in the repository root and installs everything the project needs.
+# Idempotent: a second run with an unchanged pyproject.toml does nothing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PY=${PYTHON:-python3}
+VENV=.venv
+STAMP=$VENV/.setup-stamp
+TORCH_PIN="torch==2.13.0"   # the CPU wheel that lies on disk here; never an unpinned torch (multi-GB CUDA build)
+
+want=$(cat pyproject.toml tools/setup.sh | sha256sum | cut -d' ' -f1)
+
+# 1. OSMesa, the headless GL that pyrender renders with on a machine without a GPU.
+if ! ldconfig -p 2>/dev/null | grep -q 'libOSMesa\.so'; then
+    if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
+        echo "setup: installing Debian's libosmesa6"
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libosmesa6 >/dev/null
+    else
+        echo "setup: the OSMesa library is missing; install it with: sudo apt-get update && sudo apt-get install -y libosmesa6" >&2
+        exit 1
+    fi
+fi
+
+if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$want" ]; then
+    echo "setup: .venv is up to date"
+    exit 0
+fi
+
+# 2. The virtual environment.
+[ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
+PIP="$VENV/bin/python -m pip --disable-pip-version-check -q"
+FIND=""
+[ -d /opt/wheels ] && FIND="--find-links /opt/wheels"
+
+# 3. torch first, pinned, so that nothing later resolves to a CUDA build.
+if ! "$VENV/bin/python" -c "import torch" 2>/dev/null; then
+    $PIP install $FIND "$TORCH_PIN"
+fi
+# 4. The project and its dev tools (editable, so the console scripts run this checkout).
+$PIP install $FIND -e ".[dev]"
+# 5. pyrender 0.1.45 pins PyOpenGL 3.1.0, which cannot create an OSMesa context: end at >= 3.1.7.
+$PIP install $FIND "PyOpenGL>=3.1.7" 2>&1 | grep -v "pyrender 0.1.45 requires PyOpenGL" || true
+"$VENV/bin/python" -c "import OpenGL, sys; v=tuple(int(x) for x in OpenGL.__version__.split('.')[:3]); sys.exit(0 if v >= (3,1,7) else 'PyOpenGL is %s, need >= 3.1.7' % OpenGL.__version__)"
+
+echo "$want" > "$STAMP"
+echo "setup: done ($("$VENV/bin/python" -c 'import torch; print("torch", torch.__version__)'))"
