@@ -244,3 +244,30 @@ def arc(centre, radius: float, a0: float, a1: float, n: int) -> np.ndarray:
     """Points on a circle in the (r, y) plane from angle a0 to a1 (radians). (n, 2)."""
     a = np.linspace(a0, a1, n)
     return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a)], axis=1)
+
+
+def rounded_prism(depth: float, height: float, width: float, top_corner: float, bottom_corner: float,
+                  segments: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """A closed prism along x whose (z, y) cross-section is a rounded rectangle, centred at the origin.
+
+    The top and bottom corner radii of the cross-section are given separately (each clamped so
+    that the outline stays convex and simple).
+    """
+    top = float(min(top_corner, 0.499 * width, 0.95 * height))
+    bot = float(min(bottom_corner, 0.499 * width, 0.95 * height - top))
+    outline = []
+    for r, sy, a0 in ((top, 1, 0.0), (top, 1, np.pi / 2), (bot, -1, np.pi), (bot, -1, 1.5 * np.pi)):
+        cz = (width / 2 - r) * (1 if a0 in (0.0, 1.5 * np.pi) else -1)
+        cy = sy * (height / 2 - r)
+        a = np.linspace(a0, a0 + np.pi / 2, segments + 1)
+        outline.append(np.stack([cz + r * np.cos(a), cy + r * np.sin(a)], 1))
+    ring = np.concatenate(outline)  # (K, 2) counter-clockwise in (z, y)
+    K = len(ring)
+    back = np.stack([np.full(K, -depth / 2), ring[:, 1], ring[:, 0]], 1)
+    front = back + np.array([depth, 0.0, 0.0])
+    verts = np.concatenate([back, front, [[-depth / 2, 0.0, 0.0], [depth / 2, 0.0, 0.0]]])
+    i = np.arange(K)
+    j = (i + 1) % K
+    side = np.concatenate([np.stack([i, j, K + j], 1), np.stack([i, K + j, K + i], 1)])
+    caps = np.concatenate([np.stack([np.full(K, 2 * K), j, i], 1), np.stack([np.full(K, 2 * K + 1), K + i, K + j], 1)])
+    return verts, np.concatenate([side, caps]).astype(np.int64)

@@ -16,7 +16,7 @@ STYLES = ("shallow", "standard", "deep", "footed")
 
 def generate(rng: np.random.Generator) -> Shape:
     style = str(rng.choice(STYLES))
-    D = rng.uniform(0.12, 0.24)
+    D = rng.uniform(0.11, 0.2)
     R = D / 2
     ratio = {"shallow": (0.24, 0.32), "standard": (0.32, 0.42), "deep": (0.42, 0.52),
              "footed": (0.34, 0.46)}[style]

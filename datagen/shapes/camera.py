@@ -10,7 +10,16 @@ from __future__ import annotations
 import numpy as np
 
 from datagen import materials
-from datagen.shapes.base import Material, Shape, box_part, lathe_part, rot_z
+from datagen.shapes.base import (
+    Material,
+    Shape,
+    box_part,
+    lathe_part,
+    make_part,
+    rot_z,
+    rounded_prism,
+    transform,
+)
 
 STYLES = ("compact", "mirrorless", "dslr")
 _Y_TO_X = rot_z(-np.pi / 2)  # lathe axis (y) -> lens axis (+x)
@@ -18,11 +27,14 @@ _WIDTH = {"compact": (0.09, 0.11), "mirrorless": (0.11, 0.13), "dslr": (0.13, 0.
 # Proportions: body height / W, body depth / W, lens radius / body height, lens length / W.
 # Tuned so that the Chamfer mean of many instances matches the reference mean shape.
 _RATIOS = {
-    "compact": ((0.56, 0.66), (0.30, 0.38), (0.34, 0.42), (0.16, 0.28)),
-    "mirrorless": ((0.56, 0.66), (0.32, 0.40), (0.38, 0.46), (0.20, 0.32)),
-    "dslr": ((0.58, 0.68), (0.34, 0.42), (0.38, 0.46), (0.20, 0.32)),
+    "compact": ((0.405, 0.478), (0.172, 0.219), (0.492, 0.608), (0.110, 0.200)),
+    "mirrorless": ((0.405, 0.478), (0.181, 0.229), (0.550, 0.667), (0.140, 0.220)),
+    "dslr": ((0.421, 0.494), (0.190, 0.238), (0.550, 0.667), (0.140, 0.220)),
 }
-_ROUND = 0.22  # body edge radius / body depth
+_CORNER = 0.55  # largest top-corner radius of the body's front outline / body height
+_GRIP = ((0.26, 0.38), (0.25, 0.42))  # grip width / W, grip depth / body depth
+_HUMP = ((0.3, 0.5), (0.32, 0.48))  # DSLR viewfinder hump: height / body height, width / W
+_LENS_DROP = 0.15  # how far the lens barrel may reach below the body's bottom, / body height
 
 
 def _lens(rng, r: float, length: float, front: float, mat: Material, steps: int):
@@ -52,22 +64,25 @@ def generate(rng: np.random.Generator) -> Shape:
     dark = rng.random() < 0.7
     body_mat = materials.plastic(rng, dark=dark) if style != "compact" or rng.random() < 0.5 else \
         materials.metal(rng, tint=rng.random() < 0.5)
-    parts = [box_part("body", (Db, Hb, W), body_mat, centre=(-Db / 2, 0.0, 0.0), radius=_ROUND * Db)]
+    # The body: a prism along the lens axis whose front outline is a rounded rectangle; its top
+    # corners are rounded more on bigger bodies (the dome-like silhouette of the reference).
+    bv, bf = rounded_prism(Db, Hb, W, _CORNER * Hb * rng.uniform(0.6, 1.0), 0.08 * Hb)
+    parts = [make_part("body", transform(bv, None, (-Db / 2, 0.0, 0.0)), bf, body_mat)]
     lens_z = 0.0
     grip_mat = materials.plastic(rng, dark=True)
     if style != "compact":
-        grip_w = W * rng.uniform(0.18, 0.26)
-        grip_d = Db * rng.uniform(0.35, 0.6)
+        grip_w = W * rng.uniform(*_GRIP[0])
+        grip_d = Db * rng.uniform(*_GRIP[1])
         lens_z = W * rng.uniform(0.03, 0.08)  # the grip on -z pushes the lens mount towards +z
         parts.append(box_part("grip", (grip_d, Hb * 0.92, grip_w), grip_mat,
                               centre=(grip_d / 2 - 0.2 * grip_d, -0.04 * Hb, -W / 2 + grip_w / 2),
                               radius=0.3 * grip_w))
-        hump_h = Hb * rng.uniform(0.12, 0.26) if style == "dslr" else Hb * rng.uniform(0.0, 0.18)
+        hump_h = Hb * rng.uniform(*_HUMP[0]) * (1.0 if style == "dslr" else rng.uniform(0.0, 0.8))
         if hump_h > 0.05 * Hb:
-            hump_w = W * rng.uniform(0.25, 0.38)
+            hump_w = W * rng.uniform(*_HUMP[1])
             parts.append(box_part("viewfinder", (Db * 0.75, hump_h + 0.2 * Hb, hump_w), body_mat,
                                   centre=(-Db * 0.45, Hb / 2 + hump_h / 2 - 0.1 * Hb, lens_z),
-                                  radius=0.2 * hump_h))
+                                  radius=0.3 * min(hump_h, hump_w)))
     else:
         if rng.random() < 0.6:  # pop-up flash housing
             parts.append(box_part("flash", (Db * 0.6, Hb * 0.12, W * 0.25), body_mat,
@@ -75,7 +90,8 @@ def generate(rng: np.random.Generator) -> Shape:
     lens_mat = materials.plastic(rng, dark=True) if rng.random() < 0.8 else materials.metal(rng)
     lens_mat = Material(lens_mat.base_color, lens_mat.metallic, lens_mat.roughness,
                         materials.ring_texture(rng, lens_mat.base_color))
-    lens_y = -Hb * (0.05 if style != "compact" else 0.0)
+    # Big lenses sit low, their barrel level with the bottom of the body (as on most DSLRs).
+    lens_y = -(Hb / 2 - lens_r) - Hb * rng.uniform(0.0, _LENS_DROP) if style != "compact" else 0.0
     barrel, glass = _lens(rng, lens_r, lens_len, 0.0, lens_mat, int(rng.integers(2, 5)))
     for p in (barrel, glass):
         p.vertices = p.vertices + np.array([-0.05 * Db, lens_y, lens_z])

@@ -28,7 +28,7 @@ def _radius_fn(style: str, R: float, H: float, rng: np.random.Generator):
 def generate(rng: np.random.Generator) -> Shape:
     style = str(rng.choice(STYLES))
     handle = str(rng.choice(HANDLES, p=[0.45, 0.4, 0.15]))
-    H = rng.uniform(0.08, 0.12)
+    H = rng.uniform(0.075, 0.11)
     R = H * rng.uniform(0.38, 0.5)
     th = R * rng.uniform(0.05, 0.11)
     floor = H * rng.uniform(0.05, 0.1)

@@ -1,0 +1,53 @@
+"""Realism of the built priors: Chamfer distance of each built category mean to SPD's published means.
+
+    .venv/bin/python bench/priors.py --per-category 50            # builds, then compares
+    .venv/bin/python bench/priors.py --priors data/priors.npy      # compares an existing file
+
+Prints a markdown table (x 1e-3; rows: built prior, columns: reference category) and whether
+each category meets the target (own distance < 2.0e-3 and smallest in its row).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from datagen.categories import CATEGORIES
+from datagen.priors import build_priors, distance_table, load_priors
+
+REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "spd_mean_shapes.npy"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--per-category", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--iterations", type=int, default=30)
+    ap.add_argument("--priors", default=None, help="an existing priors .npy instead of building")
+    ap.add_argument("--reference", default=str(REFERENCE))
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    if args.priors:
+        priors = load_priors(args.priors)
+        what = args.priors
+    else:
+        priors = build_priors(args.per_category, args.seed, args.iterations)
+        what = f"built from {args.per_category} training instances per category, seed {args.seed}"
+    elapsed = time.perf_counter() - t0
+    table = distance_table(priors, load_priors(args.reference)) * 1e3
+    print(f"priors: {what} ({elapsed:.1f} s on {platform.processor() or platform.machine()}, "
+          f"{time.strftime('%Y-%m-%d')})")
+    print("| built \\ reference | " + " | ".join(CATEGORIES) + " | target met |")
+    print("|---" * (len(CATEGORIES) + 2) + "|")
+    for c, cat in enumerate(CATEGORIES):
+        ok = table[c, c] < 2.0 and int(np.argmin(table[c])) == c
+        cells = [f"**{x:.2f}**" if j == c else f"{x:.2f}" for j, x in enumerate(table[c])]
+        print(f"| {cat} | " + " | ".join(cells) + f" | {'yes' if ok else 'NO'} |")
+
+
+if __name__ == "__main__":
+    main()
