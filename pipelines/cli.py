@@ -19,6 +19,57 @@ def _model_summary(args: argparse.Namespace) -> None:
                         repeats=args.repeats)
 
 
+def _evaluate_results(args: argparse.Namespace) -> None:
+    from pipelines.evaluate import evaluate_results
+
+    summary = evaluate_results(args.results, args.out)
+    keys = list(summary["published"])
+    print(f"{'':10s}" + "".join(f"{k:>10s}" for k in keys))
+    for name in ("published", "corrected"):
+        print(f"{name:10s}" + "".join(f"{100 * summary[name][k]:10.1f}" for k in keys))
+    print(f"{summary['images']} images; mAP in %; wrote {args.out}")
+
+
+def _run_train_eval(args: argparse.Namespace) -> None:
+    from pipelines.run import run_train_eval
+
+    run_train_eval(args.config, out=args.out, workers=args.workers)
+
+
+def _train(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from datagen.configtools import save_config
+    from pipelines.config import load_pipeline_config
+    from pipelines.run import ensure_meshes, ensure_priors, make_validator
+    from pipelines.train import train
+
+    cfg = load_pipeline_config(args.config)
+    run_dir = Path(args.out or Path("runs") / cfg.name)
+    ensure_meshes(cfg)
+    priors, _ = ensure_priors(cfg)
+    save_config(cfg, run_dir / "config.yaml")
+    res = train(cfg, run_dir, priors, resume=args.resume, validate=make_validator(cfg, priors))
+    print(f"trained {res.epochs} epochs; checkpoint {res.checkpoint}")
+
+
+def _eval(args: argparse.Namespace) -> None:
+    import json
+    from pathlib import Path
+
+    from pipelines.config import load_pipeline_config
+    from pipelines.run import ensure_priors, evaluate_run
+
+    cfg = load_pipeline_config(args.config)
+    run_dir = Path(args.out or Path("runs") / cfg.name)
+    ckpt = Path(args.checkpoint) if args.checkpoint else run_dir / "checkpoints" / "last.pt"
+    priors, how = ensure_priors(cfg)
+    done = run_dir / "train_done.json"
+    facts = json.loads(done.read_text()) if done.is_file() else {}
+    data = evaluate_run(cfg, run_dir, priors, how, facts, checkpoint=ckpt)
+    print(json.dumps({k: data[k] for k in ("published", "corrected", "images")}, indent=1))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pipeline", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -31,6 +82,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--img-size", type=int, default=None, help="crop size S (default: the variant's)")
     p.add_argument("--repeats", type=int, default=5, help="timed forward passes for the latency")
     p.set_defaults(func=_model_summary)
+
+    p = sub.add_parser("evaluate-results", help="NOCS metrics (published and corrected 3D IoU) of a results folder")
+    p.add_argument("--results", required=True, help="folder of per-image results pickles (*.pkl, NOCS layout)")
+    p.add_argument("--out", required=True, help="JSON file to write (fractions in [0, 1])")
+    p.set_defaults(func=_evaluate_results)
+
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    p = sub.add_parser("run", help="end-to-end jobs")
+    jobs = p.add_subparsers(dest="job", required=True, metavar="JOB")
+    j = jobs.add_parser("train-eval", help="meshes, priors, frames, training, poses, metrics and report; resumes",
+                        formatter_class=fmt)
+    j.add_argument("--config", required=True, help="pipeline config (YAML), e.g. configs/default.yaml")
+    j.add_argument("--out", default=None, help="run folder (default: runs/<name>)")
+    j.add_argument("--workers", type=int, default=2, help="rendering processes")
+    j.set_defaults(func=_run_train_eval)
+
+    p = sub.add_parser("train", help="train the config's model (its meshes, priors and frames must exist)",
+                       formatter_class=fmt)
+    p.add_argument("--config", required=True, help="pipeline config (YAML)")
+    p.add_argument("--out", default=None, help="run folder (default: runs/<name>)")
+    p.add_argument("--resume", action="store_true", help="continue from the run folder's last checkpoint")
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("eval", help="poses, NOCS metrics and report of a checkpoint on the config's eval split",
+                       formatter_class=fmt)
+    p.add_argument("--config", required=True, help="pipeline config (YAML)")
+    p.add_argument("--out", default=None, help="run folder (default: runs/<name>)")
+    p.add_argument("--checkpoint", default=None, help="checkpoint (default: <run>/checkpoints/last.pt)")
+    p.set_defaults(func=_eval)
     return parser
 
 

@@ -1,0 +1,156 @@
+"""The pipeline config: one YAML file describes a whole run (data, priors, model, training, evaluation).
+
+Top-level sections::
+
+    name: tiny                    # runs/<name>/ unless --out says otherwise
+    dataset: data/tiny            # where `datagen render` writes the frames of `data`
+    data: {...}                   # the dataset config of datagen (datagen/dataset_config.py)
+    meshes: {train: 4, val: 2}    # instances per category and library split for `datagen meshes`
+    priors: {source: build, per_category: 20}   # or source: <path to a (6, 1024, 3) .npy>
+    model: {rgb: pixelformer, point: pointformer, variant: lite}
+    train: {...}                  # TrainConfig
+    eval: {...}                   # EvalConfig
+
+Real data. ``train.sources`` / ``eval.source`` may name CAMERA25 / REAL275 folders laid out as
+SPD's preprocessing leaves them (kind ``camera`` or ``real``); left empty they use the rendered
+``dataset``. Every key is checked: an unknown key or a wrong type fails naming the key and file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import yaml
+
+from datagen.configtools import from_dict
+from datagen.dataset_config import DatasetConfig, dataset_config_from_dict
+from datagen.errors import UserError
+from model.losses import LossWeights
+from model.registry import ModelConfig
+
+
+@dataclass(frozen=True)
+class MeshesConfig:
+    train: int = 20  # instances per category in the library's train split
+    val: int = 5
+    test: int = 0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if min(self.train, self.val, self.test) < 0 or self.train == 0:
+            raise ValueError("meshes.train must be positive and meshes.val / meshes.test non-negative")
+
+
+@dataclass(frozen=True)
+class PriorsConfig:
+    source: str = "build"  # "build" (Chamfer barycentre of the train instances) or a .npy path
+    per_category: int = 20
+    iterations: int = 30
+
+    def __post_init__(self) -> None:
+        if self.per_category < 1 or self.iterations < 1:
+            raise ValueError("priors.per_category and priors.iterations must be positive")
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    kind: Literal["synthetic", "camera", "real"] = "synthetic"
+    root: str = ""  # "" = the run's rendered dataset
+    split: str = "train"
+    weight: int = 1  # relative share of training samples (SPD mixes CAMERA : Real at 3 : 1)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 100
+    batch_size: int = 32
+    iters_per_epoch: int = 0  # 0: one pass over the training frames
+    lr: float = 1e-4
+    lr_step_epochs: int = 20  # the paper: halve every 20 epochs
+    lr_gamma: float = 0.5
+    weight_decay: float = 1e-6
+    loss: LossWeights = field(default_factory=LossWeights)
+    workers: int = 2
+    threads: int = 0  # torch intra-op threads in the main process (0: torch's default)
+    seed: int = 0
+    val_frames: int = 20  # frames of the eval split scored after each epoch (0: none)
+    time_budget_min: float = 0.0  # stop after the epoch that crosses this budget (0: no budget)
+    sources: tuple[SourceConfig, ...] = ()
+
+    def __post_init__(self) -> None:
+        for key in ("epochs", "batch_size", "lr_step_epochs"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"train.{key} must be at least 1, got {getattr(self, key)}")
+        if self.iters_per_epoch < 0 or self.workers < 0 or self.val_frames < 0:
+            raise ValueError("train.iters_per_epoch, train.workers and train.val_frames must be >= 0")
+        if not (self.lr > 0 and 0 < self.lr_gamma <= 1 and self.weight_decay >= 0):
+            raise ValueError("train.lr must be > 0, train.lr_gamma in (0, 1], train.weight_decay >= 0")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    split: str = "val"
+    max_frames: int = 0  # 0: all frames of the split
+    masks: Literal["gt", "detections"] = "gt"
+    detections: str = ""  # folder of Mask R-CNN results (NOCS/SPD layout) when masks = detections
+    source: SourceConfig = field(default_factory=lambda: SourceConfig(split="val"))
+    batch_size: int = 16
+    seed: int = 0  # RANSAC
+    box_images: int = 6  # frames drawn with GT (green) and predicted (red) boxes in the report
+
+    def __post_init__(self) -> None:
+        if self.masks == "detections" and not self.detections:
+            raise ValueError("eval.detections must name a folder when eval.masks is 'detections'")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    name: str
+    data: DatasetConfig
+    dataset: str = ""  # "" = data/<name>
+    meshes: MeshesConfig = field(default_factory=MeshesConfig)
+    priors: PriorsConfig = field(default_factory=PriorsConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    @property
+    def dataset_root(self) -> Path:
+        return Path(self.dataset or f"data/{self.name}")
+
+
+def pipeline_config_from_dict(raw: dict, where: str = "<config>") -> PipelineConfig:
+    if not isinstance(raw, dict):
+        raise UserError(f"{where}: the top level must be a mapping")
+    if "data" not in raw:
+        raise UserError(f"{where}: missing required key 'data'")
+    raw = dict(raw)
+    data = dataset_config_from_dict(raw.pop("data"), where)
+    cfg = from_dict(_PipelineRest, raw, where)
+    return PipelineConfig(data=data, **{k: getattr(cfg, k) for k in _PipelineRest.__dataclass_fields__})
+
+
+@dataclass(frozen=True)
+class _PipelineRest:
+    """Everything of PipelineConfig but ``data``, which datagen validates with its own key names."""
+
+    name: str
+    dataset: str = ""
+    meshes: MeshesConfig = field(default_factory=MeshesConfig)
+    priors: PriorsConfig = field(default_factory=PriorsConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+def load_pipeline_config(path: str | Path) -> PipelineConfig:
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"config file not found: {path}")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise UserError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    return pipeline_config_from_dict(raw, str(path))

@@ -1,0 +1,345 @@
+"""NOCS-layout frames -> training and evaluation samples, built as SPD builds them (6D-ViT reuses it).
+
+Sources. A ``FrameSource`` names where one split's frames, models and camera are. Three layouts:
+
+- ``synthetic``: a dataset rendered by ``datagen render``: ``<root>/<split>_list.txt``,
+  ``<root>/obj_models/<split>.pkl``, ``<root>/obj_models/mug_meta.pkl``, ``<root>/intrinsics.json``.
+- ``camera``: CAMERA25 as SPD's preprocessing lays it out: ``<root>/CAMERA/<split>_list.txt``,
+  ``<root>/obj_models/camera_<split>.pkl``, ``<root>/obj_models/mug_meta.pkl``, CAMERA intrinsics,
+  3-channel composed depth (the reader decodes both depth encodings).
+- ``real``: REAL275 likewise: ``<root>/Real/<split>_list.txt``, ``<root>/obj_models/real_<split>.pkl``.
+
+Sample recipe (shared/spec/data.md). One instance per image (random in training), a square crop
+of side (max(h, w) // 40 + 1) * 40 (at most 440) centred on its box and shifted inside the image;
+``choose`` = crop pixels with mask == id and depth > 0, a random subset of n_pts or wrap-padded;
+points back-projected there (OpenCV camera frame, metres); nocs = decoded coord there; the crop is
+resized to img_size and ``choose`` remapped; ImageNet normalisation. Training adds colour jitter,
+one global shift U(-0.01, 0.01)^3 m to the points and the translation, and per-point jitter.
+Mugs move to SPD's mug frame with (T0, s0); symmetric classes (bottle, bowl, can) get the
+canonical rotation about y. Labels: cam_T_obj = [sR | t], p_cam = s R p_nocs + t.
+
+Randomness: each sample draws from ``np.random.default_rng((seed, epoch, index))``, so a sample is
+the same whatever the number of DataLoader workers and whichever worker builds it.
+A frame that fails to load yields ``None``; ``collate`` drops those and counts them.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from datagen.categories import CATEGORIES
+from datagen.errors import UserError
+from datagen.nocs_io import read_color, read_coord, read_depth, read_label, read_mask
+
+CAMERA_K = (577.5, 577.5, 319.5, 239.5)
+REAL_K = (591.0125, 590.16775, 322.525, 244.11084)
+SYMMETRIC_IDS = tuple(CATEGORIES.index(c) for c in ("bottle", "bowl", "can"))  # 0-indexed
+MUG_ID = CATEGORIES.index("mug")
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+MIN_PIXELS = 64  # SPD drops instances with fewer valid-depth pixels
+
+
+@dataclass(frozen=True)
+class FrameSource:
+    """One split of one dataset: frame prefixes, object models, mug meta and intrinsics."""
+
+    name: str
+    root: Path  # list entries are relative to this
+    prefixes: tuple[str, ...]
+    models: dict  # model_id -> (1024, 3) float32 (mugs in the mug frame)
+    mug_meta: dict  # model_id -> [T0 (3,), s0]
+    K: tuple[float, float, float, float]  # fx, fy, cx, cy
+
+
+def _read_pickle(path: Path, what: str) -> Any:
+    if not path.is_file():
+        raise UserError(f"{what} not found: {path}")
+    with path.open("rb") as fh:
+        try:
+            return pickle.load(fh)
+        except UnicodeDecodeError:  # Python 2 pickles of the original NOCS tools
+            fh.seek(0)
+            return pickle.load(fh, encoding="latin1")
+
+
+def _read_list(path: Path) -> tuple[str, ...]:
+    if not path.is_file():
+        raise UserError(f"frame list not found: {path}")
+    lines = tuple(ln.strip() for ln in path.read_text().splitlines() if ln.strip())
+    if not lines:
+        raise UserError(f"frame list is empty: {path}")
+    return lines
+
+
+def open_source(root: str | Path, split: str, kind: str = "synthetic") -> FrameSource:
+    """Opens one split of a dataset laid out as ``kind`` (synthetic, camera or real)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise UserError(f"data folder not found: {root}")
+    if kind == "synthetic":
+        intr_path = root / "intrinsics.json"
+        if not intr_path.is_file():
+            raise UserError(f"not a rendered dataset (no intrinsics.json): {root}")
+        intr = json.loads(intr_path.read_text())
+        return FrameSource(f"synthetic:{split}", root, _read_list(root / f"{split}_list.txt"),
+                           _read_pickle(root / "obj_models" / f"{split}.pkl", "object models"),
+                           _read_pickle(root / "obj_models" / "mug_meta.pkl", "mug meta"),
+                           (intr["fx"], intr["fy"], intr["cx"], intr["cy"]))
+    if kind in ("camera", "real"):
+        sub = "CAMERA" if kind == "camera" else "Real"
+        return FrameSource(f"{kind}:{split}", root / sub, _read_list(root / sub / f"{split}_list.txt"),
+                           _read_pickle(root / "obj_models" / f"{kind}_{split}.pkl", "object models"),
+                           _read_pickle(root / "obj_models" / "mug_meta.pkl", "mug meta"),
+                           CAMERA_K if kind == "camera" else REAL_K)
+    raise UserError(f"unknown dataset kind '{kind}' (expected synthetic, camera or real)")
+
+
+# ---------------------------------------------------------------------------------------------
+# The recipe, as small pure functions
+
+
+def square_crop(bbox: np.ndarray, height: int, width: int, max_side: int = 440) -> tuple[int, int, int, int]:
+    """SPD's crop window (rmin, rmax, cmin, cmax) for a box [y1, x1, y2, x2] (y2, x2 exclusive)."""
+    y1, x1, y2, x2 = (int(v) for v in bbox)
+    side = min((max(y2 - y1, x2 - x1) // 40 + 1) * 40, max_side, height, width)
+    cy, cx = (y1 + y2) // 2, (x1 + x2) // 2
+    rmin, cmin = cy - side // 2, cx - side // 2
+    rmin = int(np.clip(rmin, 0, height - side))
+    cmin = int(np.clip(cmin, 0, width - side))
+    return rmin, rmin + side, cmin, cmin + side
+
+
+def sample_choose(valid: np.ndarray, n_pts: int, rng: np.random.Generator | None) -> np.ndarray:
+    """Flat crop indices of ``valid`` pixels: a random subset of n_pts, or wrap-padded if fewer.
+
+    With rng None the subset is the first n_pts (deterministic evaluation).
+    """
+    choose = np.flatnonzero(valid)
+    if len(choose) == 0:
+        raise ValueError("no valid pixel to choose from")
+    if len(choose) > n_pts:
+        sel = rng.choice(len(choose), n_pts, replace=False) if rng is not None else np.arange(n_pts)
+        choose = choose[np.sort(sel)]
+    elif len(choose) < n_pts:
+        choose = np.pad(choose, (0, n_pts - len(choose)), mode="wrap")
+    return choose
+
+
+def remap_choose(choose: np.ndarray, crop_side: int, img_size: int) -> np.ndarray:
+    """Crop pixel indices -> indices into the resized (img_size x img_size) crop."""
+    ratio = img_size / crop_side
+    rows, cols = choose // crop_side, choose % crop_side
+    return (np.floor(rows * ratio) * img_size + np.floor(cols * ratio)).astype(np.int64)
+
+
+def symmetric_canonical(R: np.ndarray) -> np.ndarray:
+    """The rotation S about y with R S canonical for a y-symmetric object (SPD's map)."""
+    a, b = R[0, 0] + R[2, 2], R[0, 2] - R[2, 0]
+    n = np.hypot(a, b)
+    c, s = (1.0, 0.0) if n < 1e-12 else (a / n, b / n)
+    return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+
+
+def color_jitter(rgb: np.ndarray, rng: np.random.Generator, brightness=0.2, contrast=0.2, saturation=0.2,
+                 hue=0.05) -> np.ndarray:
+    """torchvision-style ColorJitter(0.2, 0.2, 0.2, 0.05) on a uint8 RGB image, in random order."""
+    img = rgb.astype(np.float32) / 255.0
+    for op in rng.permutation(4):
+        if op == 0:
+            img = img * rng.uniform(1 - brightness, 1 + brightness)
+        elif op == 1:
+            gray = (img @ np.array([0.299, 0.587, 0.114], np.float32)).mean()
+            img = (img - gray) * rng.uniform(1 - contrast, 1 + contrast) + gray
+        elif op == 2:
+            gray = (img @ np.array([0.299, 0.587, 0.114], np.float32))[..., None]
+            img = (img - gray) * rng.uniform(1 - saturation, 1 + saturation) + gray
+        else:
+            hsv = cv2.cvtColor(np.clip(img, 0, 1), cv2.COLOR_RGB2HSV)  # float: H in [0, 360)
+            hsv[..., 0] = (hsv[..., 0] + 360.0 * rng.uniform(-hue, hue)) % 360.0
+            img = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+        img = np.clip(img, 0.0, 1.0)
+    return (img * 255.0 + 0.5).astype(np.uint8)
+
+
+@dataclass
+class Frame:
+    """The decoded files of one frame (what the recipe needs)."""
+
+    rgb: np.ndarray  # (H, W, 3) uint8
+    depth: np.ndarray  # (H, W) uint16 mm
+    mask: np.ndarray  # (H, W) uint8
+    coord: np.ndarray  # (H, W, 3) float32 NOCS in [-0.5, 0.5]
+    label: dict
+
+
+def read_frame(prefix: str) -> Frame:
+    label = read_label(prefix + "_label.pkl")
+    for key in ("instance_ids", "class_ids", "bboxes", "scales", "rotations", "translations", "model_list"):
+        if key not in label:
+            raise UserError(f"{prefix}_label.pkl has no key '{key}'")
+    return Frame(read_color(prefix + "_color.png"), read_depth(prefix + "_depth.png"),
+                 read_mask(prefix + "_mask.png"), read_coord(prefix + "_coord.png"), label)
+
+
+def build_sample(frame: Frame, idx: int, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
+                 rng: np.random.Generator | None, augment: bool) -> dict[str, np.ndarray] | None:
+    """The SPD sample of instance ``idx`` of ``frame``; None when it has < 64 valid pixels.
+
+    With ``augment`` False and ``rng`` None the sample is deterministic (evaluation).
+    """
+    lab = frame.label
+    H, W = frame.depth.shape
+    inst_id = int(lab["instance_ids"][idx])
+    rmin, rmax, cmin, cmax = square_crop(np.asarray(lab["bboxes"][idx]), H, W)
+    side = rmax - rmin
+    depth = frame.depth[rmin:rmax, cmin:cmax]
+    valid = (frame.mask[rmin:rmax, cmin:cmax] == inst_id) & (depth > 0)
+    if valid.sum() < MIN_PIXELS:
+        return None
+    choose = sample_choose(valid.ravel(), n_pts, rng)
+    fx, fy, cx, cy = source.K
+    rows, cols = choose // side + rmin, choose % side + cmin
+    z = depth.ravel()[choose].astype(np.float32) / 1000.0
+    points = np.stack([(cols - cx) * z / fx, (rows - cy) * z / fy, z], axis=1).astype(np.float32)  # (N, 3)
+    nocs = frame.coord[rmin:rmax, cmin:cmax].reshape(-1, 3)[choose].astype(np.float32)  # (N, 3)
+
+    rgb = frame.rgb[rmin:rmax, cmin:cmax]
+    if augment:
+        rgb = color_jitter(rgb, rng)
+    rgb = cv2.resize(rgb, (img_size, img_size), interpolation=cv2.INTER_LINEAR)
+    rgb = ((rgb.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)  # (3, S, S)
+
+    cat = int(lab["class_ids"][idx]) - 1
+    model_name = str(lab["model_list"][idx])
+    if model_name not in source.models:
+        raise UserError(f"model '{model_name}' of a label is not in the object models of {source.name}")
+    model = np.asarray(source.models[model_name], dtype=np.float32)
+    s = float(np.asarray(lab["scales"][idx]).reshape(-1)[0])
+    R = np.asarray(lab["rotations"][idx], dtype=np.float64)
+    t = np.asarray(lab["translations"][idx], dtype=np.float64)
+    if cat == MUG_ID:
+        T0, s0 = source.mug_meta[model_name]
+        T0 = np.asarray(T0, dtype=np.float64)
+        nocs = (s0 * (nocs + T0)).astype(np.float32)
+        t = t - s * R @ T0
+        s = s / s0
+    if augment:
+        shift = rng.uniform(-0.01, 0.01, 3)
+        points = points + shift.astype(np.float32)
+        t = t + shift
+        points = points + np.clip(0.001 * rng.standard_normal(points.shape), -0.005, 0.005).astype(np.float32)
+    if cat in SYMMETRIC_IDS:
+        S = symmetric_canonical(R)
+        R = R @ S
+        nocs = (nocs @ S).astype(np.float32)
+    sRT = np.eye(4)
+    sRT[:3, :3] = s * R
+    sRT[:3, 3] = t
+    return {
+        "rgb": rgb.astype(np.float32), "points": points, "choose": remap_choose(choose, side, img_size),
+        "raw_choose": choose.astype(np.int64), "cat_id": np.int64(cat), "prior": priors[cat].astype(np.float32),
+        "model": model, "nocs": nocs, "scale": np.float32(s), "rotation": R.astype(np.float32),
+        "translation": t.astype(np.float32), "sRT": sRT.astype(np.float32),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# torch datasets
+
+
+class TrainDataset(torch.utils.data.Dataset):
+    """Training samples from one or more sources: one random instance of each listed frame."""
+
+    def __init__(self, sources: list[FrameSource], priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
+                 augment: bool = True, seed: int = 0, length: int | None = None):
+        if priors.shape[0] != len(CATEGORIES) or priors.ndim != 3 or priors.shape[2] != 3:
+            raise ValueError(f"priors must be (6, Nc, 3), got {priors.shape}")
+        if img_size % 32:
+            raise ValueError(f"img_size must be a multiple of 32, got {img_size}")
+        self.items = [(s, p) for s in sources for p in s.prefixes]
+        if not self.items:
+            raise UserError("no training frames")
+        self.priors, self.img_size, self.n_pts, self.augment = priors, img_size, n_pts, augment
+        self.seed, self.epoch = seed, 0
+        self.length = length or len(self.items)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, index: int) -> dict | None:
+        rng = np.random.default_rng((self.seed, self.epoch, index))
+        source, prefix = self.items[index % len(self.items)] if self.length == len(self.items) else \
+            self.items[int(rng.integers(len(self.items)))]
+        try:
+            frame = read_frame(str(source.root / prefix))
+            order = rng.permutation(len(frame.label["instance_ids"]))
+            for idx in order:  # the first instance with enough valid pixels
+                sample = build_sample(frame, int(idx), source, self.priors, self.img_size, self.n_pts, rng,
+                                      self.augment)
+                if sample is not None:
+                    return sample
+        except (UserError, OSError, ValueError, KeyError, pickle.UnpicklingError, EOFError):
+            return None
+        return None
+
+
+@dataclass(frozen=True)
+class EvalItem:
+    frame: int  # index into the source's prefixes
+    instance: int  # index into the frame's label
+
+
+class EvalDataset(torch.utils.data.Dataset):
+    """Deterministic samples of every ground-truth instance of every frame (ground-truth masks)."""
+
+    def __init__(self, source: FrameSource, priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
+                 max_frames: int | None = None):
+        self.source, self.priors, self.img_size, self.n_pts = source, priors, img_size, n_pts
+        self.n_frames = len(source.prefixes) if max_frames is None else min(max_frames, len(source.prefixes))
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def __getitem__(self, f: int) -> dict | None:
+        """All samples of frame f, stacked, plus the frame's ground truth for the results file."""
+        prefix = str(self.source.root / self.source.prefixes[f])
+        try:
+            frame = read_frame(prefix)
+        except (UserError, OSError, ValueError, pickle.UnpicklingError, EOFError):
+            return None
+        lab = frame.label
+        samples, kept = [], []
+        for i in range(len(lab["instance_ids"])):
+            smp = build_sample(frame, i, self.source, self.priors, self.img_size, self.n_pts, None, False)
+            if smp is not None:
+                samples.append(smp)
+                kept.append(i)
+        return {"frame": f, "prefix": prefix, "label": lab, "kept": kept, "samples": samples}
+
+
+def collate(batch: list[dict | None]) -> dict[str, Any]:
+    """Stacks samples into tensors, dropping the None of frames that failed; counts them."""
+    good = [b for b in batch if b is not None]
+    out: dict[str, Any] = {"n_skipped": len(batch) - len(good)}
+    if good:
+        for key in good[0]:
+            out[key] = torch.from_numpy(np.stack([b[key] for b in good]))
+    return out
+
+
+def worker_init(worker_id: int) -> None:
+    """Keeps each DataLoader worker single-threaded (samples carry their own seeds)."""
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)

@@ -1,0 +1,525 @@
+"""The NOCS evaluation protocol (as in the NOCS / SPD code behind every paper's tables), and Chamfer.
+
+Conventions
+-----------
+- Poses ``sRT`` (4, 4) = ``[[s R, t], [0, 0, 0, 1]]`` map NOCS coordinates to the camera frame
+  (OpenCV, metres); sizes (3,) are model extents in NOCS units, so a box is the 8 corners of
+  ``+-size / 2`` transformed by ``sRT``.
+- Class ids 1..6 = bottle, bowl, camera, can, laptop, mug (``datagen.categories``); other ids
+  are ignored, as in the reference code.
+- Rotation errors in degrees, translation errors in centimetres; 3D IoU thresholds are
+  fractions; every AP is a fraction in [0, 1].
+
+The protocol (shared/spec/eval.md):
+
+1. 3D IoU of the axis-aligned bounds of the two boxes' corners, in one of two formulas:
+   ``"published"`` keeps the defect of the reference code (bounds by ``amax/amin(axis=0)`` of the
+   (3, 8) corner array, i.e. per *corner* over xyz, giving 8-vectors whose products are taken as
+   volumes); ``"corrected"`` takes the bounds per axis over the corners. Results of the two are
+   reported separately, never mixed.
+2. Symmetric cases (bottle, bowl, can; mug when the GT's handle is hidden, handle_visibility 0):
+   IoU = max over k = 0..19 of IoU(pred_sRT @ Ry(2 pi k / 20), gt); rotation error = angle between
+   the two y axes. Otherwise the angle of ``R1 R2^T`` (cosine clipped to [-1, 1]), where each
+   ``R = M / cbrt(det M)`` of the 3x3 block M.
+3. Per image and class: predictions sorted by descending score; IoU matching per threshold
+   (:func:`match_by_iou`); pose matching (:func:`match_by_pose`) among the predictions and GTs
+   matched at IoU 0.1 (``use_matches_for_pose``), so GTs missed at IoU 0.1 do not count in the
+   pose recall (as in the reference).
+4. AP per class over all images (:func:`average_precision`); the mean is the plain mean of the six
+   per-class APs. A class without any GT gets AP 0 (the reference gives 0 without predictions and
+   NaN with some).
+
+Faithfulness details: pairwise IoUs are stored in float32 before matching and recalls are
+float32, as in the reference; thresholds are ``i / 100``, ``i / 2`` exactly (a strict ``>``
+compares against them). Everything else is computed in float64, batched over all pairs of a
+dataset; only the greedy matching loops over predictions and GTs of one image and class
+(vectorised over all thresholds at once).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from datagen.categories import CATEGORIES, SYMMETRIC
+
+IOU_THRESHOLDS: tuple[float, ...] = tuple(i / 100 for i in range(101))
+DEGREE_THRESHOLDS: tuple[float, ...] = tuple(float(d) for d in range(61)) + (360.0,)
+SHIFT_THRESHOLDS: tuple[float, ...] = tuple(i / 2 for i in range(21)) + (100.0,)
+POSE_IOU_THRESHOLD = 0.1
+N_SYMMETRY_ROTATIONS = 20
+FORMULAS: tuple[str, ...] = ("published", "corrected")
+SUMMARY_KEYS: tuple[str, ...] = ("3D25", "3D50", "3D75", "5deg2cm", "5deg5cm", "5deg10cm", "10deg2cm", "10deg5cm",
+                                 "10deg10cm")
+_SUMMARY_IOU = {"3D25": 0.25, "3D50": 0.5, "3D75": 0.75}
+_SUMMARY_POSE = {"5deg2cm": (5, 2), "5deg5cm": (5, 5), "5deg10cm": (5, 10), "10deg2cm": (10, 2),
+                 "10deg5cm": (10, 5), "10deg10cm": (10, 10)}
+RESULT_KEYS: tuple[str, ...] = ("gt_class_ids", "gt_bboxes", "gt_RTs", "gt_scales", "gt_handle_visibility",
+                                "pred_class_ids", "pred_bboxes", "pred_scores", "pred_RTs", "pred_scales")
+_SYMMETRIC_IDS = frozenset(i + 1 for i, c in enumerate(CATEGORIES) if c in SYMMETRIC)
+_MUG_ID = CATEGORIES.index("mug") + 1
+# corner signs in the reference's order (the published formula pairs corner k with corner k)
+_CORNER_SIGNS = 0.5 * np.array([[1, 1, 1], [1, 1, -1], [-1, 1, 1], [-1, 1, -1],
+                                [1, -1, 1], [1, -1, -1], [-1, -1, 1], [-1, -1, -1]], dtype=np.float64)
+
+
+# ---------------------------------------------------------------- geometry
+
+def _arr(name: str, a: object, tail: tuple[int, ...], expected: str) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim < len(tail) or a.shape[a.ndim - len(tail):] != tail:
+        raise ValueError(f"{name} must have shape {expected}, got {a.shape}")
+    return a
+
+
+def box_corners(size: np.ndarray) -> np.ndarray:
+    """The 8 corners of ``+-size / 2``: size (..., 3) -> (..., 8, 3), in the reference's corner order."""
+    size = _arr("size", size, (3,), "(..., 3)")
+    return size[..., None, :] * _CORNER_SIGNS
+
+
+def transform_points(sRT: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``sRT`` (..., 4, 4) applied to points (..., K, 3) -> (..., K, 3) (homogeneous divide included)."""
+    sRT = _arr("sRT", sRT, (4, 4), "(..., 4, 4)")
+    points = _arr("points", points, (3,), "(..., K, 3)")
+    m = sRT[..., None, :, :]  # (..., 1, 4, 4) against (..., K, 3); tiny batched matmuls are slow, so expand
+    x, y, z = points[..., 0, None], points[..., 1, None], points[..., 2, None]
+    h = x * m[..., :, 0] + y * m[..., :, 1] + z * m[..., :, 2] + m[..., :, 3]  # (..., K, 4)
+    return h[..., :3] / h[..., 3:]
+
+
+def box_corners_camera(sRT: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """Corners of the box ``size`` (..., 3) posed by ``sRT`` (..., 4, 4) -> (..., 8, 3)."""
+    return transform_points(sRT, box_corners(size))
+
+
+def _bounds(corners: np.ndarray, formula: str) -> tuple[np.ndarray, np.ndarray]:
+    if formula == "published":  # amax/amin over axis 0 of the (3, 8) array: per corner, over xyz
+        return corners.min(axis=-1), corners.max(axis=-1)  # (..., 8)
+    if formula == "corrected":  # per axis, over the corners
+        return corners.min(axis=-2), corners.max(axis=-2)  # (..., 3)
+    raise ValueError(f"formula must be one of {FORMULAS}, got {formula!r}")
+
+
+def _iou_from_corners(c1: np.ndarray, c2: np.ndarray, formula: str) -> np.ndarray:
+    lo1, hi1 = _bounds(c1, formula)
+    lo2, hi2 = _bounds(c2, formula)
+    extent = np.minimum(hi1, hi2) - np.maximum(lo1, lo2)
+    inter = np.where(extent.min(axis=-1) < 0, 0.0, np.prod(extent, axis=-1))
+    union = np.prod(hi1 - lo1, axis=-1) + np.prod(hi2 - lo2, axis=-1) - inter
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+
+
+def iou_3d(pred_sRT: np.ndarray, gt_sRT: np.ndarray, pred_size: np.ndarray, gt_size: np.ndarray,
+           formula: str = "published") -> np.ndarray:
+    """3D IoU of posed boxes, no symmetry: sRTs (..., 4, 4), sizes (..., 3) (broadcast) -> (...)."""
+    return _iou_from_corners(box_corners_camera(pred_sRT, pred_size), box_corners_camera(gt_sRT, gt_size), formula)
+
+
+def y_rotation(theta: np.ndarray) -> np.ndarray:
+    """4x4 rotations about y by ``theta`` radians: (...) -> (..., 4, 4)."""
+    theta = np.asarray(theta, dtype=np.float64)
+    m = np.zeros(theta.shape + (4, 4))
+    c, s = np.cos(theta), np.sin(theta)
+    m[..., 0, 0], m[..., 0, 2], m[..., 2, 0], m[..., 2, 2] = c, s, -s, c
+    m[..., 1, 1] = m[..., 3, 3] = 1.0
+    return m
+
+
+def is_symmetric(class_ids: np.ndarray, handle_visibility: np.ndarray) -> np.ndarray:
+    """(K,) class ids and GT handle visibilities -> (K,) bool: the y-symmetric cases of the protocol."""
+    class_ids = np.asarray(class_ids)
+    handle_visibility = np.asarray(handle_visibility)
+    if class_ids.shape != handle_visibility.shape:
+        raise ValueError(f"class_ids and handle_visibility must have the same shape (K,), got {class_ids.shape} "
+                         f"and {handle_visibility.shape}")
+    return np.isin(class_ids, list(_SYMMETRIC_IDS)) | ((class_ids == _MUG_ID) & (handle_visibility == 0))
+
+
+def _check_pairs(pred_sRT: np.ndarray, gt_sRT: np.ndarray, symmetric: np.ndarray) -> tuple[np.ndarray, ...]:
+    pred_sRT = _arr("pred_sRT", pred_sRT, (4, 4), "(K, 4, 4)")
+    gt_sRT = _arr("gt_sRT", gt_sRT, (4, 4), "(K, 4, 4)")
+    symmetric = np.asarray(symmetric, dtype=bool)
+    if pred_sRT.ndim != 3 or gt_sRT.shape != pred_sRT.shape or symmetric.shape != pred_sRT.shape[:1]:
+        raise ValueError(f"pred_sRT, gt_sRT must be (K, 4, 4) and symmetric (K,), got {pred_sRT.shape}, "
+                         f"{gt_sRT.shape} and {symmetric.shape}")
+    return pred_sRT, gt_sRT, symmetric
+
+
+def symmetric_iou_3d(pred_sRT: np.ndarray, gt_sRT: np.ndarray, pred_size: np.ndarray, gt_size: np.ndarray,
+                     symmetric: np.ndarray, formula: str = "published") -> np.ndarray:
+    """The protocol's 3D IoU of K pairs: (K, 4, 4), (K, 4, 4), (K, 3), (K, 3), symmetric (K,) -> (K,).
+
+    Where ``symmetric``, the maximum over ``pred_sRT @ Ry(2 pi k / 20)``, k = 0..19 (starting at 0).
+    """
+    pred_sRT, gt_sRT, symmetric = _check_pairs(pred_sRT, gt_sRT, symmetric)
+    k = len(pred_sRT)
+    pred_size = _arr("pred_size", pred_size, (3,), "(K, 3)")
+    gt_size = _arr("gt_size", gt_size, (3,), "(K, 3)")
+    if pred_size.shape != (k, 3) or gt_size.shape != (k, 3):
+        raise ValueError(f"pred_size and gt_size must be ({k}, 3), got {pred_size.shape} and {gt_size.shape}")
+    gt_corners = box_corners_camera(gt_sRT, gt_size)
+    out = iou_3d(pred_sRT, gt_sRT, pred_size, gt_size, formula)
+    if symmetric.any():
+        s = np.nonzero(symmetric)[0]
+        rots = y_rotation(2 * np.pi * np.arange(N_SYMMETRY_ROTATIONS) / N_SYMMETRY_ROTATIONS)  # (20, 4, 4)
+        rotated = np.matmul(pred_sRT[s, None], rots[None])  # (S, 20, 4, 4)
+        corners = box_corners_camera(rotated, pred_size[s, None, :])  # (S, 20, 8, 3)
+        ious = _iou_from_corners(corners, gt_corners[s, None], formula)  # (S, 20)
+        out[s] = np.fmax.reduce(ious, axis=1, initial=0.0)
+    return out
+
+
+def pose_errors(pred_sRT: np.ndarray, gt_sRT: np.ndarray, symmetric: np.ndarray) -> np.ndarray:
+    """Rotation (degrees) and translation (cm) errors of K pairs: (K, 4, 4), (K, 4, 4), (K,) -> (K, 2).
+
+    ``R = M / cbrt(det M)``; symmetric pairs: the angle between the y axes; others: the angle of
+    ``R1 R2^T``; shift = ``||t1 - t2|| * 100``. Degenerate poses (det 0) give NaN, which never passes.
+    """
+    pred_sRT, gt_sRT, symmetric = _check_pairs(pred_sRT, gt_sRT, symmetric)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r1 = pred_sRT[:, :3, :3] / np.cbrt(np.linalg.det(pred_sRT[:, :3, :3]))[:, None, None]
+        r2 = gt_sRT[:, :3, :3] / np.cbrt(np.linalg.det(gt_sRT[:, :3, :3]))[:, None, None]
+        y1, y2 = r1[:, :, 1], r2[:, :, 1]
+        cos_sym = (y1 * y2).sum(axis=1) / (np.linalg.norm(y1, axis=1) * np.linalg.norm(y2, axis=1))
+        cos_full = ((r1 * r2).sum(axis=(1, 2)) - 1.0) / 2.0  # trace(R1 R2^T) = sum(R1 * R2)
+        cos = np.where(symmetric, cos_sym, cos_full)
+        theta = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    shift = np.linalg.norm(pred_sRT[:, :3, 3] - gt_sRT[:, :3, 3], axis=1) * 100.0
+    return np.stack([theta, shift], axis=1)
+
+
+# ---------------------------------------------------------------- matching and AP
+
+def match_by_iou(ious: np.ndarray, pred_class_ids: np.ndarray, gt_class_ids: np.ndarray,
+                 thresholds: Sequence[float] = IOU_THRESHOLDS) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy 3D-IoU matching for every threshold at once.
+
+    ious: (M, N) with the M predictions already in descending score order; class ids (M,), (N,).
+    For each prediction in order, GTs by descending IoU: skip a matched GT; stop at the first IoU
+    below the threshold; skip another class; match when IoU > threshold (strictly).
+    Returns pred_match (T, M) and gt_match (T, N): the matched index, or -1.
+    """
+    ious = np.asarray(ious)
+    pred_class_ids, gt_class_ids = np.asarray(pred_class_ids), np.asarray(gt_class_ids)
+    if ious.ndim != 2 or pred_class_ids.shape != ious.shape[:1] or gt_class_ids.shape != ious.shape[1:]:
+        raise ValueError(f"ious must be (M, N) with pred_class_ids (M,) and gt_class_ids (N,), got {ious.shape}, "
+                         f"{pred_class_ids.shape} and {gt_class_ids.shape}")
+    thr = np.asarray(thresholds, dtype=np.float64)
+    m, n = ious.shape
+    pred_match = np.full((len(thr), m), -1, dtype=np.int64)
+    gt_match = np.full((len(thr), n), -1, dtype=np.int64)
+    for i in range(m):
+        active = np.ones(len(thr), dtype=bool)
+        for j in np.argsort(ious[i])[::-1]:
+            v = float(ious[i, j])
+            free = gt_match[:, j] < 0
+            active &= ~(free & (v < thr))  # the first free GT below the threshold ends the search
+            if pred_class_ids[i] != gt_class_ids[j]:
+                continue
+            hit = active & free & (v > thr)
+            pred_match[hit, i] = j
+            gt_match[hit, j] = i
+            active &= ~hit
+            if not active.any():
+                break
+    return pred_match, gt_match
+
+
+def match_by_pose(errors: np.ndarray, pred_class_ids: np.ndarray, gt_class_ids: np.ndarray,
+                  degree_thresholds: Sequence[float] = DEGREE_THRESHOLDS,
+                  shift_thresholds: Sequence[float] = SHIFT_THRESHOLDS) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy pose matching for every (degree, cm) pair at once.
+
+    errors: (M, N, 2) = (degrees, cm), predictions in descending score order; class ids (M,), (N,).
+    For each prediction, GTs by ascending degree + cm: skip matched or other-class GTs; skip
+    when degree > d or cm > m; else match (so errors equal to a threshold pass).
+    Returns pred_match (D, S, M) and gt_match (D, S, N): the matched index, or -1.
+    """
+    errors = np.asarray(errors, dtype=np.float64)
+    pred_class_ids, gt_class_ids = np.asarray(pred_class_ids), np.asarray(gt_class_ids)
+    if errors.ndim != 3 or errors.shape[2] != 2 or pred_class_ids.shape != errors.shape[:1] \
+            or gt_class_ids.shape != errors.shape[1:2]:
+        raise ValueError(f"errors must be (M, N, 2) with pred_class_ids (M,) and gt_class_ids (N,), got "
+                         f"{errors.shape}, {pred_class_ids.shape} and {gt_class_ids.shape}")
+    d = np.asarray(degree_thresholds, dtype=np.float64)
+    s = np.asarray(shift_thresholds, dtype=np.float64)
+    m, n, _ = errors.shape
+    pred_match = np.full((len(d), len(s), m), -1, dtype=np.int64)
+    gt_match = np.full((len(d), len(s), n), -1, dtype=np.int64)
+    deg_ok = errors[:, :, 0, None] <= d  # (M, N, D); NaN fails
+    cm_ok = errors[:, :, 1, None] <= s  # (M, N, S)
+    for i in range(m):
+        active = np.ones((len(d), len(s)), dtype=bool)
+        for j in np.argsort(errors[i].sum(axis=-1)):
+            if pred_class_ids[i] != gt_class_ids[j]:
+                continue
+            hit = active & (gt_match[:, :, j] < 0) & deg_ok[i, j][:, None] & cm_ok[i, j][None, :]
+            pred_match[hit, i] = j
+            gt_match[hit, j] = i
+            active &= ~hit
+            if not active.any():
+                break
+    return pred_match, gt_match
+
+
+def average_precision(matched: np.ndarray, scores: np.ndarray, n_gt: int) -> np.ndarray:
+    """VOC-style AP of predictions pooled over images, for many thresholds at once.
+
+    matched: (..., P) bool (prediction p is a true positive at that threshold); scores (P,);
+    n_gt: number of GTs. Predictions by descending score; precision = cumsum(TP) / rank, recall =
+    cumsum(TP) / n_gt (float32); padded with 0 / (0, 1); precision made non-increasing from the
+    right; AP = sum over recall steps of step x precision. Returns (...); 0 where n_gt == 0.
+    """
+    matched = np.asarray(matched, dtype=bool)
+    scores = np.asarray(scores, dtype=np.float64)
+    if scores.ndim != 1 or matched.shape[-1:] != scores.shape:
+        raise ValueError(f"matched must be (..., P) and scores (P,), got {matched.shape} and {scores.shape}")
+    if n_gt <= 0:
+        return np.zeros(matched.shape[:-1])
+    order = np.argsort(scores)[::-1]
+    tp = np.cumsum(matched[..., order], axis=-1)
+    precision = tp / np.arange(1, len(scores) + 1)
+    recall = tp.astype(np.float32) / n_gt
+    lead = matched.shape[:-1]
+    precision = np.concatenate([np.zeros(lead + (1,)), precision, np.zeros(lead + (1,))], axis=-1)
+    recall = np.concatenate([np.zeros(lead + (1,)), recall.astype(np.float64), np.ones(lead + (1,))], axis=-1)
+    precision = np.maximum.accumulate(precision[..., ::-1], axis=-1)[..., ::-1]
+    return ((recall[..., 1:] - recall[..., :-1]) * precision[..., 1:]).sum(axis=-1)
+
+
+# ---------------------------------------------------------------- results and the whole protocol
+
+def check_result(result: Mapping) -> dict[str, np.ndarray]:
+    """Validates one image's results dict and returns its arrays (shapes below; empty arrays allowed).
+
+    gt_class_ids (N,), gt_bboxes (N, 4), gt_RTs (N, 4, 4), gt_scales (N, 3), gt_handle_visibility
+    (N,), pred_class_ids (M,), pred_bboxes (M, 4), pred_scores (M,), pred_RTs (M, 4, 4),
+    pred_scales (M, 3). Raises ValueError ("missing key '...'" or "'...' has shape ...").
+    """
+    if not isinstance(result, Mapping):
+        raise ValueError(f"a results entry must be a dict, got {type(result).__name__}")
+    for key in RESULT_KEYS:
+        if key not in result:
+            raise ValueError(f"missing key '{key}'")
+    out: dict[str, np.ndarray] = {}
+    n = np.asarray(result["gt_class_ids"]).reshape(-1).shape[0] if np.ndim(result["gt_class_ids"]) <= 1 else -1
+    m = np.asarray(result["pred_class_ids"]).reshape(-1).shape[0] if np.ndim(result["pred_class_ids"]) <= 1 else -1
+    spec = {"gt_class_ids": ("N", ()), "gt_bboxes": ("N", (4,)), "gt_RTs": ("N", (4, 4)), "gt_scales": ("N", (3,)),
+            "gt_handle_visibility": ("N", ()), "pred_class_ids": ("M", ()), "pred_bboxes": ("M", (4,)),
+            "pred_scores": ("M", ()), "pred_RTs": ("M", (4, 4)), "pred_scales": ("M", (3,))}
+    for key, (dim, tail) in spec.items():
+        count = n if dim == "N" else m
+        try:
+            a = np.asarray(result[key])
+        except (ValueError, TypeError):
+            a = None
+        expected = "(" + ", ".join([dim] + [str(t) for t in tail]) + ")"
+        if a is None or count < 0 or a.dtype == object or not (np.issubdtype(a.dtype, np.number)
+                                                               or a.dtype == bool):
+            raise ValueError(f"'{key}' is not a numeric array of shape {expected}")
+        if a.size == 0 and count == 0:
+            a = a.reshape((0,) + tail)
+        if a.shape != (count,) + tail:
+            raise ValueError(f"'{key}' has shape {a.shape}, expected {expected} with {dim} = {count}")
+        out[key] = a
+    for key in ("gt_class_ids", "pred_class_ids", "gt_handle_visibility"):
+        if not np.array_equal(out[key], np.round(out[key])):
+            raise ValueError(f"'{key}' must hold integers")
+        out[key] = out[key].astype(np.int64)
+    for key in ("gt_RTs", "pred_RTs", "gt_scales", "pred_scales", "pred_scores"):
+        out[key] = out[key].astype(np.float64)
+    for key in ("gt_RTs", "pred_RTs"):
+        if len(out[key]) and not (np.abs(out[key][:, 3] - [0.0, 0.0, 0.0, 1.0]) <= 1e-8).all():
+            raise ValueError(f"'{key}' must have [0, 0, 0, 1] as last row")
+    return out
+
+
+@dataclass(frozen=True)
+class NOCSMetrics:
+    """AP of the protocol for one IoU formula: per class (rows in ``classes`` order) and the mean.
+
+    iou_ap (6, T) over ``iou_thresholds``; pose_ap (6, D, S) over ``degree_thresholds`` x
+    ``shift_thresholds`` (the last entries 360 deg / 100 cm stand for "any"); n_gt (6,) GTs per
+    class; n_gt_pose (6,) GTs that entered pose matching (matched at IoU 0.1).
+    """
+
+    formula: str
+    iou_thresholds: np.ndarray
+    degree_thresholds: np.ndarray
+    shift_thresholds: np.ndarray
+    iou_ap: np.ndarray
+    pose_ap: np.ndarray
+    n_gt: np.ndarray
+    n_gt_pose: np.ndarray
+    n_images: int
+    classes: tuple[str, ...] = field(default=CATEGORIES)
+
+    @property
+    def mean_iou_ap(self) -> np.ndarray:
+        """(T,) plain mean of the per-class APs."""
+        return self.iou_ap.mean(axis=0)
+
+    @property
+    def mean_pose_ap(self) -> np.ndarray:
+        """(D, S) plain mean of the per-class APs."""
+        return self.pose_ap.mean(axis=0)
+
+    def _index(self, grid: np.ndarray, value: float, what: str) -> int:
+        hits = np.nonzero(np.isclose(grid, value, rtol=0, atol=1e-9))[0]
+        if not len(hits):
+            raise ValueError(f"{what} threshold {value} is not in the grid")
+        return int(hits[0])
+
+    def summary(self, class_name: str | None = None) -> dict[str, float]:
+        """The reported keys (``SUMMARY_KEYS``) as fractions: of the mean, or of one class."""
+        if class_name is None:
+            iou, pose = self.mean_iou_ap, self.mean_pose_ap
+        else:
+            if class_name not in self.classes:
+                raise ValueError(f"unknown class {class_name!r} (expected one of {self.classes})")
+            c = self.classes.index(class_name)
+            iou, pose = self.iou_ap[c], self.pose_ap[c]
+        out = {key: float(iou[self._index(self.iou_thresholds, v, "IoU")]) for key, v in _SUMMARY_IOU.items()}
+        for key, (deg, cm) in _SUMMARY_POSE.items():
+            out[key] = float(pose[self._index(self.degree_thresholds, deg, "degree"),
+                                  self._index(self.shift_thresholds, cm, "shift")])
+        return {key: out[key] for key in SUMMARY_KEYS}
+
+    def iou_curve(self) -> tuple[np.ndarray, np.ndarray]:
+        """AP vs 3D IoU threshold: thresholds (T,), AP (7, T) (six classes, then the mean)."""
+        return self.iou_thresholds, np.vstack([self.iou_ap, self.mean_iou_ap])
+
+    def rotation_curve(self) -> tuple[np.ndarray, np.ndarray]:
+        """AP vs rotation threshold at any shift: degrees (D-1,) without the 360, AP (7, D-1)."""
+        ap = np.vstack([self.pose_ap[:, :-1, -1], self.mean_pose_ap[None, :-1, -1]])
+        return self.degree_thresholds[:-1], ap
+
+    def translation_curve(self) -> tuple[np.ndarray, np.ndarray]:
+        """AP vs translation threshold at any rotation: cm (S-1,) without the 100, AP (7, S-1)."""
+        ap = np.vstack([self.pose_ap[:, -1, :-1], self.mean_pose_ap[None, -1, :-1]])
+        return self.shift_thresholds[:-1], ap
+
+
+def evaluate(results: Sequence[Mapping], formulas: Sequence[str] = FORMULAS,
+             iou_thresholds: Sequence[float] = IOU_THRESHOLDS,
+             degree_thresholds: Sequence[float] = DEGREE_THRESHOLDS,
+             shift_thresholds: Sequence[float] = SHIFT_THRESHOLDS,
+             pose_iou_threshold: float = POSE_IOU_THRESHOLD, use_matches_for_pose: bool = True
+             ) -> dict[str, NOCSMetrics]:
+    """The whole protocol over a list of per-image results dicts (see :func:`check_result`).
+
+    Returns {formula: NOCSMetrics} for each of ``formulas`` ("published", "corrected"). Pose
+    errors do not depend on the formula, but the IoU-0.1 matches that select the pose pairs do.
+    """
+    for f in formulas:
+        _bounds(np.zeros((8, 3)), f)
+    iou_thr = np.asarray(iou_thresholds, dtype=np.float64)
+    deg_thr = np.asarray(degree_thresholds, dtype=np.float64)
+    shift_thr = np.asarray(shift_thresholds, dtype=np.float64)
+    pose_idx = np.nonzero(np.isclose(iou_thr, pose_iou_threshold, rtol=0, atol=1e-12))[0]
+    if use_matches_for_pose and not len(pose_idx):
+        raise ValueError(f"pose_iou_threshold {pose_iou_threshold} must be one of iou_thresholds")
+    checked = []
+    for k, r in enumerate(results):
+        try:
+            checked.append(check_result(r))
+        except ValueError as e:
+            raise ValueError(f"results entry {k}: {e}") from None
+
+    # groups: one per (image, class) with both lists; pairs laid out as contiguous M x N blocks
+    n_cls = len(CATEGORIES)
+    groups = []  # (class index, preds in score order, gts, offset)
+    n_gt = np.zeros(n_cls, dtype=np.int64)
+    pi_parts, gj_parts, img_parts = [], [], []
+    offset = 0
+    for k, r in enumerate(checked):
+        gcls, pcls = r["gt_class_ids"], r["pred_class_ids"]
+        for c in range(n_cls):
+            gts = np.nonzero(gcls == c + 1)[0]
+            preds = np.nonzero(pcls == c + 1)[0]
+            n_gt[c] += len(gts)
+            if len(preds) == 0 and len(gts) == 0:
+                continue
+            preds = preds[np.argsort(r["pred_scores"][preds])[::-1]]
+            groups.append((c, k, preds, gts, offset))
+            if len(preds) and len(gts):
+                pi_parts.append(np.repeat(preds, len(gts)))
+                gj_parts.append(np.tile(gts, len(preds)))
+                img_parts.append(np.full(len(preds) * len(gts), k))
+                offset += len(preds) * len(gts)
+
+    ious: dict[str, np.ndarray] = {f: np.zeros(0, dtype=np.float32) for f in formulas}
+    errors = np.zeros((0, 2))
+    if offset:
+        pi, gj, img = np.concatenate(pi_parts), np.concatenate(gj_parts), np.concatenate(img_parts)
+        starts_pred = np.cumsum([0] + [len(r["pred_class_ids"]) for r in checked])
+        starts_gt = np.cumsum([0] + [len(r["gt_class_ids"]) for r in checked])
+        cat = {key: np.concatenate([r[key] for r in checked]) for key in
+               ("pred_RTs", "pred_scales", "gt_RTs", "gt_scales", "gt_class_ids", "gt_handle_visibility")}
+        p, g = starts_pred[img] + pi, starts_gt[img] + gj
+        sym = is_symmetric(cat["gt_class_ids"][g], cat["gt_handle_visibility"][g])
+        for f in formulas:
+            ious[f] = symmetric_iou_3d(cat["pred_RTs"][p], cat["gt_RTs"][g], cat["pred_scales"][p],
+                                       cat["gt_scales"][g], sym, f).astype(np.float32)
+        errors = pose_errors(cat["pred_RTs"][p], cat["gt_RTs"][g], sym)
+
+    out = {}
+    for f in formulas:
+        iou_matched = [[] for _ in range(n_cls)]
+        iou_scores = [[] for _ in range(n_cls)]
+        pose_matched = [[] for _ in range(n_cls)]
+        pose_scores = [[] for _ in range(n_cls)]
+        n_gt_pose = np.zeros(n_cls, dtype=np.int64)
+        for c, k, preds, gts, off in groups:
+            m, n = len(preds), len(gts)
+            block = ious[f][off:off + m * n].reshape(m, n)
+            err = errors[off:off + m * n].reshape(m, n, 2)
+            ones_p, ones_g = np.full(m, c), np.full(n, c)
+            pm, gm = match_by_iou(block, ones_p, ones_g, iou_thr)
+            scores = checked[k]["pred_scores"][preds]
+            iou_matched[c].append(pm > -1)
+            iou_scores[c].append(scores)
+            if use_matches_for_pose:
+                psel, gsel = pm[pose_idx[0]] > -1, gm[pose_idx[0]] > -1
+            else:
+                psel, gsel = np.ones(m, dtype=bool), np.ones(n, dtype=bool)
+            n_gt_pose[c] += int(gsel.sum())
+            if psel.any():
+                sub = err[psel][:, gsel]
+                ppm, _ = match_by_pose(sub, ones_p[psel], ones_g[gsel], deg_thr, shift_thr)
+                pose_matched[c].append(ppm > -1)
+                pose_scores[c].append(scores[psel])
+        iou_ap = np.zeros((n_cls, len(iou_thr)))
+        pose_ap = np.zeros((n_cls, len(deg_thr), len(shift_thr)))
+        for c in range(n_cls):
+            if iou_matched[c]:
+                iou_ap[c] = average_precision(np.concatenate(iou_matched[c], axis=-1),
+                                              np.concatenate(iou_scores[c]), int(n_gt[c]))
+            if pose_matched[c]:
+                pose_ap[c] = average_precision(np.concatenate(pose_matched[c], axis=-1),
+                                               np.concatenate(pose_scores[c]), int(n_gt_pose[c]))
+        out[f] = NOCSMetrics(f, iou_thr.copy(), deg_thr.copy(), shift_thr.copy(), iou_ap, pose_ap, n_gt.copy(),
+                             n_gt_pose, len(checked))
+    return out
+
+
+# ---------------------------------------------------------------- reconstruction
+
+def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Chamfer distance of point sets a (N, 3) and b (M, 3), NOCS units squared.
+
+    ``mean_i min_j |a_i - b_j|^2 + mean_j min_i |a_i - b_j|^2`` (SPD's CD; papers report it x 1e3,
+    i.e. "x 1e-3" units).
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3 or b.ndim != 2 or b.shape[1] != 3 or not len(a) or not len(b):
+        raise ValueError(f"a and b must have shapes (N, 3) and (M, 3) with N, M > 0, got {a.shape} and {b.shape}")
+    da, _ = cKDTree(b).query(a)
+    db, _ = cKDTree(a).query(b)
+    return float(np.mean(da ** 2) + np.mean(db ** 2))

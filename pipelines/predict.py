@@ -1,0 +1,121 @@
+"""Model + frames -> per-image results in the NOCS layout, and the reconstruction Chamfer table.
+
+For every evaluation frame, every ground-truth instance with enough valid pixels is cropped with
+its ground-truth mask (the SPD recipe, no augmentation), the network predicts the assignment and
+deformation, and Umeyama + RANSAC fits cam_T_obj = [sR | t] from the NOCS estimate to the observed
+points; the size is 2 max |p| per axis of the reconstructed model (prior + D).
+
+Frames: predictions live in the prior's frame, so mugs are in SPD's mug frame; the ground truth
+written beside them is moved to the same frame (t <- t - s R T0, s <- s / s0), exactly as SPD's
+test labels are, and its size is that of the GT model points (2 max |p| per axis).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from datagen.categories import CATEGORIES
+from pipelines.dataset import MUG_ID, EvalDataset, FrameSource
+from pipelines.evaluate import write_results
+from pipelines.metrics import chamfer_distance
+from pipelines.pose import model_size, recover_pose
+
+
+@dataclass
+class PredictionSummary:
+    results: list[dict]
+    chamfer: dict[str, list[float]] = field(default_factory=lambda: {c: [] for c in CATEGORIES})
+    frames: int = 0
+    skipped_frames: int = 0
+    instances: int = 0
+    pose_failures: int = 0
+    seconds: float = 0.0
+
+    def chamfer_table(self) -> dict[str, float | None]:
+        """Mean Chamfer distance per category (x 1e-3) and their mean over present categories."""
+        out = {c: (float(np.mean(v)) * 1e3 if v else None) for c, v in self.chamfer.items()}
+        present = [v for v in out.values() if v is not None]
+        out["mean"] = float(np.mean(present)) if present else None
+        return out
+
+
+def gt_pose(label: dict, i: int, source: FrameSource) -> tuple[np.ndarray, np.ndarray]:
+    """Instance i's ground truth in the prior's frame: cam_T_obj (4, 4) and model size (3,)."""
+    cat = int(label["class_ids"][i]) - 1
+    name = str(label["model_list"][i])
+    s = float(np.asarray(label["scales"][i]).reshape(-1)[0])
+    R = np.asarray(label["rotations"][i], dtype=np.float64)
+    t = np.asarray(label["translations"][i], dtype=np.float64)
+    if cat == MUG_ID:
+        T0, s0 = source.mug_meta[name]
+        t = t - s * R @ np.asarray(T0, dtype=np.float64)
+        s = s / float(s0)
+    sRT = np.eye(4)
+    sRT[:3, :3], sRT[:3, 3] = s * R, t
+    return sRT, model_size(np.asarray(source.models[name]))
+
+
+@torch.inference_mode()
+def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
+            max_frames: int | None = None, batch_size: int = 16, seed: int = 0, results_dir: str | Path | None = None,
+            progress: bool = True) -> PredictionSummary:
+    """Runs the network over the frames of ``source``; writes one results pickle per frame if asked."""
+    import time
+
+    t0 = time.perf_counter()
+    net.eval()
+    ds = EvalDataset(source, priors, img_size, n_pts, max_frames)
+    rng = np.random.default_rng(seed)
+    summary = PredictionSummary(results=[])
+    out_dir = Path(results_dir) if results_dir is not None else None
+    for f in tqdm(range(len(ds)), desc="predict", unit="frame", disable=not progress, leave=False):
+        item = ds[f]
+        if item is None:
+            summary.skipped_frames += 1
+            continue
+        lab, samples = item["label"], item["samples"]
+        n_gt = len(lab["instance_ids"])
+        gts = [gt_pose(lab, i, source) for i in range(n_gt)]
+        pred_RTs, pred_scales = [], []
+        for b0 in range(0, len(samples), batch_size):
+            chunk = samples[b0 : b0 + batch_size]
+            batch = {k: torch.from_numpy(np.stack([s[k] for s in chunk])) for k in
+                     ("rgb", "points", "choose", "cat_id", "prior")}
+            out = net(batch["rgb"], batch["points"], batch["choose"], batch["cat_id"], batch["prior"])
+            model = (batch["prior"] + out.deform).numpy()  # (B, Nc, 3)
+            nocs = (torch.softmax(out.assign, dim=-1) @ (batch["prior"] + out.deform)).numpy()  # (B, N, 3)
+            for j, smp in enumerate(chunk):
+                est = recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)
+                summary.pose_failures += int(not est.ok)
+                pred_RTs.append(est.sRT)
+                pred_scales.append(est.size)
+                cat = CATEGORIES[int(smp["cat_id"])]
+                summary.chamfer[cat].append(chamfer_distance(model[j], smp["model"]))
+        kept = item["kept"]
+        hv = lab.get("handle_visibility", np.ones(n_gt))
+        result = {
+            "image_path": item["prefix"],
+            "gt_class_ids": np.asarray(lab["class_ids"], dtype=np.int64),
+            "gt_bboxes": np.asarray(lab["bboxes"], dtype=np.int64).reshape(-1, 4),
+            "gt_RTs": np.stack([g[0] for g in gts]) if gts else np.zeros((0, 4, 4)),
+            "gt_scales": np.stack([g[1] for g in gts]) if gts else np.zeros((0, 3)),
+            "gt_handle_visibility": np.asarray(hv, dtype=np.int64).reshape(-1),
+            "pred_class_ids": np.asarray([lab["class_ids"][i] for i in kept], dtype=np.int64),
+            "pred_bboxes": np.asarray([lab["bboxes"][i] for i in kept], dtype=np.int64).reshape(-1, 4),
+            "pred_scores": np.ones(len(kept)),
+            "pred_RTs": np.stack(pred_RTs) if pred_RTs else np.zeros((0, 4, 4)),
+            "pred_scales": np.stack(pred_scales) if pred_scales else np.zeros((0, 3)),
+        }
+        summary.results.append(result)
+        summary.frames += 1
+        summary.instances += len(kept)
+        if out_dir is not None:
+            name = source.prefixes[f].replace("/", "_")
+            write_results(out_dir / f"{name}.pkl", result)
+    summary.seconds = time.perf_counter() - t0
+    return summary

@@ -1,0 +1,142 @@
+"""The run report: metrics.json, report.md (paper-style tables), AP-vs-threshold plots, drawn boxes.
+
+metrics.json holds the ``evaluate-results`` summary (``published`` / ``corrected`` / ``per_class``
+/ ``images``, fractions in [0, 1]) plus ``chamfer_x1e3`` (per category) and ``run`` (what was
+trained on, for how long, with which model). report.md shows the same numbers x 100, beside the
+paper's CAMERA25 / REAL275 rows, which are marked as such: ours are this project's synthetic data.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from datagen.categories import CATEGORIES  # noqa: E402
+from datagen.fileio import atomic_write, atomic_write_text  # noqa: E402
+from pipelines.metrics import NOCSMetrics  # noqa: E402
+
+TABLE_KEYS = ("3D50", "3D75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm")
+HEADERS = ("3D50", "3D75", "5°2cm", "5°5cm", "10°2cm", "10°5cm", "10°10cm")
+# The paper's Table III (mAP %), for reference only: real CAMERA25 / REAL275 data.
+PAPER_ROWS = {
+    "6D-ViT, CAMERA25 (paper)": (93.5, 88.5, 72.6, 76.7, 82.3, 88.0, 89.3),
+    "6D-ViT, REAL275 (paper)": (83.1, 64.4, 38.2, 41.9, 59.1, 67.9, 69.9),
+    "SPD, CAMERA25 (paper)": (93.2, 83.1, 54.3, 59.0, 73.3, 81.5, None),
+}
+# The paper's Table IV, CAMERA25 reconstruction Chamfer (x 1e-3) of 6D-ViT.
+PAPER_CHAMFER = {"bottle": 0.68, "bowl": 0.12, "camera": 0.85, "can": 0.18, "laptop": 0.29, "mug": 0.15}
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def _cd(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def _row(name: str, summary: dict) -> str:
+    return f"| {name} | " + " | ".join(_fmt(summary.get(k)) for k in TABLE_KEYS) + " |"
+
+
+def plot_curves(metrics: NOCSMetrics, out: Path) -> list[Path]:
+    """AP vs 3D IoU, rotation and translation thresholds (the paper's Figs. 8, 9 and 11)."""
+    made = []
+    for name, (x, ap), xlabel in (
+        ("ap_iou.png", metrics.iou_curve(), "3D IoU threshold"),
+        ("ap_rotation.png", metrics.rotation_curve(), "rotation error threshold (degrees)"),
+        ("ap_translation.png", metrics.translation_curve(), "translation error threshold (cm)"),
+    ):
+        fig, ax = plt.subplots(figsize=(5.2, 3.6), dpi=110)
+        for c, cat in enumerate(CATEGORIES):
+            ax.plot(x, 100 * ap[c], lw=1.3, label=cat)
+        ax.plot(x, 100 * ap[-1], "k--", lw=2.0, label="mean")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("AP (%)")
+        ax.set_ylim(0, 101)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=2)
+        ax.set_title(f"{xlabel.split(' threshold')[0]} ({metrics.formula} IoU)" if "IoU" in xlabel
+                     else xlabel.split(" threshold")[0])
+        fig.tight_layout()
+        path = out / name
+        atomic_write(path, lambda p, fig=fig: fig.savefig(p, format="png"))
+        plt.close(fig)
+        made.append(path)
+    return made
+
+
+def write_metrics(out: Path, summary: dict, chamfer: dict, run: dict) -> dict:
+    data = dict(summary)
+    data["chamfer_x1e3"] = chamfer
+    data["run"] = run
+    atomic_write_text(out / "metrics.json", json.dumps(data, indent=2) + "\n")
+    return data
+
+
+def write_report_md(out: Path, data: dict[str, Any], images: list[str]) -> Path:
+    run = data["run"]
+    lines = [f"# Run report: {run.get('name', '')}", ""]
+    lines += [
+        "## What was trained and evaluated",
+        f"- Model: {run['model']} ({run['parameters']:,} parameters), crop {run['img_size']}, "
+        f"{run['n_pts']} points.",
+        f"- Training data: {run['train_data']}.",
+        f"- Training: {run['epochs']} epochs, {run['train_steps']} steps of batch {run['batch_size']}, "
+        f"{run['train_minutes']:.1f} min on {run['device']}"
+        + (" (stopped by the time budget)" if run.get("stopped_by_budget") else "") + ".",
+        f"- Evaluation data: {run['eval_data']}; {data['images']} images, {run['eval_instances']} instances, "
+        f"ground-truth masks; {run['pose_failures']} RANSAC failures (identity pose).",
+        f"- Priors: {run['priors']}.",
+        "",
+        "## Pose (mAP %, mean over the six categories)",
+        "",
+        "| | " + " | ".join(HEADERS) + " |",
+        "|---" * (len(HEADERS) + 1) + "|",
+        _row("ours, published IoU formula", data["published"]),
+        _row("ours, corrected IoU formula", data["corrected"]),
+    ]
+    for name, vals in PAPER_ROWS.items():
+        lines.append(f"| {name} | " + " | ".join("-" if v is None else f"{v:.1f}" for v in vals) + " |")
+    lines += [
+        "",
+        "The paper's rows are measured on the real CAMERA25 / REAL275 benchmarks; ours on this project's "
+        "synthetic frames of unseen instances. They are shown for scale, not as a like-for-like comparison. "
+        "'published' reproduces the 3D IoU of every paper's evaluation code (bounds taken per corner "
+        "instead of per axis); 'corrected' takes the bounds per axis.",
+        "",
+        "## Per category (mAP %, published IoU formula)",
+        "",
+        "| category | " + " | ".join(HEADERS) + " |",
+        "|---" * (len(HEADERS) + 1) + "|",
+    ]
+    lines += [_row(c, data["per_class"][c]) for c in CATEGORIES]
+    ch = data["chamfer_x1e3"]
+    lines += [
+        "",
+        "## Reconstruction (Chamfer distance x 1e-3, prior + D vs the GT model)",
+        "",
+        "| | " + " | ".join(CATEGORIES) + " | mean |",
+        "|---" * (len(CATEGORIES) + 2) + "|",
+        "| ours | " + " | ".join(_cd(ch.get(c)) for c in CATEGORIES) + f" | {_cd(ch.get('mean'))} |",
+        "| 6D-ViT, CAMERA25 (paper) | " + " | ".join(f"{PAPER_CHAMFER[c]:.2f}" for c in CATEGORIES)
+        + f" | {np.mean(list(PAPER_CHAMFER.values())):.2f} |",
+        "",
+        "## AP vs threshold",
+        "",
+        "![AP vs 3D IoU](ap_iou.png) ![AP vs rotation](ap_rotation.png) ![AP vs translation](ap_translation.png)",
+        "",
+        "## Boxes (ground truth green, prediction red)",
+        "",
+    ]
+    lines += [f"![{Path(p).stem}]({p})" for p in images]
+    path = out / "report.md"
+    atomic_write_text(path, "\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,213 @@
+"""The training loop: Adam with a step schedule, a checkpoint every epoch, resume, logs, validation.
+
+Checkpoints (``<run>/checkpoints/last.pt``) hold the model, optimiser and scheduler states, the
+RNG states, the epoch and the resolved config, so that ``--resume`` continues where a run
+stopped and ``load_model`` rebuilds the network from the file alone. They are written to a
+temporary name and renamed, so an interrupted write never replaces the last good one. A
+non-finite loss stops the run with a clear message and leaves that checkpoint untouched.
+
+Logs: ``<run>/train_log.csv`` (one row per epoch: losses, lr, time, skipped frames, quick
+validation 5°5cm / 10°5cm on a fixed subset of the eval split).
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from datagen.configtools import from_dict, to_dict
+from datagen.errors import UserError
+from datagen.fileio import atomic_write, ensure_dir
+from model.registry import ModelConfig, build_model
+from pipelines.config import PipelineConfig, SourceConfig
+from pipelines.dataset import FrameSource, TrainDataset, collate, open_source, worker_init
+
+CHECKPOINT_VERSION = 1
+LOG_FIELDS = ("epoch", "loss", "cd", "cor", "deform", "spar", "lr", "steps", "seconds", "samples_per_s",
+              "skipped", "val_5deg5cm", "val_10deg5cm", "val_3D50")
+
+
+class TrainResult(NamedTuple):
+    checkpoint: Path
+    epochs: int
+    stopped_by_budget: bool
+
+
+def resolve_source(src: SourceConfig, cfg: PipelineConfig) -> FrameSource:
+    root = src.root or str(cfg.dataset_root)
+    return open_source(root, src.split, src.kind)
+
+
+def train_sources(cfg: PipelineConfig) -> list[FrameSource]:
+    srcs = cfg.train.sources or (SourceConfig(kind="synthetic", split="train"),)
+    out = []
+    for s in srcs:
+        out += [resolve_source(s, cfg)] * s.weight  # weights by repetition: a 3 : 1 mix is 3 copies
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Checkpoints
+
+
+def save_checkpoint(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer, sched: Any, epoch: int,
+                    cfg: PipelineConfig, history: list[dict]) -> None:
+    state = {
+        "version": CHECKPOINT_VERSION, "epoch": epoch, "config": to_dict(cfg), "model_config": to_dict(cfg.model),
+        "model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+        "torch_rng": torch.get_rng_state(), "history": history,
+    }
+    atomic_write(path, lambda p: torch.save(state, p))
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"checkpoint not found: {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # torch raises several types for a damaged file
+        raise UserError(f"checkpoint does not load: {path} ({type(e).__name__})") from None
+    if not isinstance(state, dict) or "model_config" not in state or "model" not in state:
+        raise UserError(f"not a checkpoint of this project: {path}")
+    return state
+
+
+def load_model(path: str | Path) -> tuple[torch.nn.Module, ModelConfig, dict]:
+    """Rebuilds the network from a checkpoint alone; returns (net in eval mode, its config, the state)."""
+    state = read_checkpoint(path)
+    mcfg = from_dict(ModelConfig, state["model_config"], f"{path}: model_config")
+    net = build_model(mcfg)
+    _load_weights(net, state["model"], path)
+    return net.eval(), mcfg, state
+
+
+def _load_weights(net: torch.nn.Module, weights: dict, path: str | Path) -> None:
+    mine = net.state_dict()
+    missing = [k for k in mine if k not in weights]
+    extra = [k for k in weights if k not in mine]
+    shaped = [k for k in mine if k in weights and tuple(weights[k].shape) != tuple(mine[k].shape)]
+    if missing or extra or shaped:
+        what = (f"missing {missing[0]}" if missing else f"unexpected {extra[0]}" if extra else
+                f"{shaped[0]} has shape {tuple(weights[shaped[0]].shape)}, expected {tuple(mine[shaped[0]].shape)}")
+        raise UserError(f"checkpoint {path} is from another architecture ({what})")
+    net.load_state_dict(weights)
+
+
+# ---------------------------------------------------------------------------------------------
+# The loop
+
+
+def _forward_losses(net, batch, weights):
+    from model.losses import total_loss
+
+    out = net(batch["rgb"], batch["points"], batch["choose"], batch["cat_id"], batch["prior"])
+    return total_loss(out, batch["prior"], batch["model"], batch["nocs"], weights)
+
+
+def _append_log(path: Path, row: dict) -> None:
+    new = not path.is_file()
+    with path.open("a", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=LOG_FIELDS)
+        if new:
+            w.writeheader()
+        w.writerow({k: row.get(k, "") for k in LOG_FIELDS})
+
+
+def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: bool = False,
+          validate=None, progress: bool = True) -> TrainResult:
+    """Trains ``cfg.model``; returns the last checkpoint, the epochs done and whether the budget stopped it.
+
+    ``validate(net, epoch) -> dict`` (optional) scores the quick validation subset.
+    """
+    run_dir = ensure_dir(run_dir)
+    ckpt_dir = ensure_dir(run_dir / "checkpoints")
+    last = ckpt_dir / "last.pt"
+    log_path = run_dir / "train_log.csv"
+    tc = cfg.train
+    if tc.threads:
+        torch.set_num_threads(tc.threads)
+    torch.manual_seed(tc.seed)  # dropout (PSP) draws from torch's global generator
+    net = build_model(cfg.model, seed=tc.seed)
+    opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=tc.lr_step_epochs, gamma=tc.lr_gamma)
+    start, history = 0, []
+    if resume and last.is_file():
+        state = read_checkpoint(last)
+        if state["model_config"] != to_dict(cfg.model):
+            raise UserError(f"checkpoint {last} was trained with another model config; "
+                            f"use a new --out folder or the same config")
+        _load_weights(net, state["model"], last)
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["torch_rng"])
+        start, history = state["epoch"] + 1, list(state["history"])
+        if log_path.is_file():  # drop log rows of epochs after the checkpoint (an interrupted epoch)
+            rows = [r for r in csv.DictReader(log_path.open()) if int(r["epoch"]) < start]
+            log_path.unlink()
+            for r in rows:
+                _append_log(log_path, r)
+    elif log_path.is_file():
+        log_path.unlink()
+    if start >= tc.epochs:
+        return TrainResult(last, start, False)
+
+    sources = train_sources(cfg)
+    n_items = sum(len(s.prefixes) for s in sources)
+    length = tc.iters_per_epoch * tc.batch_size if tc.iters_per_epoch else n_items
+    ds = TrainDataset(sources, priors, cfg.model.img_size, cfg.model.n_pts, augment=True, seed=tc.seed,
+                      length=length)
+    t_run = time.perf_counter()
+    for epoch in range(start, tc.epochs):
+        ds.set_epoch(epoch)
+        gen = torch.Generator().manual_seed(tc.seed * 100_003 + epoch)
+        loader = torch.utils.data.DataLoader(
+            ds, batch_size=tc.batch_size, sampler=torch.utils.data.RandomSampler(ds, generator=gen),
+            num_workers=tc.workers, collate_fn=collate, worker_init_fn=worker_init, drop_last=False,
+            persistent_workers=False)
+        net.train()
+        sums = {k: 0.0 for k in ("loss", "cd", "cor", "deform", "spar")}
+        steps = samples = skipped = 0
+        t0 = time.perf_counter()
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{tc.epochs}", unit="step", disable=not progress, leave=False)
+        for batch in bar:
+            skipped += batch["n_skipped"]
+            if "rgb" not in batch:
+                continue
+            terms = _forward_losses(net, batch, tc.loss)
+            if not torch.isfinite(terms.total):
+                raise UserError(f"non-finite loss at epoch {epoch + 1}, step {steps + 1} "
+                                f"(cd {terms.cd.item():.3g}, cor {terms.cor.item():.3g}); training stopped, "
+                                f"the last good checkpoint is {last if last.is_file() else 'none (first epoch)'}")
+            opt.zero_grad(set_to_none=True)
+            terms.total.backward()
+            opt.step()
+            steps += 1
+            samples += batch["rgb"].shape[0]
+            for k, v in zip(("loss", "cd", "cor", "deform", "spar"), terms):
+                sums[k] += float(v)
+            bar.set_postfix(loss=f"{sums['loss'] / steps:.4f}")
+        sched.step()
+        secs = time.perf_counter() - t0
+        row = {"epoch": epoch, **{k: round(v / max(steps, 1), 6) for k, v in sums.items()},
+               "lr": opt.param_groups[0]["lr"], "steps": steps, "seconds": round(secs, 2),
+               "samples_per_s": round(samples / max(secs, 1e-9), 2), "skipped": skipped}
+        if validate is not None and tc.val_frames:
+            row.update({f"val_{k}": round(v, 4) for k, v in validate(net, epoch).items()})
+        history.append(row)
+        save_checkpoint(last, net, opt, sched, epoch, cfg, history)
+        _append_log(log_path, row)
+        if progress:
+            val = " ".join(f"{k}={row[k]}" for k in row if k.startswith("val_"))
+            print(f"epoch {epoch + 1}/{tc.epochs}: loss {row['loss']:.4f} ({steps} steps, {secs:.0f} s, "
+                  f"{row['samples_per_s']} samples/s, {skipped} frames skipped) {val}", flush=True)
+        if tc.time_budget_min and (time.perf_counter() - t_run) / 60 >= tc.time_budget_min and epoch + 1 < tc.epochs:
+            print(f"time budget of {tc.time_budget_min} min reached after epoch {epoch + 1}; stopping", flush=True)
+            return TrainResult(last, epoch + 1, True)
+    return TrainResult(last, len(history), False)
