@@ -190,6 +190,38 @@ def read_frame(prefix: str) -> Frame:
                  read_mask(prefix + "_mask.png"), read_coord(prefix + "_coord.png"), label)
 
 
+def crop_inputs(rgb: np.ndarray, depth: np.ndarray, inst_mask: np.ndarray, bbox: np.ndarray,
+                K: tuple[float, float, float, float], img_size: int, n_pts: int, rng: np.random.Generator | None,
+                augment: bool) -> dict[str, np.ndarray] | None:
+    """The network inputs of one instance given its mask (H, W) bool and box; None below 64 pixels.
+
+    Returns rgb (3, S, S) normalised, points (N, 3) metres, choose (N,) into the resized crop,
+    raw_choose (N,) into the crop, and the crop window.
+    """
+    H, W = depth.shape
+    if inst_mask.shape != (H, W):
+        raise ValueError(f"mask must be {(H, W)}, got {inst_mask.shape}")
+    rmin, rmax, cmin, cmax = square_crop(np.asarray(bbox), H, W)
+    side = rmax - rmin
+    crop_depth = depth[rmin:rmax, cmin:cmax]
+    valid = inst_mask[rmin:rmax, cmin:cmax] & (crop_depth > 0)
+    if valid.sum() < MIN_PIXELS:
+        return None
+    choose = sample_choose(valid.ravel(), n_pts, rng)
+    fx, fy, cx, cy = K
+    rows, cols = choose // side + rmin, choose % side + cmin
+    z = crop_depth.ravel()[choose].astype(np.float32) / 1000.0
+    points = np.stack([(cols - cx) * z / fx, (rows - cy) * z / fy, z], axis=1).astype(np.float32)  # (N, 3)
+    crop = rgb[rmin:rmax, cmin:cmax]
+    if augment:
+        crop = color_jitter(crop, rng)
+    crop = cv2.resize(crop, (img_size, img_size), interpolation=cv2.INTER_LINEAR)
+    crop = ((crop.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)  # (3, S, S)
+    return {"rgb": np.ascontiguousarray(crop, dtype=np.float32), "points": points,
+            "choose": remap_choose(choose, side, img_size), "raw_choose": choose.astype(np.int64),
+            "window": np.array([rmin, rmax, cmin, cmax], dtype=np.int64)}
+
+
 def build_sample(frame: Frame, idx: int, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
                  rng: np.random.Generator | None, augment: bool) -> dict[str, np.ndarray] | None:
     """The SPD sample of instance ``idx`` of ``frame``; None when it has < 64 valid pixels.
@@ -197,27 +229,14 @@ def build_sample(frame: Frame, idx: int, source: FrameSource, priors: np.ndarray
     With ``augment`` False and ``rng`` None the sample is deterministic (evaluation).
     """
     lab = frame.label
-    H, W = frame.depth.shape
     inst_id = int(lab["instance_ids"][idx])
-    rmin, rmax, cmin, cmax = square_crop(np.asarray(lab["bboxes"][idx]), H, W)
-    side = rmax - rmin
-    depth = frame.depth[rmin:rmax, cmin:cmax]
-    valid = (frame.mask[rmin:rmax, cmin:cmax] == inst_id) & (depth > 0)
-    if valid.sum() < MIN_PIXELS:
+    smp = crop_inputs(frame.rgb, frame.depth, frame.mask == inst_id, lab["bboxes"][idx], source.K, img_size, n_pts,
+                      rng, augment)
+    if smp is None:
         return None
-    choose = sample_choose(valid.ravel(), n_pts, rng)
-    fx, fy, cx, cy = source.K
-    rows, cols = choose // side + rmin, choose % side + cmin
-    z = depth.ravel()[choose].astype(np.float32) / 1000.0
-    points = np.stack([(cols - cx) * z / fx, (rows - cy) * z / fy, z], axis=1).astype(np.float32)  # (N, 3)
-    nocs = frame.coord[rmin:rmax, cmin:cmax].reshape(-1, 3)[choose].astype(np.float32)  # (N, 3)
-
-    rgb = frame.rgb[rmin:rmax, cmin:cmax]
-    if augment:
-        rgb = color_jitter(rgb, rng)
-    rgb = cv2.resize(rgb, (img_size, img_size), interpolation=cv2.INTER_LINEAR)
-    rgb = ((rgb.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)  # (3, S, S)
-
+    rmin, rmax, cmin, cmax = smp.pop("window")
+    nocs = frame.coord[rmin:rmax, cmin:cmax].reshape(-1, 3)[smp["raw_choose"]].astype(np.float32)  # (N, 3)
+    points = smp["points"]
     cat = int(lab["class_ids"][idx]) - 1
     model_name = str(lab["model_list"][idx])
     if model_name not in source.models:
@@ -244,12 +263,27 @@ def build_sample(frame: Frame, idx: int, source: FrameSource, priors: np.ndarray
     sRT = np.eye(4)
     sRT[:3, :3] = s * R
     sRT[:3, 3] = t
-    return {
-        "rgb": rgb.astype(np.float32), "points": points, "choose": remap_choose(choose, side, img_size),
-        "raw_choose": choose.astype(np.int64), "cat_id": np.int64(cat), "prior": priors[cat].astype(np.float32),
+    smp.update({
+        "points": points.astype(np.float32), "cat_id": np.int64(cat), "prior": priors[cat].astype(np.float32),
         "model": model, "nocs": nocs, "scale": np.float32(s), "rotation": R.astype(np.float32),
         "translation": t.astype(np.float32), "sRT": sRT.astype(np.float32),
-    }
+    })
+    return smp
+
+
+def read_detections(path: str | Path) -> dict[str, np.ndarray]:
+    """A Mask R-CNN results pickle of the NOCS / SPD layout: class_ids, rois, scores, masks (H, W, K)."""
+    det = _read_pickle(Path(path), "detections file")
+    for key in ("class_ids", "rois", "scores", "masks"):
+        if key not in det:
+            raise UserError(f"detections file {path} has no key '{key}'")
+    return det
+
+
+def detections_path(folder: str | Path, prefix: str) -> Path:
+    """SPD's name of the detections of a frame: results_<split>_<scene>_<frame>.pkl."""
+    parts = prefix.strip("/").split("/")
+    return Path(folder) / f"results_{parts[-3]}_{parts[-2]}_{parts[-1]}.pkl"
 
 
 # ---------------------------------------------------------------------------------------------

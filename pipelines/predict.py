@@ -20,7 +20,15 @@ import torch
 from tqdm import tqdm
 
 from datagen.categories import CATEGORIES
-from pipelines.dataset import MUG_ID, EvalDataset, FrameSource
+from pipelines.dataset import (
+    MUG_ID,
+    EvalDataset,
+    FrameSource,
+    crop_inputs,
+    detections_path,
+    read_detections,
+    read_frame,
+)
 from pipelines.evaluate import write_results
 from pipelines.metrics import chamfer_distance
 from pipelines.pose import model_size, recover_pose
@@ -63,8 +71,13 @@ def gt_pose(label: dict, i: int, source: FrameSource) -> tuple[np.ndarray, np.nd
 @torch.inference_mode()
 def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
             max_frames: int | None = None, batch_size: int = 16, seed: int = 0, results_dir: str | Path | None = None,
-            progress: bool = True) -> PredictionSummary:
-    """Runs the network over the frames of ``source``; writes one results pickle per frame if asked."""
+            progress: bool = True, detections: str | Path | None = None) -> PredictionSummary:
+    """Runs the network over the frames of ``source``; writes one results pickle per frame if asked.
+
+    Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
+    results in SPD's layout), from the detected masks, classes and scores (the paper's setting;
+    no reconstruction Chamfer then, as detections have no GT model).
+    """
     import time
 
     t0 = time.perf_counter()
@@ -78,7 +91,13 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         if item is None:
             summary.skipped_frames += 1
             continue
-        lab, samples = item["label"], item["samples"]
+        lab, samples, kept = item["label"], item["samples"], item["kept"]
+        pred_cls = np.asarray([lab["class_ids"][i] for i in kept], dtype=np.int64)
+        pred_boxes = np.asarray([lab["bboxes"][i] for i in kept], dtype=np.int64).reshape(-1, 4)
+        scores = np.ones(len(kept))
+        if detections is not None:
+            samples, pred_cls, pred_boxes, scores = _detection_samples(
+                item["prefix"], source, priors, img_size, n_pts, detections)
         n_gt = len(lab["instance_ids"])
         gts = [gt_pose(lab, i, source) for i in range(n_gt)]
         pred_RTs, pred_scales = [], []
@@ -94,9 +113,8 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
                 summary.pose_failures += int(not est.ok)
                 pred_RTs.append(est.sRT)
                 pred_scales.append(est.size)
-                cat = CATEGORIES[int(smp["cat_id"])]
-                summary.chamfer[cat].append(chamfer_distance(model[j], smp["model"]))
-        kept = item["kept"]
+                if "model" in smp:
+                    summary.chamfer[CATEGORIES[int(smp["cat_id"])]].append(chamfer_distance(model[j], smp["model"]))
         hv = lab.get("handle_visibility", np.ones(n_gt))
         result = {
             "image_path": item["prefix"],
@@ -105,17 +123,41 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
             "gt_RTs": np.stack([g[0] for g in gts]) if gts else np.zeros((0, 4, 4)),
             "gt_scales": np.stack([g[1] for g in gts]) if gts else np.zeros((0, 3)),
             "gt_handle_visibility": np.asarray(hv, dtype=np.int64).reshape(-1),
-            "pred_class_ids": np.asarray([lab["class_ids"][i] for i in kept], dtype=np.int64),
-            "pred_bboxes": np.asarray([lab["bboxes"][i] for i in kept], dtype=np.int64).reshape(-1, 4),
-            "pred_scores": np.ones(len(kept)),
+            "pred_class_ids": pred_cls,
+            "pred_bboxes": pred_boxes,
+            "pred_scores": scores,
             "pred_RTs": np.stack(pred_RTs) if pred_RTs else np.zeros((0, 4, 4)),
             "pred_scales": np.stack(pred_scales) if pred_scales else np.zeros((0, 3)),
         }
         summary.results.append(result)
         summary.frames += 1
-        summary.instances += len(kept)
+        summary.instances += len(pred_cls)
         if out_dir is not None:
             name = source.prefixes[f].replace("/", "_")
             write_results(out_dir / f"{name}.pkl", result)
     summary.seconds = time.perf_counter() - t0
     return summary
+
+
+def _detection_samples(prefix: str, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
+                       folder: str | Path) -> tuple[list[dict], np.ndarray, np.ndarray, np.ndarray]:
+    """Network inputs of every usable detection of a frame, with their classes, boxes and scores."""
+    det = read_detections(detections_path(folder, str(Path(prefix).relative_to(source.root))))
+    frame = read_frame(prefix)
+    samples, cls, boxes, scores = [], [], [], []
+    masks = np.asarray(det["masks"])
+    for k, class_id in enumerate(np.asarray(det["class_ids"]).reshape(-1)):
+        if not 1 <= int(class_id) <= len(CATEGORIES):
+            continue
+        smp = crop_inputs(frame.rgb, frame.depth, masks[:, :, k].astype(bool), np.asarray(det["rois"][k]),
+                          source.K, img_size, n_pts, None, False)
+        if smp is None:
+            continue
+        cat = int(class_id) - 1
+        smp.update({"cat_id": np.int64(cat), "prior": priors[cat].astype(np.float32)})
+        samples.append(smp)
+        cls.append(int(class_id))
+        boxes.append(np.asarray(det["rois"][k], dtype=np.int64))
+        scores.append(float(np.asarray(det["scores"]).reshape(-1)[k]))
+    return (samples, np.asarray(cls, dtype=np.int64), np.asarray(boxes, dtype=np.int64).reshape(-1, 4),
+            np.asarray(scores, dtype=np.float64))

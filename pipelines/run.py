@@ -145,7 +145,8 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     for old in res_dir.glob("*.pkl"):
         old.unlink()
     s = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, max_frames=n_frames, batch_size=cfg.eval.batch_size,
-                seed=cfg.eval.seed, results_dir=res_dir, progress=progress)
+                seed=cfg.eval.seed, results_dir=res_dir, progress=progress,
+                detections=cfg.eval.detections if cfg.eval.masks == "detections" else None)
     if not s.results:
         raise UserError(f"no evaluation frame could be read from {source.root}")
     results = load_results(res_dir)

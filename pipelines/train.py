@@ -191,7 +191,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
             steps += 1
             samples += batch["rgb"].shape[0]
             for k, v in zip(("loss", "cd", "cor", "deform", "spar"), terms):
-                sums[k] += float(v)
+                sums[k] += float(v.detach())
             bar.set_postfix(loss=f"{sums['loss'] / steps:.4f}")
         sched.step()
         secs = time.perf_counter() - t0

@@ -1,0 +1,124 @@
+"""`pipeline run train-eval` on the tiny config: every report file, resume, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from datagen.errors import UserError
+from pipelines.config import load_pipeline_config
+from pipelines.run import ensure_priors
+from pipelines.train import load_model, read_checkpoint, train
+from tests.e2e.conftest import write_config
+
+REPORT_FILES = ("config.yaml", "metrics.json", "report.md", "ap_iou.png", "ap_rotation.png", "ap_translation.png",
+                "train_log.csv", "checkpoints/last.pt", "boxes_0.png", "boxes_1.png")
+KEYS = {"3D25", "3D50", "3D75", "5deg2cm", "5deg5cm", "5deg10cm", "10deg2cm", "10deg5cm", "10deg10cm"}
+
+
+def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
+    cfg_path = write_config(tiny_world)
+    run = tiny_world / "run"
+    proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "run", "train-eval", "--config", str(cfg_path),
+                           "--out", str(run)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for name in REPORT_FILES:
+        assert (run / name).is_file(), name
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert set(metrics["published"]) == KEYS and set(metrics["corrected"]) == KEYS
+    assert metrics["images"] == 3 and set(metrics["per_class"]) == {"bottle", "bowl", "camera", "can", "laptop", "mug"}
+    assert all(0.0 <= v <= 1.0 for v in metrics["published"].values())
+    assert len(list((run / "results").glob("*.pkl"))) == 3
+    report = (run / "report.md").read_text()
+    assert "CAMERA25 (paper)" in report and "corrected" in report
+    # a second run skips training (the checkpoint is complete) and rewrites the report
+    before = (run / "checkpoints" / "last.pt").stat().st_mtime_ns
+    proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "run", "train-eval", "--config", str(cfg_path),
+                           "--out", str(run)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "train: complete, skipped" in proc.stdout
+    assert (run / "checkpoints" / "last.pt").stat().st_mtime_ns == before
+
+
+def test_resumed_training_equals_uninterrupted(tiny_world):
+    over = {"train": {"epochs": 2, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
+            "model": {"img_size": 32, "n_pts": 64}}
+    cfg = load_pipeline_config(write_config(tiny_world, **over))
+    priors, _ = ensure_priors(cfg)
+    train(cfg, tiny_world / "straight", priors, progress=False)
+    short = load_pipeline_config(write_config(tiny_world, **{**over, "train": {**over["train"], "epochs": 1}}))
+    train(short, tiny_world / "resumed", priors, progress=False)  # "interrupted" after epoch 1
+    assert read_checkpoint(tiny_world / "resumed" / "checkpoints" / "last.pt")["epoch"] == 0
+    train(cfg, tiny_world / "resumed", priors, resume=True, progress=False)
+    a = read_checkpoint(tiny_world / "straight" / "checkpoints" / "last.pt")
+    b = read_checkpoint(tiny_world / "resumed" / "checkpoints" / "last.pt")
+    assert a["epoch"] == b["epoch"] == 1
+    for k in a["model"]:
+        torch.testing.assert_close(a["model"][k], b["model"][k], rtol=0, atol=1e-6)
+    net, mcfg, _ = load_model(tiny_world / "resumed" / "checkpoints" / "last.pt")  # from the file alone
+    assert mcfg == cfg.model and not net.training
+
+
+def test_non_finite_loss_stops_with_clear_error_and_keeps_checkpoint(tiny_world):
+    over = {"train": {"epochs": 2, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
+            "model": {"img_size": 32, "n_pts": 64}}
+    cfg = load_pipeline_config(write_config(tiny_world, **over))
+    priors, _ = ensure_priors(cfg)
+    run = tiny_world / "nan"
+    train(load_pipeline_config(write_config(tiny_world, **{**over, "train": {**over["train"], "epochs": 1}})), run,
+          priors, progress=False)
+    good = (run / "checkpoints" / "last.pt").read_bytes()
+    bad = priors.copy()
+    bad[:] = np.nan
+    with pytest.raises(UserError, match="non-finite loss at epoch 2.*last good checkpoint is .*last.pt"):
+        train(cfg, run, bad, resume=True, progress=False)
+    assert (run / "checkpoints" / "last.pt").read_bytes() == good
+
+
+def test_checkpoint_of_another_architecture_is_one_clear_error(tiny_world, tmp_path):
+    over = {"train": {"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
+            "model": {"img_size": 32, "n_pts": 64}}
+    cfg = load_pipeline_config(write_config(tiny_world, **over))
+    priors, _ = ensure_priors(cfg)
+    run = tiny_world / "arch"
+    train(cfg, run, priors, progress=False)
+    state = read_checkpoint(run / "checkpoints" / "last.pt")
+    state["model_config"]["point"] = "mlp"
+    torch.save(state, tmp_path / "other.pt")
+    with pytest.raises(UserError, match="from another architecture"):
+        load_model(tmp_path / "other.pt")
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    with pytest.raises(UserError, match="does not load"):
+        load_model(tmp_path / "junk.pt")
+
+
+def test_missing_or_empty_data_folder_is_one_clear_error(tmp_path):
+    from pipelines.dataset import open_source
+
+    with pytest.raises(UserError, match="data folder not found"):
+        open_source(tmp_path / "none", "train")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(UserError, match="not a rendered dataset"):
+        open_source(tmp_path / "empty", "train")
+    (tmp_path / "CAMERA").mkdir()
+    with pytest.raises(UserError, match="frame list not found"):
+        open_source(tmp_path, "train", "camera")
+    cfg = write_config(tmp_path, train={"sources": [{"kind": "camera", "root": str(tmp_path / "nothing")}]})
+    proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "train", "--config", str(cfg), "--out",
+                           str(tmp_path / "r")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines()[-1].startswith("error: data folder not found")
+
+
+def test_bad_config_names_key_and_file(tmp_path):
+    cfg = write_config(tmp_path, train={"epochz": 3})
+    with pytest.raises(UserError, match=r"config_0\.yaml: unknown key 'train\.epochz'"):
+        load_pipeline_config(cfg)
+    cfg = write_config(tmp_path, model={"rgb": "resnet"})
+    with pytest.raises(UserError, match="ModelConfig.rgb must be one of"):
+        load_pipeline_config(cfg)
