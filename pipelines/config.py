@@ -74,6 +74,7 @@ class TrainConfig:
     loss: LossWeights = field(default_factory=LossWeights)
     workers: int = 2
     threads: int = 0  # torch intra-op threads in the main process (0: torch's default)
+    device: Literal["auto", "cpu", "cuda"] = "auto"  # auto: CUDA when available
     seed: int = 0
     val_frames: int = 20  # frames of the eval split scored after each epoch (0: none)
     time_budget_min: float = 0.0  # stop after the epoch that crosses this budget (0: no budget)

@@ -82,6 +82,7 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
 
     t0 = time.perf_counter()
     net.eval()
+    device = next(net.parameters()).device
     ds = EvalDataset(source, priors, img_size, n_pts, max_frames)
     rng = np.random.default_rng(seed)
     summary = PredictionSummary(results=[])
@@ -103,11 +104,12 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         pred_RTs, pred_scales = [], []
         for b0 in range(0, len(samples), batch_size):
             chunk = samples[b0 : b0 + batch_size]
-            batch = {k: torch.from_numpy(np.stack([s[k] for s in chunk])) for k in
+            batch = {k: torch.from_numpy(np.stack([s[k] for s in chunk])).to(device) for k in
                      ("rgb", "points", "choose", "cat_id", "prior")}
             out = net(batch["rgb"], batch["points"], batch["choose"], batch["cat_id"], batch["prior"])
-            model = (batch["prior"] + out.deform).numpy()  # (B, Nc, 3)
-            nocs = (torch.softmax(out.assign, dim=-1) @ (batch["prior"] + out.deform)).numpy()  # (B, N, 3)
+            recon = batch["prior"] + out.deform  # (B, Nc, 3)
+            model = recon.float().cpu().numpy()
+            nocs = (torch.softmax(out.assign, dim=-1) @ recon).float().cpu().numpy()  # (B, N, 3)
             for j, smp in enumerate(chunk):
                 est = recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)
                 summary.pose_failures += int(not est.ok)

@@ -134,10 +134,12 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     from pipelines.metrics import evaluate
     from pipelines.predict import predict
     from pipelines.report import plot_curves, write_metrics, write_report_md
-    from pipelines.train import load_model
+    from pipelines.train import load_model, resolve_device
 
     ckpt = checkpoint or run_dir / "checkpoints" / "last.pt"
     net, mcfg, state = load_model(ckpt)
+    device = resolve_device(cfg.train.device)
+    net = net.to(device)
     source = _eval_source(cfg)
     res_dir = ensure_dir(run_dir / "results")
     n_frames = len(source.prefixes) if not cfg.eval.max_frames else min(cfg.eval.max_frames, len(source.prefixes))
@@ -164,7 +166,8 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         "epochs": len(hist), "train_steps": int(sum(h.get("steps", 0) for h in hist)),
         "batch_size": cfg.train.batch_size, "train_minutes": float(train_facts.get("minutes", 0.0)),
         "stopped_by_budget": bool(train_facts.get("stopped_by_budget", False)),
-        "device": f"CPU ({platform.machine()}, {torch.get_num_threads()} threads)",
+        "device": torch.cuda.get_device_name(device) if device.type == "cuda"
+        else f"CPU ({platform.machine()}, {torch.get_num_threads()} threads)",
         "eval_instances": s.instances, "pose_failures": s.pose_failures, "eval_seconds": round(s.seconds, 1),
         "skipped_frames": s.skipped_frames, "priors": priors_how, "config": str(run_dir / "config.yaml"),
     }

@@ -60,7 +60,8 @@ def save_checkpoint(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer
                     cfg: PipelineConfig, history: list[dict]) -> None:
     state = {
         "version": CHECKPOINT_VERSION, "epoch": epoch, "config": to_dict(cfg), "model_config": to_dict(cfg.model),
-        "model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+        "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+        "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
         "torch_rng": torch.get_rng_state(), "history": history,
     }
     atomic_write(path, lambda p: torch.save(state, p))
@@ -104,9 +105,16 @@ def _load_weights(net: torch.nn.Module, weights: dict, path: str | Path) -> None
 # The loop
 
 
-def _forward_losses(net, batch, weights):
+def resolve_device(name: str) -> torch.device:
+    if name == "cuda" and not torch.cuda.is_available():
+        raise UserError("train.device is 'cuda' but no CUDA device is available")
+    return torch.device("cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available()) else "cpu")
+
+
+def _forward_losses(net, batch, weights, device):
     from model.losses import total_loss
 
+    batch = {k: v.to(device, non_blocking=True) for k, v in batch.items() if torch.is_tensor(v)}
     out = net(batch["rgb"], batch["points"], batch["choose"], batch["cat_id"], batch["prior"])
     return total_loss(out, batch["prior"], batch["model"], batch["nocs"], weights)
 
@@ -134,7 +142,8 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     if tc.threads:
         torch.set_num_threads(tc.threads)
     torch.manual_seed(tc.seed)  # dropout (PSP) draws from torch's global generator
-    net = build_model(cfg.model, seed=tc.seed)
+    device = resolve_device(tc.device)
+    net = build_model(cfg.model, seed=tc.seed).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=tc.lr_step_epochs, gamma=tc.lr_gamma)
     start, history = 0, []
@@ -144,7 +153,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
             raise UserError(f"checkpoint {last} was trained with another model config; "
                             f"use a new --out folder or the same config")
         _load_weights(net, state["model"], last)
-        opt.load_state_dict(state["optimizer"])
+        opt.load_state_dict(state["optimizer"])  # moves the moments to the parameters' device
         sched.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["torch_rng"])
         start, history = state["epoch"] + 1, list(state["history"])
@@ -170,7 +179,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
         loader = torch.utils.data.DataLoader(
             ds, batch_size=tc.batch_size, sampler=torch.utils.data.RandomSampler(ds, generator=gen),
             num_workers=tc.workers, collate_fn=collate, worker_init_fn=worker_init, drop_last=False,
-            persistent_workers=False)
+            persistent_workers=False, pin_memory=device.type == "cuda")
         net.train()
         sums = {k: 0.0 for k in ("loss", "cd", "cor", "deform", "spar")}
         steps = samples = skipped = 0
@@ -180,7 +189,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
             skipped += batch["n_skipped"]
             if "rgb" not in batch:
                 continue
-            terms = _forward_losses(net, batch, tc.loss)
+            terms = _forward_losses(net, batch, tc.loss, device)
             if not torch.isfinite(terms.total):
                 raise UserError(f"non-finite loss at epoch {epoch + 1}, step {steps + 1} "
                                 f"(cd {terms.cd.item():.3g}, cor {terms.cor.item():.3g}); training stopped, "

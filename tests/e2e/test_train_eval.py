@@ -122,3 +122,39 @@ def test_bad_config_names_key_and_file(tmp_path):
     cfg = write_config(tmp_path, model={"rgb": "resnet"})
     with pytest.raises(UserError, match="ModelConfig.rgb must be one of"):
         load_pipeline_config(cfg)
+
+
+def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
+    """Mask R-CNN results in SPD's layout drive the predictions: their classes, boxes and scores."""
+    import pickle
+
+    from datagen.nocs_io import read_label, read_mask
+    from pipelines.dataset import detections_path, open_source
+    from pipelines.metrics import evaluate
+    from pipelines.predict import predict
+
+    over = {"train": {"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
+            "model": {"img_size": 32, "n_pts": 64}}
+    cfg = load_pipeline_config(write_config(tiny_world, **over))
+    priors, _ = ensure_priors(cfg)
+    res = train(cfg, tiny_world / "det", priors, progress=False)
+    net, mcfg, _ = load_model(res.checkpoint)
+    source = open_source(cfg.dataset_root, "val")
+    det_dir = tmp_path / "mrcnn"
+    det_dir.mkdir()
+    for prefix in source.prefixes:
+        lab = read_label(source.root / (prefix + "_label.pkl"))
+        mask = read_mask(source.root / (prefix + "_mask.png"))
+        n = len(lab["instance_ids"])
+        det = {"class_ids": np.asarray(lab["class_ids"]), "rois": np.asarray(lab["bboxes"]),
+               "scores": np.linspace(0.9, 0.5, n), "masks": np.stack([mask == i for i in lab["instance_ids"]], -1)}
+        (detections_path(det_dir, prefix)).write_bytes(pickle.dumps(det, protocol=2))
+    s = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=det_dir, progress=False)
+    assert s.frames == len(source.prefixes)
+    for r in s.results:
+        assert len(r["pred_scores"]) >= 1 and np.all(r["pred_scores"] < 1.0)
+    assert set(evaluate(s.results)) == {"published", "corrected"}
+    missing = tmp_path / "none"
+    missing.mkdir()
+    with pytest.raises(UserError, match="detections file not found"):
+        predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=missing, progress=False)
