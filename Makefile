@@ -11,7 +11,7 @@ demo: setup
 	$(VENV)/bin/pipeline run train-eval --config configs/default.yaml
 
 test: setup
-	$(PY) -m pytest tests
+	$(PY) -m pytest tests -q
 
 test-all: setup
 	$(PY) -m pytest tests -m ''

@@ -1,0 +1,604 @@
+"""Rendering a dataset in shards: which frames a shard owns, resume, labels, manifests, workers.
+
+``render_shard(config, shard, num_shards, out, ...)`` renders shard I of N of every split the
+config names (or of one split) into the dataset root ``out``, in the layout of nocs_io.py.
+
+Ownership. Frames are grouped in scene folders of 10 (``i // 10``); folder k belongs to shard
+``k % N``. Each shard writes only its frames, so any number of shards can run at once (a job
+array) into one folder. A frame is a pure function of (config, seed, split, index) (scene.py),
+so the union of the shards is byte-identical whatever N is.
+
+Files shared by the shards (``intrinsics.json``, ``dataset.json``, ``datagen_config.yaml``,
+``<split>_list.txt``, ``obj_models/<split>.pkl``, ``obj_models/mug_meta.pkl``) depend only on the
+config and the library, so every shard writes the same bytes (atomically). ``dataset.json``
+holds the hash of everything that decides a frame's content (the config without frame counts,
+the seed, the library's instance metadata): a run into a folder made with another content hash
+stops with an error instead of mixing two datasets. The list file names every frame of the
+split in index order (SPD's ``<split>_list.txt``); ``is_frame_complete`` tells which exist yet.
+
+Resume. Complete frames are skipped; temporaries of incomplete ones are removed and the frame
+is rendered again. Killing a render loses at most the frames in flight.
+
+Labels (``_label.pkl``) come from the exact scene: the poses the layout placed and the
+renderer's mask; SPD's rules are applied as SPD applies them: an instance with fewer than 64
+pixels of valid depth is left out of the label (kept in _meta.txt and _gt_info.json with
+``in_label: false``), and a frame where an instance box is wider than 600 or taller than 440 px
+(scaled to the image size) is flagged ``spd_valid: false`` in the label, _gt_info.json and the
+manifest (viewpoints are resampled to make that rare).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import multiprocessing as mp
+import os
+import platform
+import queue as queue_mod
+import sys
+import time
+from collections import OrderedDict
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from datagen import nocs_io
+from datagen.categories import SPLITS
+from datagen.configtools import config_hash, to_dict
+from datagen.dataset_config import DatasetConfig, load_dataset_config
+from datagen.errors import UserError
+from datagen.fileio import atomic_pickle, atomic_write_text, ensure_dir
+from datagen.library import MeshLibrary
+from datagen.scene import (
+    SPD_MIN_PIXELS,
+    STREAM_NOISE,
+    Intrinsics,
+    Layout,
+    cam_T_obj,
+    frame_rng,
+    layout_index,
+    sample_layout,
+    sample_view,
+    spd_box_limits,
+)
+
+log = logging.getLogger(__name__)
+FORMAT = "datagen-nocs/1"
+
+
+# ---------------------------------------------------------------------------------------------
+# Ownership
+
+
+def owned_frames(n_frames: int, shard: int, num_shards: int) -> list[int]:
+    """The frame indices of shard ``shard`` of ``num_shards``: whole scene folders, round robin."""
+    if num_shards < 1 or not 0 <= shard < num_shards or n_frames < 0:
+        raise ValueError(f"need n_frames >= 0 and 0 <= shard < num_shards, "
+                         f"got {n_frames}, {shard}, {num_shards}")
+    f = nocs_io.FRAMES_PER_FOLDER
+    return [i for i in range(n_frames) if (i // f) % num_shards == shard]
+
+
+def frame_extras(cfg: DatasetConfig) -> tuple[str, ...]:
+    """The optional files every frame of this config has."""
+    out = []
+    if cfg.output.float_nocs:
+        out.append(nocs_io.FLOAT_NOCS_FILE)
+    if cfg.noise.enabled and cfg.noise.keep_clean_depth:
+        out.append(nocs_io.CLEAN_DEPTH_FILE)
+    return tuple(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# One frame
+
+
+def _bbox_spd(mask: np.ndarray) -> list[int]:
+    """SPD's box of a boolean mask: [y1, x1, y2, x2] with y2 and x2 exclusive."""
+    rows = np.flatnonzero(mask.any(1))
+    cols = np.flatnonzero(mask.any(0))
+    return [int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1]
+
+
+def _no_instances(cfg: DatasetConfig, split: str) -> str:
+    lib_split = cfg.library_split(split)
+    return (f"mesh library {cfg.meshes} has no '{lib_split}' instances (make them with: "
+            f"datagen meshes --split {lib_split} --out {cfg.meshes} ...)")
+
+
+class FrameMaker:
+    """Renders and labels frames of one dataset config; one per process (it owns a GL context)."""
+
+    def __init__(self, cfg: DatasetConfig, library: MeshLibrary | None = None,
+                 splits: list[str] | None = None):
+        """splits: the splits this maker renders (default: every split of the config)."""
+        from datagen.render import SceneRenderer
+
+        self.cfg = cfg
+        self.intr = Intrinsics.from_config(cfg.camera)
+        self.library = library or MeshLibrary(cfg.meshes)
+        splits = list(cfg.splits) if splits is None else splits
+        unknown = [s for s in splits if s not in cfg.splits]
+        if unknown:
+            raise ValueError(f"splits {unknown} are not in the config (has {list(cfg.splits)})")
+        self.pools = {s: self.library.instances(cfg.library_split(s)) for s in splits}
+        for s, pool in self.pools.items():
+            if not pool:
+                raise UserError(_no_instances(cfg, s))
+        self.metas = {m.model_id: m for pool in self.pools.values() for m in pool}
+        self.backgrounds = None
+        if cfg.background.mode == "images":
+            from datagen.backgrounds import list_backgrounds
+
+            self.backgrounds = list_backgrounds(cfg.background.images)
+        self.renderer = SceneRenderer(self.intr, cfg.camera.znear, cfg.camera.zfar, self.library)
+        self._layouts: OrderedDict[tuple[str, int], Layout] = OrderedDict()
+        self._bg_cache: OrderedDict[int, tuple] = OrderedDict()
+
+    def layout(self, split: str, index: int) -> Layout:
+        """Layout ``index`` of ``split`` (cached: the frames of a folder share it)."""
+        key = (split, index)
+        if key not in self._layouts:
+            n_bg = None if self.backgrounds is None else len(self.backgrounds)
+            self._layouts[key] = sample_layout(self.cfg, split, index, self.pools[split],
+                                               self.renderer.geometry, n_bg)
+            while len(self._layouts) > 4:
+                self._layouts.popitem(last=False)
+        return self._layouts[key]
+
+    def _background(self, k: int):
+        from datagen.backgrounds import load_background
+
+        if k not in self._bg_cache:
+            rgb, dep = self.backgrounds[k]
+            self._bg_cache[k] = load_background(rgb, dep, self.intr.width, self.intr.height)
+            while len(self._bg_cache) > 8:
+                self._bg_cache.popitem(last=False)
+        return self._bg_cache[k]
+
+    def make(self, split: str, index: int) -> tuple[nocs_io.FrameData, dict[str, float]]:
+        """Frame ``index`` of ``split`` as FrameData, and the seconds each stage took."""
+        from datagen.noise import apply_depth_noise
+
+        if split not in self.pools:
+            raise ValueError(f"split {split!r} is not one this maker renders ({list(self.pools)})")
+        if not 0 <= index:
+            raise ValueError(f"index must be >= 0, got {index}")
+        cfg, intr = self.cfg, self.intr
+        times: dict[str, float] = {}
+        t = time.perf_counter()
+        layout = self.layout(split, layout_index(index, cfg.scene.frames_per_layout))
+        view = sample_view(cfg, layout, index, intr)
+        times["scene_sample"] = time.perf_counter() - t
+        res = self.renderer.render(layout, view, self.metas)
+        times["scene_build"] = res.times.pop("scene")
+        times.update(res.times)
+
+        t = time.perf_counter()
+        inst = res.inst
+        objects = inst > 0
+        color, depth_exact = res.color, res.depth
+        background_name = None
+        if self.backgrounds is not None:
+            bg_rgb, bg_depth_mm = self._background(layout.background)
+            background_name = self.backgrounds[layout.background][0].name
+            color = np.where(objects[..., None], color, bg_rgb)
+            if bg_depth_mm is None:
+                bg_m = np.zeros_like(depth_exact)
+            else:
+                bg_m = bg_depth_mm.astype(np.float32) / 1000.0
+            depth_exact = np.where(objects, depth_exact, bg_m).astype(np.float32)
+        depth_written = depth_exact
+        if cfg.noise.enabled:
+            depth_written = apply_depth_noise(depth_exact, intr.fx, cfg.noise,
+                                              frame_rng(cfg.seed, split, index, STREAM_NOISE))
+        depth_mm = nocs_io.depth_to_mm(depth_written)
+        mask = np.full(inst.shape, nocs_io.BACKGROUND_ID, dtype=np.uint8)
+        mask[objects] = inst[objects]
+        times["compose_noise"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        label, gt_info, meta, nocs_float = self._labels(split, index, layout, view, res, depth_mm,
+                                                         depth_exact, background_name)
+        times["labels"] = time.perf_counter() - t
+        frame = nocs_io.FrameData(
+            color=np.ascontiguousarray(color, dtype=np.uint8), depth_mm=depth_mm, mask=mask, coord=res.nocs,
+            meta=meta, label=label, gt_info=gt_info, nocs_float=nocs_float,
+            depth_clean_mm=(nocs_io.depth_to_mm(depth_exact)
+                            if nocs_io.CLEAN_DEPTH_FILE in frame_extras(cfg) else None))
+        return frame, times
+
+    def _labels(self, split, index, layout, view, res, depth_mm, depth_exact, background_name):
+        cfg, intr = self.cfg, self.intr
+        inst = res.inst
+        max_w, max_h = spd_box_limits(intr.width, intr.height)
+        lab = {k: [] for k in ("instance_ids", "class_ids", "bboxes", "scales", "rotations", "translations",
+                               "model_list", "handle_visibility", "size", "poses")}
+        objects_info, meta, reasons = [], [], []
+        nocs_float = np.full((*inst.shape, 3), np.nan, dtype=np.float32) if cfg.output.float_nocs else None
+        if nocs_float is not None:
+            v, u = np.mgrid[0:inst.shape[0], 0:inst.shape[1]]
+        has_depth = depth_mm > 0
+        for obj in layout.objects:
+            m = inst == obj.inst_id
+            px_visib = int(m.sum())
+            px_valid = int((m & has_depth).sum())
+            px_all = int(res.px_all.get(obj.inst_id, 0))
+            info = {"inst_id": obj.inst_id, "class_id": obj.class_id, "model_id": obj.model_id,
+                    "category": obj.category, "rest": obj.rest, "px_count_all": px_all,
+                    "px_count_visib": px_visib, "px_count_valid": px_valid,
+                    "visib_fract": round(px_visib / px_all, 6) if px_all > 0 else 0.0,
+                    "bbox_obj": list(res.bbox_all.get(obj.inst_id, (-1, -1, -1, -1))),
+                    "bbox_visib": [-1, -1, -1, -1], "in_label": False}
+            if px_visib:
+                y1, x1, y2, x2 = _bbox_spd(m)
+                info["bbox_visib"] = [x1, y1, x2 - x1, y2 - y1]
+                meta.append((obj.inst_id, obj.class_id, obj.synset, obj.model_id))
+            if obj.class_id > 0 and px_visib:
+                if x2 - x1 > max_w or y2 - y1 > max_h:
+                    reasons.append(f"box of instance {obj.inst_id} is {x2 - x1} x {y2 - y1} px "
+                                   f"(SPD limit {max_w:.0f} x {max_h:.0f})")
+                s, R, t = cam_T_obj(view, obj)
+                if obj.category == "mug":
+                    hp = int((res.handle & m).sum())
+                    info["handle_px"] = hp
+                    info["handle_visible"] = hp >= cfg.output.handle_min_pixels
+                if px_valid >= SPD_MIN_PIXELS:
+                    info["in_label"] = True
+                    lab["instance_ids"].append(obj.inst_id)
+                    lab["class_ids"].append(obj.class_id)
+                    lab["bboxes"].append([y1, x1, y2, x2])
+                    lab["scales"].append(s)
+                    lab["rotations"].append(R)
+                    lab["translations"].append(t)
+                    lab["model_list"].append(obj.model_id)
+                    lab["handle_visibility"].append(int(info.get("handle_visible", True)))
+                    lab["size"].append(self.renderer.assets(self.metas[obj.model_id]).nocs_size)
+                    pose = np.eye(4)
+                    pose[:3, :3] = s * R
+                    pose[:3, 3] = t
+                    lab["poses"].append(pose)
+                if nocs_float is not None:
+                    z = depth_exact[m].astype(np.float64)
+                    p = np.stack([(u[m] - intr.cx) * z / intr.fx, (v[m] - intr.cy) * z / intr.fy, z], 1)
+                    nocs_float[m] = ((p - t) @ R / s).astype(np.float32)
+            objects_info.append(info)
+        if not lab["instance_ids"]:
+            reasons.append("no instance with 64 valid depth pixels")
+        n = len(lab["instance_ids"])
+        label = {
+            "instance_ids": [int(i) for i in lab["instance_ids"]],
+            "class_ids": [int(c) for c in lab["class_ids"]],
+            "bboxes": np.array(lab["bboxes"], dtype=np.int32).reshape(n, 4),
+            "scales": np.array(lab["scales"], dtype=np.float32).reshape(n),
+            "rotations": np.array(lab["rotations"], dtype=np.float32).reshape(n, 3, 3),
+            "translations": np.array(lab["translations"], dtype=np.float32).reshape(n, 3),
+            "model_list": [str(x) for x in lab["model_list"]],
+            "handle_visibility": np.array(lab["handle_visibility"], dtype=np.int32).reshape(n),
+            "size": np.array(lab["size"], dtype=np.float32).reshape(n, 3),
+            "poses": np.array(lab["poses"], dtype=np.float32).reshape(n, 4, 4),
+            "spd_valid": not reasons,
+        }
+        gt_info = {"frame": nocs_io.frame_name(split, index), "layout": layout.index,
+                   "support": layout.support, "background": background_name, "spd_valid": not reasons,
+                   "spd_reasons": reasons, "layout_retries": layout.retries,
+                   "objects_skipped": layout.skipped, "view_retries": view.retries,
+                   "view_spd_boxes_ok": view.spd_boxes_ok,
+                   "objects": objects_info}
+        return label, gt_info, meta, nocs_float
+
+    def write(self, root: str | Path, split: str, index: int) -> dict:
+        """Renders, encodes and writes one frame; returns its summary (with stage times)."""
+        frame, times = self.make(split, index)
+        t = time.perf_counter()
+        files = nocs_io.encode_frame(frame, self.cfg.output.png_compression)
+        times["encode"] = time.perf_counter() - t
+        t = time.perf_counter()
+        prefix = nocs_io.frame_prefix(root, split, index)
+        nocs_io.remove_temporaries(prefix)
+        nocs_io.write_encoded(prefix, files)
+        times["write"] = time.perf_counter() - t
+        return frame_summary(frame.gt_info, frame.label) | {"times": times}
+
+
+def frame_summary(gt_info: dict, label: dict | None = None) -> dict:
+    """What a manifest counts of one frame, from its gt_info."""
+    objs = gt_info["objects"]
+    return {"frame": gt_info["frame"], "layout": gt_info["layout"], "spd_valid": gt_info["spd_valid"],
+            "label_instances": sum(1 for o in objs if o["in_label"]),
+            "below_64px": sum(1 for o in objs
+                              if o["class_id"] > 0 and o["px_count_visib"] > 0 and not o["in_label"]),
+            "layout_retries": gt_info["layout_retries"], "objects_skipped": gt_info["objects_skipped"],
+            "view_retries": gt_info["view_retries"]}
+
+
+# ---------------------------------------------------------------------------------------------
+# Workers (spawned processes, one GL context each)
+
+_WORKER: dict = {}
+
+
+def _init_worker(cfg: DatasetConfig, splits: list[str], root: str, progress, lp_threads: int) -> None:
+    import cv2
+
+    cv2.setNumThreads(1)
+    # llvmpipe's rasteriser threads: share the cores among the workers (read at context creation)
+    os.environ.setdefault("LP_NUM_THREADS", str(lp_threads))
+    _WORKER["maker"] = FrameMaker(cfg, splits=splits)
+    _WORKER["root"] = root
+    _WORKER["progress"] = progress
+
+
+def _run_group(split: str, indices: list[int]) -> list[dict]:
+    maker, root, progress = _WORKER["maker"], _WORKER["root"], _WORKER["progress"]
+    out = []
+    for i in indices:
+        s = maker.write(root, split, i)
+        progress.put(1)
+        out.append(s)
+    return out
+
+
+def _groups(split: str, todo: list[int]) -> list[tuple[str, list[int]]]:
+    """The frames to render, grouped by scene folder (a worker renders a folder: its layout cache pays)."""
+    groups: OrderedDict[int, list[int]] = OrderedDict()
+    for i in todo:
+        groups.setdefault(i // nocs_io.FRAMES_PER_FOLDER, []).append(i)
+    return [(split, g) for g in groups.values()]
+
+
+def _run(cfg: DatasetConfig, root: Path, jobs: list[tuple[str, list[int]]], workers: int, bar) -> list[dict]:
+    if not jobs:
+        return []
+    splits = sorted({s for s, _ in jobs}, key=list(cfg.splits).index)
+    if workers == 1:
+        import cv2
+
+        cv2.setNumThreads(1)
+        maker = FrameMaker(cfg, splits=splits)
+        try:
+            out = []
+            for split, indices in jobs:
+                for i in indices:
+                    out.append(maker.write(root, split, i))
+                    bar.update(1)
+            return out
+        finally:
+            maker.renderer.close()
+    ctx = mp.get_context("spawn")
+    progress = ctx.Queue()
+    lp_threads = max(1, (os.cpu_count() or 1) // workers)
+    out: list[dict] = []
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(cfg, splits, str(root), progress, lp_threads)) as pool:
+        futures = {pool.submit(_run_group, s, g) for s, g in jobs}
+        try:
+            while futures:
+                done, futures = wait(futures, timeout=0.2, return_when=FIRST_COMPLETED)
+                _drain(progress, bar)
+                for f in done:
+                    out.extend(f.result())  # re-raises a worker's error (UserError stays one line)
+            _drain(progress, bar)
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+    return out
+
+
+def _drain(progress, bar) -> None:
+    while True:
+        try:
+            bar.update(progress.get_nowait())
+        except queue_mod.Empty:
+            return
+
+
+# ---------------------------------------------------------------------------------------------
+# Shared files
+
+
+def _versions() -> dict[str, str]:
+    import cv2
+    import OpenGL
+    import trimesh
+
+    out = {"python": platform.python_version(), "numpy": np.__version__, "opencv": cv2.__version__,
+           "pyopengl": OpenGL.__version__, "trimesh": trimesh.__version__,
+           "platform": os.environ.get("PYOPENGL_PLATFORM", "osmesa")}
+    try:
+        from importlib.metadata import version
+
+        out["pyrender"] = version("pyrender")
+        out["nocs-vit"] = version("nocs-vit")
+    except Exception:  # not installed as a distribution
+        pass
+    from datagen.library import LIBRARY_VERSION
+
+    out["library"] = LIBRARY_VERSION
+    out["format"] = FORMAT
+    return out
+
+
+def content_hash(cfg: DatasetConfig, pools: dict[str, list]) -> str:
+    """Hash of what decides frame content: the config without frame counts or paths, and the
+    metadata of the library's instances."""
+    data = to_dict(cfg)
+    data["splits"] = {k: {"instances": cfg.library_split(k)} for k in sorted(cfg.splits)}
+    data.pop("meshes")
+    if data["background"]["images"] is not None:
+        data["background"]["images"] = Path(data["background"]["images"]).name
+    lib = hashlib.sha256()
+    for s in sorted(pools):
+        for m in pools[s]:
+            lib.update(json.dumps(dataclasses.asdict(m), sort_keys=True).encode())
+    data["library"] = lib.hexdigest()
+    return config_hash(data)
+
+
+def _shared_files(cfg: DatasetConfig, root: Path, library: MeshLibrary, pools: dict[str, list],
+                  splits: list[str], chash: str) -> None:
+    ident = {"format": FORMAT, "content_hash": chash, "seed": cfg.seed}
+    path = root / "dataset.json"
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except ValueError:
+            old = {}
+        if old.get("content_hash") != chash:
+            raise UserError(f"{root} holds a dataset rendered with another config or library (content hash "
+                            f"{old.get('content_hash')}, this run {chash}); render into a new --out folder")
+    else:
+        atomic_write_text(path, json.dumps(ident, indent=1, sort_keys=True) + "\n")
+    intr = Intrinsics.from_config(cfg.camera)
+    atomic_write_text(root / "intrinsics.json", json.dumps(intr.to_json(), indent=1) + "\n")
+    atomic_write_text(root / "datagen_config.yaml", yaml.safe_dump({"data": to_dict(cfg)}, sort_keys=False))
+    for s in splits:
+        models = {}
+        for meta in pools[s]:
+            pts = library.points(meta).astype(np.float32)
+            if meta.category == "mug":
+                pts = (meta.mug_s0 * (pts + np.asarray(meta.mug_T0))).astype(np.float32)
+            models[meta.model_id] = pts
+        atomic_pickle(root / "obj_models" / f"{s}.pkl", models)
+    mug_meta = {}
+    for s in sorted(pools):
+        for meta in pools[s]:
+            if meta.category == "mug":
+                mug_meta[meta.model_id] = [np.asarray(meta.mug_T0, dtype=np.float64), float(meta.mug_s0)]
+    atomic_pickle(root / "obj_models" / "mug_meta.pkl", dict(sorted(mug_meta.items())))
+
+
+def _remove_temporaries(root: Path, split: str, owned: list[int]) -> None:
+    """Deletes what interrupted writes left in this shard's scene folders (every frame of a
+    folder belongs to the same shard, so no other running shard writes there)."""
+    n = 0
+    for folder in sorted({i // nocs_io.FRAMES_PER_FOLDER for i in owned}):
+        d = root / split / f"{folder:05d}"
+        if d.is_dir():
+            for p in d.glob(".*.tmp"):
+                p.unlink(missing_ok=True)
+                n += 1
+    if n:
+        log.info("removed %d temporary files of interrupted writes in %s", n, root / split)
+
+
+def _write_list(root: Path, split: str, n_frames: int) -> None:
+    text = "".join(nocs_io.frame_name(split, i) + "\n" for i in range(n_frames))
+    atomic_write_text(root / f"{split}_list.txt", text)
+
+
+# ---------------------------------------------------------------------------------------------
+# The entry point
+
+
+def resolve_config(config: str | Path | DatasetConfig, frames: int | None = None, seed: int | None = None,
+                   split: str | None = None) -> DatasetConfig:
+    """The config with the command line's overrides applied (and ``split`` checked)."""
+    cfg = config if isinstance(config, DatasetConfig) else load_dataset_config(config)
+    if split is not None:
+        if split not in SPLITS:
+            raise UserError(f"unknown split '{split}' (expected one of: {', '.join(SPLITS)})")
+        if split not in cfg.splits:
+            raise UserError(f"split '{split}' is not in the config (it has: {', '.join(cfg.splits)})")
+    if frames is not None:
+        if frames < 1:
+            raise UserError(f"--frames must be >= 1, got {frames}")
+        splits = {k: dataclasses.replace(v, frames=frames) for k, v in cfg.splits.items()}
+        cfg = dataclasses.replace(cfg, splits=splits)
+    if seed is not None:
+        if not 0 <= seed < 2**32:
+            raise UserError(f"--seed must be in [0, 2**32), got {seed}")
+        cfg = dataclasses.replace(cfg, seed=seed)
+    return cfg
+
+
+def render_shard(config: str | Path | DatasetConfig, shard: int, num_shards: int, out: str | Path,
+                 frames: int | None = None, workers: int = 1, seed: int | None = None,
+                 split: str | None = None) -> list[dict]:
+    """Renders shard ``shard`` of ``num_shards`` of the dataset ``config`` describes into ``out``.
+
+    config: a YAML file (its ``data:`` section) or a DatasetConfig. frames: overrides every
+    split's frame count. workers: rendering processes. seed: overrides the config's seed.
+    split: render only this split. Returns the manifests written (one per split).
+    """
+    from tqdm import tqdm
+
+    if num_shards < 1 or not 0 <= shard < num_shards:
+        raise UserError(f"--shard must be in [0, --num-shards = {num_shards}), got {shard}")
+    if workers < 1:
+        raise UserError(f"--workers must be >= 1, got {workers}")
+    cfg = resolve_config(config, frames, seed, split)
+    splits = [split] if split is not None else list(cfg.splits)
+    library = MeshLibrary(cfg.meshes)
+    pools = {s: library.instances(cfg.library_split(s)) for s in cfg.splits}
+    for s in splits:
+        if not pools[s]:
+            raise UserError(_no_instances(cfg, s))
+    if cfg.background.mode == "images":
+        from datagen.backgrounds import list_backgrounds
+
+        list_backgrounds(cfg.background.images)
+    root = ensure_dir(out)
+    chash = content_hash(cfg, pools)
+    _shared_files(cfg, root, library, pools, splits, chash)
+
+    extras = frame_extras(cfg)
+    plan = {}
+    for s in splits:
+        owned = owned_frames(cfg.splits[s].frames, shard, num_shards)
+        _remove_temporaries(root, s, owned)
+        todo = [i for i in owned if not nocs_io.is_frame_complete(nocs_io.frame_prefix(root, s, i), extras)]
+        plan[s] = (owned, todo)
+    total = sum(len(t) for _, t in plan.values())
+    jobs = [g for s in splits for g in _groups(s, plan[s][1])]
+    t0 = time.perf_counter()
+    with tqdm(total=total, unit="frame", desc=f"render shard {shard}/{num_shards}", dynamic_ncols=True,
+              mininterval=0.5, file=sys.stderr) as bar:
+        results = _run(cfg, root, jobs, workers, bar)
+    elapsed = time.perf_counter() - t0
+
+    manifests = []
+    versions = _versions()
+    for s in splits:
+        owned, todo = plan[s]
+        _write_list(root, s, cfg.splits[s].frames)
+        done = {r["frame"]: r for r in results if r["frame"].startswith(s + "/")}
+        summaries = []
+        for i in owned:
+            name = nocs_io.frame_name(s, i)
+            if name in done:
+                summaries.append(done[name])
+            else:
+                summaries.append(frame_summary(nocs_io.read_gt_info(f"{root / name}_gt_info.json")))
+        layouts = {r["layout"]: r for r in summaries}
+        rendered = [done[nocs_io.frame_name(s, i)] for i in todo]
+        stage = {}
+        for r in rendered:
+            for k, v in r["times"].items():
+                stage[k] = stage.get(k, 0.0) + v
+        manifest = {
+            "split": s, "shard": shard, "num_shards": num_shards, "seed": cfg.seed,
+            "config_hash": config_hash(cfg), "content_hash": chash, "frames_in_split": cfg.splits[s].frames,
+            "frames_owned": len(owned), "frames_rendered": len(todo),
+            "frames_skipped_complete": len(owned) - len(todo),
+            "frames_spd_invalid": sum(1 for r in summaries if not r["spd_valid"]),
+            "spd_invalid_frames": [r["frame"] for r in summaries if not r["spd_valid"]],
+            "label_instances": sum(r["label_instances"] for r in summaries),
+            "instances_below_64px": sum(r["below_64px"] for r in summaries),
+            "view_retries": sum(r["view_retries"] for r in summaries),
+            "layouts": len(layouts), "layout_retries": sum(r["layout_retries"] for r in layouts.values()),
+            "objects_skipped": sum(r["objects_skipped"] for r in layouts.values()),
+            "workers": workers, "seconds": round(elapsed, 3),
+            "frames_per_second": round(total / elapsed, 3) if total and elapsed > 0 else None,
+            "stage_seconds_per_frame": {k: round(v / len(rendered), 5) for k, v in stage.items()},
+            "versions": versions,
+        }
+        atomic_write_text(root / "manifests" / f"{s}_shard-{shard:04d}-of-{num_shards:04d}.json",
+                          json.dumps(manifest, indent=1) + "\n")
+        manifests.append(manifest)
+    return manifests
