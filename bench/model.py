@@ -1,0 +1,181 @@
+"""CPU benchmark of the networks: forward latency per instance (batch 1) and training throughput.
+
+Run by hand from the repository root, e.g.
+
+    .venv/bin/python bench/model.py                  # 6D-ViT and SPD, paper and lite
+    .venv/bin/python bench/model.py --straightforward --variants paper
+    .venv/bin/python bench/model.py --pairs pixelformer+pointformer --variants lite --train-steps 10
+
+For each (pair, variant): the network in eval mode under ``torch.inference_mode`` runs one warm-up
+forward at batch 1, then ``--repeats`` timed ones (median, ms per instance). Then in training
+mode, one warm-up and ``--train-steps`` timed Adam steps (forward, the full loss, backward, step)
+at ``--batch``; samples/s = batch / median step time. Inputs are random: the variant's crop size
+(or ``--img-size``), ``--n-pts`` points, ``--nv-prior`` prior points.
+
+``--straightforward`` adds, for each row, the same network evaluated the plain way (heads on the
+broadcast-and-concatenated features with all n_cat outputs, Pixelformer/PVT decoder in the
+paper's order on full-resolution maps then a gather, plain softmax in the channel attention):
+same parameters, same outputs, the baseline that the optimised forward must not be slower than.
+
+Timings on a shared machine are fragile: OpenMP threads slow down many times over when another
+process takes a core. Each timed run therefore reads /proc/stat and counts the CPU time used by
+other processes during it; a run during which they used more than 0.1 core is discarded and
+repeated (up to ``--max-tries`` runs), and the number discarded is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+# This file is bench/model.py: as a script, its folder would come first on sys.path and shadow the
+# `model` package, so the repository root takes its place.
+sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+import model.layers.channel_attention as channel_attention  # noqa: E402
+from model.deformnet import DeformNet  # noqa: E402
+from model.losses import total_loss  # noqa: E402
+from model.registry import ModelConfig, build_model, count_parameters  # noqa: E402
+
+_FLUSHED_SOFTMAX = channel_attention.flushed_softmax
+
+
+def _cpu_seconds() -> tuple[float, float]:
+    """(busy CPU seconds of the whole machine, CPU seconds of this process); machine 0 if unknown."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    own = ru.ru_utime + ru.ru_stime
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+    except OSError:
+        return own, own
+    return (v[0] + v[1] + v[2] + v[5] + v[6]) / os.sysconf("SC_CLK_TCK"), own
+
+
+def _timed(fn: Callable[[], None], repeats: int, max_tries: int) -> tuple[float, int]:
+    """Median wall time of ``repeats`` uncontended runs of ``fn`` after a warm-up; and the runs discarded."""
+    fn()
+    good: list[float] = []
+    tries = 0
+    while len(good) < repeats and tries < max_tries:
+        tries += 1
+        busy0, own0 = _cpu_seconds()
+        t0 = time.perf_counter()
+        fn()
+        dt = time.perf_counter() - t0
+        busy1, own1 = _cpu_seconds()
+        if ((busy1 - busy0) - (own1 - own0)) / dt < 0.1 or tries == max_tries and not good:
+            good.append(dt)
+    return statistics.median(good), tries - len(good)
+
+
+def make_straightforward(net: DeformNet) -> None:
+    """Switches ``net`` to the plain evaluation order of the same layers (see the module docstring)."""
+    net.heads.forward = net.heads.forward_reference
+    decoder = getattr(net.rgb_backbone, "decoder", None)
+    if decoder is not None and hasattr(decoder, "forward_reference"):
+        net.rgb_backbone.features_at = None  # DeformNet falls back to the full map + gather
+        decoder.forward = decoder.forward_reference
+    channel_attention.flushed_softmax = lambda x, dim: torch.softmax(x, dim=dim)
+
+
+def _inputs(cfg: ModelConfig, batch: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
+    s, n, nv = cfg.img_size, cfg.n_pts, cfg.nv_prior
+    return (torch.randn(batch, 3, s, s, generator=g),  # rgb
+            torch.randn(batch, n, 3, generator=g) * 0.1,  # points
+            torch.randint(0, s * s, (batch, n), generator=g),  # choose
+            torch.randint(0, cfg.n_cat, (batch,), generator=g),  # category
+            torch.rand(batch, nv, 3, generator=g) - 0.5)  # prior
+
+
+def bench(cfg: ModelConfig, repeats: int, train_steps: int, batch: int, max_tries: int,
+          straightforward: bool = False) -> dict:
+    g = torch.Generator().manual_seed(0)
+    net = build_model(cfg, seed=0)
+    if straightforward:
+        make_straightforward(net)
+    row = {"rgb": cfg.rgb, "point": cfg.point, "variant": cfg.variant + (" (plain)" if straightforward else ""),
+           "img_size": cfg.img_size, "n_pts": cfg.n_pts, "params": count_parameters(net).total}
+    net.eval()
+    x1 = _inputs(cfg, 1, g)
+
+    def forward() -> None:
+        with torch.inference_mode():
+            net(*x1)
+
+    t, row["discarded_fwd"] = _timed(forward, repeats, max_tries)
+    row["latency_ms"] = 1000 * t
+    if train_steps > 0:
+        net.train()
+        xb = _inputs(cfg, batch, g)
+        model_gt = torch.rand(batch, cfg.nv_prior, 3, generator=g) - 0.5
+        nocs_gt = torch.rand(batch, cfg.n_pts, 3, generator=g) - 0.5
+        opt = torch.optim.Adam(net.parameters(), lr=1e-4, weight_decay=1e-6)
+
+        def step() -> None:
+            terms = total_loss(net(*xb), xb[4], model_gt, nocs_gt)
+            opt.zero_grad(set_to_none=True)
+            terms.total.backward()
+            opt.step()
+
+        t, row["discarded_train"] = _timed(step, train_steps, max_tries)
+        row["train_step_s"] = t
+        row["train_samples_per_s"] = batch / t
+    channel_attention.flushed_softmax = _FLUSHED_SOFTMAX
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--pairs", default="pixelformer+pointformer,psp+mlp", help="comma-separated rgb+point")
+    p.add_argument("--variants", default="paper,lite")
+    p.add_argument("--img-size", type=int, default=0, help="crop size (0: the variant's)")
+    p.add_argument("--n-pts", type=int, default=1024)
+    p.add_argument("--nv-prior", type=int, default=1024)
+    p.add_argument("--repeats", type=int, default=5, help="timed batch-1 forwards")
+    p.add_argument("--train-steps", type=int, default=3, help="timed training steps (0: skip training)")
+    p.add_argument("--batch", type=int, default=8, help="training batch size")
+    p.add_argument("--max-tries", type=int, default=20, help="timed runs at most, contended ones included")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--straightforward", action="store_true", help="also time the plain evaluation order")
+    p.add_argument("--json", action="store_true", help="print one JSON object per row instead of a table")
+    args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    rows = []
+    for pair in args.pairs.split(","):
+        rgb, point = pair.split("+")
+        for variant in args.variants.split(","):
+            cfg = ModelConfig(rgb=rgb, point=point, variant=variant, img_size=args.img_size,
+                              n_pts=args.n_pts, nv_prior=args.nv_prior)
+            for plain in (False, True) if args.straightforward else (False,):
+                row = bench(cfg, args.repeats, args.train_steps, args.batch, args.max_tries, plain)
+                rows.append(row)
+                if args.json:
+                    print(json.dumps(row), flush=True)
+    if not args.json:
+        print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.n_pts} points, "
+              f"{args.nv_prior} prior points, training batch {args.batch}")
+        print(f"{'network':<24} {'variant':<15} {'S':>4} {'params':>11} {'fwd ms/inst':>12} "
+              f"{'train s/step':>13} {'samples/s':>10} {'discarded':>10}")
+        for r in rows:
+            train = (f"{r['train_step_s']:>13.3f} {r['train_samples_per_s']:>10.2f}" if "train_step_s" in r
+                     else f"{'-':>13} {'-':>10}")
+            name = f"{r['rgb']}+{r['point']}"
+            discarded = f"{r['discarded_fwd']}/{r.get('discarded_train', 0)}"
+            print(f"{name:<24} {r['variant']:<15} {r['img_size']:>4} {r['params']:>11,} "
+                  f"{r['latency_ms']:>12.1f} {train} {discarded:>10}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
