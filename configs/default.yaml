@@ -1,10 +1,27 @@
-# The demo's dataset. `datagen render` reads only the `data:` section; the pipeline adds its
-# `model:`, `train:` and `eval:` sections to this file. Paths are relative to the working directory.
+# The demo (`make demo`): the whole job on this 2-core CPU in under 20 minutes. 24 procedural
+# instances per category for training and 6 unseen ones for evaluation, 600 + 60 CAMERA-style
+# frames, the lite 6D-ViT trained for a fixed wall-clock budget. `datagen render` reads only the
+# `data:` section. Paths are relative to the working directory.
+name: default
+dataset: data/default
+meshes: {train: 24, val: 6, seed: 0}
+priors: {source: build, per_category: 24, iterations: 30}
+model: {rgb: pixelformer, point: pointformer, variant: lite, img_size: 96, n_pts: 512}
+train:
+  epochs: 40
+  batch_size: 16
+  iters_per_epoch: 100
+  lr: 1.0e-4
+  lr_step_epochs: 20
+  workers: 1
+  val_frames: 10
+  time_budget_min: 11
+eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6}
 data:
   meshes: data/meshes          # datagen meshes --out data/meshes (train and val instances)
   seed: 0
   splits:
-    train: {frames: 300}        # CAMERA-style frames of the library's train instances
+    train: {frames: 600}        # CAMERA-style frames of the library's train instances
     val: {frames: 60, instances: val}
   camera:                       # CAMERA intrinsics
     width: 640

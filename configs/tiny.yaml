@@ -1,7 +1,15 @@
-# A tiny dataset for tests and smoke runs: 320 x 240 frames (CAMERA intrinsics halved), few objects.
-# Paths are relative to the working directory; tests point `meshes` at a library they build.
+# The tiny run for tests, CI and smoke runs: 320 x 240 frames (CAMERA intrinsics halved), few objects,
+# a small lite model trained for a few steps (`pipeline run train-eval --config configs/tiny.yaml`,
+# about a minute). Paths are relative to the working directory; tests point them into a tmp folder.
+name: tiny
+dataset: data/tiny
+meshes: {train: 2, val: 2, seed: 0}
+priors: {source: build, per_category: 2, iterations: 5}
+model: {rgb: pixelformer, point: pointformer, variant: lite, img_size: 64, n_pts: 128}
+train: {epochs: 2, batch_size: 4, iters_per_epoch: 2, workers: 0, val_frames: 2}
+eval: {split: val, source: {kind: synthetic, split: val}, box_images: 2}
 data:
-  meshes: data/meshes
+  meshes: data/tiny-meshes
   seed: 0
   splits:
     train: {frames: 12}         # two scene folders: 00000 (10 frames) and 00001 (2 frames)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from datagen.errors import UserError
+from datagen.errors import run_cli
 
 
 def _positive(text: str) -> int:
@@ -89,16 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        args.func(args)
-    except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    return 0
+    return run_cli(build_parser(), argv)
 
 
 if __name__ == "__main__":

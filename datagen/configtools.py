@@ -108,8 +108,8 @@ def from_dict(cls: type[T], data: dict | None, where: str = "<config>") -> T:
     return _build(cls, data or {}, "", where)
 
 
-def load_config(cls: type[T], path: str | Path) -> T:
-    """Reads a YAML file into the frozen dataclass ``cls``."""
+def read_yaml_mapping(path: str | Path, hint: str = "") -> dict:
+    """The top-level mapping of a YAML file ({} for an empty file), or one clear error (``hint`` appended)."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"config file not found: {path}")
@@ -118,8 +118,13 @@ def load_config(cls: type[T], path: str | Path) -> T:
     except yaml.YAMLError as e:
         raise UserError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
     if data is not None and not isinstance(data, dict):
-        raise UserError(f"{path}: the top level must be a mapping")
-    return from_dict(cls, data, str(path))
+        raise UserError(f"{path}: the top level must be a mapping{hint}")
+    return data or {}
+
+
+def load_config(cls: type[T], path: str | Path) -> T:
+    """Reads a YAML file into the frozen dataclass ``cls``."""
+    return from_dict(cls, read_yaml_mapping(path), str(path))
 
 
 def to_dict(cfg: Any) -> dict:

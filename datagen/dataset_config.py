@@ -32,10 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-import yaml
-
 from datagen.categories import SPLITS
-from datagen.configtools import from_dict
+from datagen.configtools import from_dict, read_yaml_mapping
 from datagen.errors import UserError
 
 
@@ -267,13 +265,7 @@ def dataset_config_from_dict(data: dict, where: str = "<config>") -> DatasetConf
 
 def load_dataset_config(path: str | Path) -> DatasetConfig:
     """Reads the ``data:`` section of a YAML config file; the other sections are not looked at."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"config file not found: {path}")
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise UserError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
-    if not isinstance(raw, dict) or "data" not in raw:
+    raw = read_yaml_mapping(path, " with a 'data:' section")
+    if "data" not in raw:
         raise UserError(f"{path}: no top-level 'data:' mapping (the dataset config lives under 'data:')")
     return dataset_config_from_dict(raw["data"], str(path))

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from datagen.errors import UserError
+from datagen.errors import run_cli
 
 
 def _model_summary(args: argparse.Namespace) -> None:
@@ -115,16 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        args.func(args)
-    except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    return 0
+    return run_cli(build_parser(), argv)
 
 
 if __name__ == "__main__":

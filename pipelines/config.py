@@ -22,9 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-import yaml
-
-from datagen.configtools import from_dict
+from datagen.configtools import from_dict, read_yaml_mapping
 from datagen.dataset_config import DatasetConfig, dataset_config_from_dict
 from datagen.errors import UserError
 from model.losses import LossWeights
@@ -147,11 +145,4 @@ class _PipelineRest:
 
 
 def load_pipeline_config(path: str | Path) -> PipelineConfig:
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"config file not found: {path}")
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise UserError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
-    return pipeline_config_from_dict(raw, str(path))
+    return pipeline_config_from_dict(read_yaml_mapping(path), str(path))

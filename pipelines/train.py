@@ -142,6 +142,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     if tc.threads:
         torch.set_num_threads(tc.threads)
     torch.manual_seed(tc.seed)  # dropout (PSP) draws from torch's global generator
+    torch.set_flush_denormal(True)  # sharp softmaxes underflow into subnormals, which are slow on CPU
     device = resolve_device(tc.device)
     net = build_model(cfg.model, seed=tc.seed).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)

@@ -1,4 +1,4 @@
-"""A tiny rendered dataset and pipeline config shared by the end-to-end tests (real OSMesa renders)."""
+"""configs/tiny.yaml, its paths moved into a tmp folder, shared by the end-to-end tests (real OSMesa renders)."""
 
 from __future__ import annotations
 
@@ -7,23 +7,12 @@ from pathlib import Path
 import pytest
 import yaml
 
-TINY = {
-    "name": "tiny-test",
-    "data": {
-        "seed": 0,
-        "splits": {"train": {"frames": 10}, "val": {"frames": 3, "instances": "val"}},
-        "camera": {"width": 320, "height": 240, "fx": 288.75, "fy": 288.75, "cx": 159.5, "cy": 119.5},
-        "scene": {"min_objects": 3, "max_objects": 5, "max_distractors": 1},
-    },
-    "meshes": {"train": 2, "val": 1},
-    "priors": {"per_category": 2, "iterations": 5},
-    "model": {"rgb": "pixelformer", "point": "pointformer", "variant": "lite", "img_size": 64, "n_pts": 128},
-    "train": {"epochs": 2, "batch_size": 4, "iters_per_epoch": 2, "workers": 0, "val_frames": 2},
-    "eval": {"box_images": 2},
-}
+REPO = Path(__file__).resolve().parents[2]
+TINY = yaml.safe_load((REPO / "configs" / "tiny.yaml").read_text())
 
 
 def write_config(folder: Path, **overrides) -> Path:
+    """configs/tiny.yaml with its meshes and frames under ``folder`` and sections updated by ``overrides``."""
     cfg = {k: (dict(v) if isinstance(v, dict) else v) for k, v in TINY.items()}
     cfg["data"] = dict(TINY["data"], meshes=str(folder / "meshes"))
     cfg["dataset"] = str(folder / "frames")

@@ -14,7 +14,7 @@ from datagen.errors import UserError
 from pipelines.config import load_pipeline_config
 from pipelines.run import ensure_priors
 from pipelines.train import load_model, read_checkpoint, train
-from tests.e2e.conftest import write_config
+from tests.e2e.conftest import TINY, write_config
 
 REPORT_FILES = ("config.yaml", "metrics.json", "report.md", "ap_iou.png", "ap_rotation.png", "ap_translation.png",
                 "train_log.csv", "checkpoints/last.pt", "boxes_0.png", "boxes_1.png")
@@ -31,9 +31,10 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
         assert (run / name).is_file(), name
     metrics = json.loads((run / "metrics.json").read_text())
     assert set(metrics["published"]) == KEYS and set(metrics["corrected"]) == KEYS
-    assert metrics["images"] == 3 and set(metrics["per_class"]) == {"bottle", "bowl", "camera", "can", "laptop", "mug"}
+    assert metrics["images"] == TINY["data"]["splits"]["val"]["frames"]
+    assert set(metrics["per_class"]) == {"bottle", "bowl", "camera", "can", "laptop", "mug"}
     assert all(0.0 <= v <= 1.0 for v in metrics["published"].values())
-    assert len(list((run / "results").glob("*.pkl"))) == 3
+    assert len(list((run / "results").glob("*.pkl"))) == metrics["images"]
     report = (run / "report.md").read_text()
     assert "CAMERA25 (paper)" in report and "corrected" in report
     # a second run skips training (the checkpoint is complete) and rewrites the report
