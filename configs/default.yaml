@@ -1,20 +1,23 @@
 # The demo (`make demo`): the whole job on this 2-core CPU in under 20 minutes. 24 procedural
-# instances per category for training and 6 unseen ones for evaluation, 600 + 60 CAMERA-style
+# instances per category for training and 6 unseen ones for evaluation, 600 + 100 CAMERA-style
 # frames, the lite 6D-ViT trained for a fixed wall-clock budget. `datagen render` reads only the
 # `data:` section. Paths are relative to the working directory.
 name: default
 dataset: data/default
 meshes: {train: 24, val: 6, seed: 0}
 priors: {source: build, per_category: 24, iterations: 30}
-model: {rgb: pixelformer, point: pointformer, variant: lite, img_size: 96, n_pts: 512}
+# lite 6D-ViT, 96 x 96 crops, 512 points and 256 prior points (a farthest-point subset of each prior):
+# the softmax over fewer prior points sharpens sooner, which a 10-minute budget needs.
+model: {rgb: pixelformer, point: pointformer, variant: lite, img_size: 96, n_pts: 512, nv_prior: 256}
 train:
   epochs: 40
   batch_size: 16
   iters_per_epoch: 100
-  lr: 1.0e-4
-  lr_step_epochs: 20
+  lr: 1.0e-3                  # the paper's 1e-4 is for 100 epochs; 10 x for a 10-minute run (2x faster early)
+  lr_step_epochs: 4
+  lr_gamma: 0.5
   workers: 1
-  val_frames: 10
+  val_frames: 20
   time_budget_min: 11
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6}
 data:
@@ -22,7 +25,7 @@ data:
   seed: 0
   splits:
     train: {frames: 600}        # CAMERA-style frames of the library's train instances
-    val: {frames: 60, instances: val}
+    val: {frames: 100, instances: val}
   camera:                       # CAMERA intrinsics
     width: 640
     height: 480
@@ -38,7 +41,7 @@ data:
     max_objects: 10
     min_distractors: 0
     max_distractors: 3
-    frames_per_layout: 10       # one layout per scene folder, a new viewpoint per frame
+    frames_per_layout: 5        # a layout per half scene folder, a new viewpoint per frame
   noise: {enabled: false}
   background: {mode: room}
   output: {png_compression: 1, float_nocs: false}

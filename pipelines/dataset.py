@@ -341,13 +341,17 @@ class EvalDataset(torch.utils.data.Dataset):
     def __init__(self, source: FrameSource, priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
                  max_frames: int | None = None):
         self.source, self.priors, self.img_size, self.n_pts = source, priors, img_size, n_pts
-        self.n_frames = len(source.prefixes) if max_frames is None else min(max_frames, len(source.prefixes))
+        n = len(source.prefixes)
+        # a subset is spread evenly over the split, so that it spans many scene layouts
+        self.frames = np.arange(n) if not max_frames or max_frames >= n else \
+            np.unique(np.linspace(0, n - 1, max_frames).round().astype(int))
 
     def __len__(self) -> int:
-        return self.n_frames
+        return len(self.frames)
 
-    def __getitem__(self, f: int) -> dict | None:
-        """All samples of frame f, stacked, plus the frame's ground truth for the results file."""
+    def __getitem__(self, k: int) -> dict | None:
+        """All samples of the k-th selected frame plus the frame's ground truth for the results file."""
+        f = int(self.frames[k])
         prefix = str(self.source.root / self.source.prefixes[f])
         try:
             frame = read_frame(prefix)

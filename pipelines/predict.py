@@ -135,7 +135,7 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         summary.frames += 1
         summary.instances += len(pred_cls)
         if out_dir is not None:
-            name = source.prefixes[f].replace("/", "_")
+            name = source.prefixes[item["frame"]].replace("/", "_")
             write_results(out_dir / f"{name}.pkl", result)
     summary.seconds = time.perf_counter() - t0
     return summary

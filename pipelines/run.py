@@ -41,7 +41,26 @@ def ensure_meshes(cfg: PipelineConfig) -> None:
             make_meshes("all", split, n, cfg.data.meshes, seed=cfg.meshes.seed, progress=False)
 
 
+def fit_priors(priors: np.ndarray, n: int) -> np.ndarray:
+    """The priors with ``n`` points each: all of them, or a farthest-point subset (lite models)."""
+    from datagen.library import farthest_point_sampling
+
+    if n == priors.shape[1]:
+        return priors
+    if n > priors.shape[1]:
+        raise UserError(f"model.nv_prior is {n} but the priors have {priors.shape[1]} points")
+    return np.stack([p[farthest_point_sampling(p.astype(np.float64), n)] for p in priors]).astype(np.float32)
+
+
 def ensure_priors(cfg: PipelineConfig) -> tuple[np.ndarray, str]:
+    """The category priors the model uses, (6, model.nv_prior, 3), and how they were made."""
+    priors, how = _priors_file(cfg)
+    if cfg.model.nv_prior < priors.shape[1]:
+        how += f"; {cfg.model.nv_prior} farthest points of each"
+    return fit_priors(priors, cfg.model.nv_prior), how
+
+
+def _priors_file(cfg: PipelineConfig) -> tuple[np.ndarray, str]:
     from datagen.priors import build_priors, load_priors
 
     p = cfg.priors

@@ -12,7 +12,7 @@ TORCH_PIN="torch==2.13.0"   # the CPU wheel that lies on disk here; never an unp
 want=$(cat pyproject.toml tools/setup.sh | sha256sum | cut -d' ' -f1)
 
 # 1. OSMesa, the headless GL that pyrender renders with on a machine without a GPU.
-if ! ldconfig -p 2>/dev/null | grep -q 'libOSMesa\.so'; then
+if ! ldconfig -p 2>/dev/null | grep 'libOSMesa\.so' >/dev/null; then
     if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
         echo "setup: installing Debian's libosmesa6"
         apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libosmesa6 >/dev/null

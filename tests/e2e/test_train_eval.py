@@ -159,3 +159,38 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
     missing.mkdir()
     with pytest.raises(UserError, match="detections file not found"):
         predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=missing, progress=False)
+
+
+def test_ground_truth_nocs_round_trip_scores_perfectly(tiny_world):
+    """render -> decode coord and depth -> back-project -> Umeyama pose -> NOCS metrics: AP 1 everywhere."""
+    from pipelines.dataset import EvalDataset, open_source
+    from pipelines.metrics import evaluate
+    from pipelines.pose import recover_pose
+    from pipelines.predict import gt_pose
+
+    cfg = load_pipeline_config(write_config(tiny_world))
+    priors, _ = ensure_priors(cfg)
+    results = []
+    for split in ("train", "val"):
+        source = open_source(cfg.dataset_root, split)
+        ds = EvalDataset(source, priors, 64, 256)
+        rng = np.random.default_rng(0)
+        for k in range(len(ds)):
+            item = ds[k]
+            lab, kept = item["label"], item["kept"]
+            gts = [gt_pose(lab, i, source) for i in range(len(lab["instance_ids"]))]
+            est = [recover_pose(s["nocs"], s["points"], s["raw_choose"], s["model"], rng) for s in item["samples"]]
+            keep = [i for i in range(len(gts)) if i in kept]  # GTs under 64 pixels have no prediction
+            results.append({
+                "gt_class_ids": np.asarray(lab["class_ids"])[keep], "gt_bboxes": np.asarray(lab["bboxes"])[keep],
+                "gt_RTs": np.stack([gts[i][0] for i in keep]), "gt_scales": np.stack([gts[i][1] for i in keep]),
+                "gt_handle_visibility": np.asarray(lab["handle_visibility"])[keep],
+                "pred_class_ids": np.asarray(lab["class_ids"])[kept], "pred_bboxes": np.asarray(lab["bboxes"])[kept],
+                "pred_scores": np.ones(len(kept)), "pred_RTs": np.stack([e.sRT for e in est]),
+                "pred_scales": np.stack([e.size for e in est])})
+    metrics = evaluate(results)
+    for formula, m in metrics.items():
+        for c, cat in enumerate(m.classes):
+            if m.n_gt[c]:
+                assert m.summary(cat)["3D75"] == 1.0 and m.summary(cat)["5deg2cm"] == 1.0, (formula, cat)
+    assert (metrics["published"].n_gt > 0).sum() >= 4  # most categories appear in the tiny frames

@@ -142,3 +142,18 @@ def test_augmentation_is_seeded_and_bounded():
 def test_too_few_pixels_gives_none():
     frame, source = hand_made_frame("bowl", box=(100, 200, 107, 208))  # 56 pixels, one without depth
     assert build_sample(frame, 0, source, np.zeros((6, 1024, 3), np.float32), 64, 128, None, False) is None
+
+
+def test_fit_priors_keeps_or_subsamples_points():
+    from datagen.errors import UserError
+    from pipelines.run import fit_priors
+
+    priors = np.random.default_rng(3).random((6, 1024, 3)).astype(np.float32)
+    assert fit_priors(priors, 1024) is priors
+    sub = fit_priors(priors, 256)
+    assert sub.shape == (6, 256, 3)
+    for c in range(6):  # every kept point is one of the originals, none twice
+        kept = {tuple(p) for p in sub[c]}
+        assert len(kept) == 256 and kept <= {tuple(p) for p in priors[c]}
+    with pytest.raises(UserError, match="nv_prior is 2048"):
+        fit_priors(priors, 2048)
