@@ -37,7 +37,22 @@ from datagen.errors import UserError
 from datagen.fileio import atomic_pickle, ensure_dir
 from datagen.shapes.base import Part, Shape, normalise
 
-LIBRARY_VERSION = "1"
+LIBRARY_VERSION = "2"
+
+
+def _generator_hash() -> str:
+    """A hash of the code that makes instances: a library written by other code is regenerated."""
+    import hashlib
+
+    here = Path(__file__).resolve().parent
+    files = sorted((here / "shapes").glob("*.py")) + [here / "materials.py", here / "library.py"]
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+GENERATOR = _generator_hash()
 N_SURFACE_SAMPLES = 3072  # SPD: area-weighted samples before farthest-point sampling
 N_MODEL_POINTS = 1024
 
@@ -60,6 +75,7 @@ class InstanceMeta:
     mug_s0: float | None
     params: dict
     version: str = LIBRARY_VERSION
+    generator: str = ""  # GENERATOR of the code that wrote it
 
     @staticmethod
     def from_json(data: dict) -> InstanceMeta:
@@ -158,7 +174,7 @@ def generate_instance(category: str, split: str, index: int, seed: int = 0) -> I
         model_id=model_id(category, split, index, seed), category=category, class_id=CLASS_IDS[category],
         synset=SYNSETS[category], split=split, index=int(index), seed=int(seed), style=shape.style,
         scale=float(round(1.0 / factor, 6)), extent=tuple(float(x) for x in (hi - lo)),
-        mug_T0=T0, mug_s0=s0, params=_plain(shape.params))
+        mug_T0=T0, mug_s0=s0, params=_plain(shape.params), generator=GENERATOR)
     return Instance(meta, shape, pts.astype(np.float32))
 
 
@@ -214,8 +230,14 @@ def write_instance(root: str | Path, inst: Instance) -> Path:
 
 
 def is_complete(root: str | Path, category: str, split: str, index: int, seed: int) -> bool:
+    """Whether the instance is on disk, whole, and written by this generator code."""
     d = Path(root) / "models" / split / category / model_id(category, split, index, seed)
-    return all((d / f).is_file() for f in ("model.glb", "points.npy", "meta.json"))
+    if not all((d / f).is_file() for f in ("model.glb", "points.npy", "meta.json")):
+        return False
+    try:
+        return json.loads((d / "meta.json").read_text()).get("generator") == GENERATOR
+    except ValueError:
+        return False
 
 
 # ---------------------------------------------------------------------------------------------

@@ -34,6 +34,8 @@ _RATIOS = {
 _CORNER = 0.55  # largest top-corner radius of the body's front outline / body height
 _GRIP = ((0.26, 0.38), (0.25, 0.42))  # grip width / W, grip depth / body depth
 _HUMP = ((0.3, 0.5), (0.32, 0.48))  # DSLR viewfinder hump: height / body height, width / W
+_FLASH_P = 0.5  # share of DSLR / mirrorless bodies with an external flash on the hot shoe
+_FLASH_H = (0.3, 0.5)  # flash body height / body height
 _LENS_DROP = 0.15  # how far the lens barrel may reach below the body's bottom, / body height
 
 
@@ -83,6 +85,16 @@ def generate(rng: np.random.Generator) -> Shape:
             parts.append(box_part("viewfinder", (Db * 0.75, hump_h + 0.2 * Hb, hump_w), body_mat,
                                   centre=(-Db * 0.45, Hb / 2 + hump_h / 2 - 0.1 * Hb, lens_z),
                                   radius=0.3 * min(hump_h, hump_w)))
+            if rng.random() < _FLASH_P:  # an external flash on the hot shoe: a foot, a body and a head
+                top = Hb / 2 + hump_h - 0.1 * Hb + 0.1 * Hb
+                fw, fd = W * rng.uniform(0.28, 0.36), Db * rng.uniform(0.55, 0.8)
+                fh, hh = Hb * rng.uniform(*_FLASH_H), Hb * rng.uniform(0.3, 0.45)
+                flash_mat = materials.plastic(rng, dark=True)
+                parts.append(box_part("flash", (fd, fh, fw), flash_mat, centre=(-Db * 0.45, top + fh / 2, lens_z),
+                                      radius=0.08 * fw))
+                parts.append(box_part("flash_head", (fd * 1.25, hh, fw * 1.1), flash_mat,
+                                      centre=(-Db * 0.45 + 0.1 * fd, top + fh + hh / 2 - 0.02 * Hb, lens_z),
+                                      radius=0.08 * fw))
     else:
         if rng.random() < 0.6:  # pop-up flash housing
             parts.append(box_part("flash", (Db * 0.6, Hb * 0.12, W * 0.25), body_mat,

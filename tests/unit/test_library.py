@@ -102,3 +102,17 @@ def test_corrupt_mesh_file_is_one_clear_error(tmp_path):
 def test_missing_library_is_one_clear_error(tmp_path):
     with pytest.raises(UserError, match="no mesh library"):
         MeshLibrary(tmp_path / "nothing")
+
+
+def test_instances_of_other_generator_code_are_regenerated(tmp_path):
+    import json
+
+    from datagen.library import GENERATOR
+
+    make_meshes("mug", "train", 1, tmp_path, progress=False)
+    meta_path = tmp_path / "models" / "train" / "mug" / model_id("mug", "train", 0, 0) / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["generator"] = "older-code"
+    meta_path.write_text(json.dumps(meta))
+    make_meshes("mug", "train", 1, tmp_path, progress=False)
+    assert json.loads(meta_path.read_text())["generator"] == GENERATOR

@@ -56,8 +56,8 @@ def test_prior_shape_and_order(built_priors):
 
 def _xfail_camera(cat):
     # Known gap, measured in BENCHMARKS.md: the reference camera mean is a blurred average with a
-    # dome-like silhouette; cameras that still look like cameras reach ~2.8e-3, not 2.0e-3.
-    mark = pytest.mark.xfail(strict=True, reason="camera prior CD to the reference is ~2.8e-3 (target 2.0e-3)")
+    # dome-like silhouette; cameras that still look like cameras reach ~2.3e-3, not 2.0e-3.
+    mark = pytest.mark.xfail(strict=True, reason="camera prior CD to the reference is ~2.3e-3 (target 2.0e-3)")
     return pytest.param(cat, marks=mark) if cat == "camera" else cat
 
 

@@ -96,7 +96,9 @@ def test_camera_lens_looks_along_plus_x(instances):
         lens, body = _part(shape, "lens"), _part(shape, "body")
         assert lens.vertices[:, 0].max() > body.vertices[:, 0].max() + 0.05
         ext = instances["camera", i].meta.extent
-        assert ext[2] > ext[1] and ext[2] > ext[0]  # widest along z, like the reference
+        assert ext[2] > ext[0]  # wider (z) than deep (x, the lens axis), like the reference
+        if not any(p.name == "flash" for p in shape.parts):  # a flash on the hot shoe makes it taller
+            assert ext[2] > ext[1]
 
 
 @pytest.mark.parametrize("category", CATEGORIES)
