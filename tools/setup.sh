@@ -40,7 +40,7 @@ fi
 # 4. The project and its dev tools (editable, so the console scripts run this checkout).
 $PIP install $FIND -e ".[dev]"
 # 5. pyrender 0.1.45 pins PyOpenGL 3.1.0, which cannot create an OSMesa context: end at >= 3.1.7.
-$PIP install $FIND "PyOpenGL>=3.1.7" 2>&1 | grep -v "pyrender 0.1.45 requires PyOpenGL" || true
+$PIP install $FIND "PyOpenGL>=3.1.7" 2>&1 | grep -vE "pyrender 0.1.45 requires PyOpenGL|dependency resolver does not currently" || true
 "$VENV/bin/python" -c "import OpenGL, sys; v=tuple(int(x) for x in OpenGL.__version__.split('.')[:3]); sys.exit(0 if v >= (3,1,7) else 'PyOpenGL is %s, need >= 3.1.7' % OpenGL.__version__)"
 
 echo "$want" > "$STAMP"

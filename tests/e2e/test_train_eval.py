@@ -194,3 +194,43 @@ def test_ground_truth_nocs_round_trip_scores_perfectly(tiny_world):
             if m.n_gt[c]:
                 assert m.summary(cat)["3D75"] == 1.0 and m.summary(cat)["5deg2cm"] == 1.0, (formula, cat)
     assert (metrics["published"].n_gt > 0).sum() >= 4  # most categories appear in the tiny frames
+
+
+def test_camera25_layout_reads_like_the_rendered_frames(tiny_world, tmp_path):
+    """The same frames laid out as SPD's CAMERA25 (composed 3-channel depth, camera_<split>.pkl) load alike."""
+    import pickle
+    import shutil
+
+    import cv2
+
+    from pipelines.dataset import EvalDataset, open_source
+
+    cfg = load_pipeline_config(write_config(tiny_world))
+    priors, _ = ensure_priors(cfg)
+    ours = open_source(cfg.dataset_root, "val")
+    root = tmp_path / "NOCS"
+    (root / "CAMERA").mkdir(parents=True)
+    (root / "obj_models").mkdir()
+    for prefix in ours.prefixes:
+        dst = root / "CAMERA" / prefix
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        for suffix in ("color.png", "mask.png", "coord.png", "meta.txt", "label.pkl"):
+            shutil.copy(str(ours.root / prefix) + "_" + suffix, str(dst) + "_" + suffix)
+        depth = cv2.imread(str(ours.root / prefix) + "_depth.png", cv2.IMREAD_UNCHANGED).astype(np.int64)
+        composed = np.zeros(depth.shape + (3,), np.uint8)  # NOCS load_depth: ch1 * 256 + ch2 of BGR, 32001 = none
+        d = np.where(depth > 0, depth, 32001)
+        composed[..., 1], composed[..., 2] = d // 256, d % 256
+        cv2.imwrite(str(dst) + "_depth.png", composed)
+    (root / "CAMERA" / "val_list.txt").write_text("\n".join(ours.prefixes) + "\n")
+    (root / "obj_models" / "camera_val.pkl").write_bytes(pickle.dumps(ours.models, protocol=2))
+    (root / "obj_models" / "mug_meta.pkl").write_bytes(pickle.dumps(ours.mug_meta, protocol=2))
+    camera = open_source(root, "val", "camera")
+    assert camera.K == (577.5, 577.5, 319.5, 239.5)
+    a, b = EvalDataset(ours, priors, 64, 128), EvalDataset(camera, priors, 64, 128)
+    for k in range(len(a)):
+        x, y = a[k], b[k]
+        assert x["kept"] == y["kept"]
+        for sx, sy in zip(x["samples"], y["samples"]):
+            np.testing.assert_array_equal(sx["raw_choose"], sy["raw_choose"])
+            np.testing.assert_array_equal(sx["nocs"], sy["nocs"])
+            np.testing.assert_allclose(sx["points"][:, 2], sy["points"][:, 2])  # same depth; x, y follow K
