@@ -336,11 +336,15 @@ class EvalItem:
 
 
 class EvalDataset(torch.utils.data.Dataset):
-    """Deterministic samples of every ground-truth instance of every frame (ground-truth masks)."""
+    """Deterministic samples of every ground-truth instance of every frame (ground-truth masks).
+
+    With ``gt_samples`` False only the decoded frame and its label are returned (detection input).
+    """
 
     def __init__(self, source: FrameSource, priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
-                 max_frames: int | None = None):
+                 max_frames: int | None = None, gt_samples: bool = True):
         self.source, self.priors, self.img_size, self.n_pts = source, priors, img_size, n_pts
+        self.gt_samples = gt_samples
         n = len(source.prefixes)
         # a subset is spread evenly over the split, so that it spans many scene layouts
         self.frames = np.arange(n) if not max_frames or max_frames >= n else \
@@ -359,12 +363,12 @@ class EvalDataset(torch.utils.data.Dataset):
             return None
         lab = frame.label
         samples, kept = [], []
-        for i in range(len(lab["instance_ids"])):
+        for i in range(len(lab["instance_ids"]) if self.gt_samples else 0):
             smp = build_sample(frame, i, self.source, self.priors, self.img_size, self.n_pts, None, False)
             if smp is not None:
                 samples.append(smp)
                 kept.append(i)
-        return {"frame": f, "prefix": prefix, "label": lab, "kept": kept, "samples": samples}
+        return {"frame": f, "prefix": prefix, "data": frame, "label": lab, "kept": kept, "samples": samples}
 
 
 def collate(batch: list[dict | None]) -> dict[str, Any]:

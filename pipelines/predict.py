@@ -12,6 +12,7 @@ test labels are, and its size is that of the GT model points (2 max |p| per axis
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,11 +24,11 @@ from datagen.categories import CATEGORIES
 from pipelines.dataset import (
     MUG_ID,
     EvalDataset,
+    Frame,
     FrameSource,
     crop_inputs,
     detections_path,
     read_detections,
-    read_frame,
 )
 from pipelines.evaluate import write_results
 from pipelines.metrics import chamfer_distance
@@ -78,12 +79,10 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     results in SPD's layout), from the detected masks, classes and scores (the paper's setting;
     no reconstruction Chamfer then, as detections have no GT model).
     """
-    import time
-
     t0 = time.perf_counter()
     net.eval()
     device = next(net.parameters()).device
-    ds = EvalDataset(source, priors, img_size, n_pts, max_frames)
+    ds = EvalDataset(source, priors, img_size, n_pts, max_frames, gt_samples=detections is None)
     rng = np.random.default_rng(seed)
     summary = PredictionSummary(results=[])
     out_dir = Path(results_dir) if results_dir is not None else None
@@ -98,7 +97,7 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         scores = np.ones(len(kept))
         if detections is not None:
             samples, pred_cls, pred_boxes, scores = _detection_samples(
-                item["prefix"], source, priors, img_size, n_pts, detections)
+                item["data"], source.prefixes[item["frame"]], source, priors, img_size, n_pts, detections)
         n_gt = len(lab["instance_ids"])
         gts = [gt_pose(lab, i, source) for i in range(n_gt)]
         pred_RTs, pred_scales = [], []
@@ -141,11 +140,10 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     return summary
 
 
-def _detection_samples(prefix: str, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
-                       folder: str | Path) -> tuple[list[dict], np.ndarray, np.ndarray, np.ndarray]:
-    """Network inputs of every usable detection of a frame, with their classes, boxes and scores."""
-    det = read_detections(detections_path(folder, str(Path(prefix).relative_to(source.root))))
-    frame = read_frame(prefix)
+def _detection_samples(frame: Frame, prefix: str, source: FrameSource, priors: np.ndarray, img_size: int,
+                       n_pts: int, folder: str | Path) -> tuple[list[dict], np.ndarray, np.ndarray, np.ndarray]:
+    """Network inputs of every usable detection of a decoded frame, with their classes, boxes and scores."""
+    det = read_detections(detections_path(folder, prefix))
     samples, cls, boxes, scores = [], [], [], []
     masks = np.asarray(det["masks"])
     for k, class_id in enumerate(np.asarray(det["class_ids"]).reshape(-1)):
