@@ -42,6 +42,7 @@ import torch
 sys.path[0] = str(Path(__file__).resolve().parents[1])
 
 import model.layers.channel_attention as channel_attention  # noqa: E402
+from bench.record import append_row, load_note  # noqa: E402
 from model.deformnet import DeformNet  # noqa: E402
 from model.losses import total_loss  # noqa: E402
 from model.registry import ModelConfig, build_model, count_parameters  # noqa: E402
@@ -97,39 +98,102 @@ def _inputs(cfg: ModelConfig, batch: int, g: torch.Generator) -> tuple[torch.Ten
             torch.rand(batch, nv, 3, generator=g) - 0.5)  # prior
 
 
+def _mem_available() -> float:
+    """Bytes the next allocation can still take: free GPU memory, or MemAvailable of /proc/meminfo."""
+    if torch.cuda.is_available():
+        return float(torch.cuda.mem_get_info()[0])
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return float("inf")
+
+
+def _peak_bytes(device: torch.device) -> float:
+    if device.type == "cuda":
+        return float(torch.cuda.max_memory_allocated(device))
+    return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # kB on Linux
+
+
+def _train_step_fn(net: DeformNet, cfg: ModelConfig, batch: int, g: torch.Generator, device: torch.device):
+    xb = tuple(x.to(device) for x in _inputs(cfg, batch, g))
+    model_gt = (torch.rand(batch, cfg.nv_prior, 3, generator=g) - 0.5).to(device)
+    nocs_gt = (torch.rand(batch, cfg.n_pts, 3, generator=g) - 0.5).to(device)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-4, weight_decay=1e-6)
+
+    def step() -> None:
+        terms = total_loss(net(*xb), xb[4], model_gt, nocs_gt)
+        opt.zero_grad(set_to_none=True)
+        terms.total.backward()
+        opt.step()
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+
+    return step
+
+
+def largest_batch(net: DeformNet, cfg: ModelConfig, start: int, limit: int, train_steps: int, max_tries: int,
+                  device: torch.device) -> tuple[int, float]:
+    """Doubles the training batch from ``start`` while it fits; returns (largest batch, its samples/s).
+
+    "Fits": on a GPU, no out-of-memory error; on the CPU, where running out of memory would take
+    the machine down, the peak resident memory of the last batch, extrapolated linearly to the next
+    one, stays below 90 % of what /proc/meminfo says is available. ``limit`` caps the search.
+    """
+    g = torch.Generator().manual_seed(1)
+    best, best_sps, b = 0, 0.0, start
+    base = _peak_bytes(device)
+    while b <= limit:
+        if device.type == "cuda":
+            torch.cuda.empty_cache()
+            torch.cuda.reset_peak_memory_stats(device)
+        try:
+            t, _ = _timed(_train_step_fn(net, cfg, b, g, device), train_steps, max_tries)
+        except torch.OutOfMemoryError:
+            break
+        except RuntimeError as e:  # the CPU allocator's out-of-memory error
+            if "memory" not in str(e).lower():
+                raise
+            break
+        best, best_sps = b, b / t
+        peak = _peak_bytes(device)
+        grow = max(peak - (0.0 if device.type == "cuda" else base), 1.0)
+        if device.type != "cuda" and grow * 2 > 0.9 * (_mem_available() + grow):
+            break
+        b *= 2
+    return best, best_sps
+
+
 def bench(cfg: ModelConfig, repeats: int, train_steps: int, batch: int, max_tries: int,
-          straightforward: bool = False) -> dict:
+          straightforward: bool = False, max_batch: int = 0, device: torch.device | None = None) -> dict:
+    device = device or torch.device("cpu")
     g = torch.Generator().manual_seed(0)
-    net = build_model(cfg, seed=0)
+    net = build_model(cfg, seed=0).to(device)
     if straightforward:
         make_straightforward(net)
     row = {"rgb": cfg.rgb, "point": cfg.point, "variant": cfg.variant + (" (plain)" if straightforward else ""),
            "img_size": cfg.img_size, "n_pts": cfg.n_pts, "params": count_parameters(net).total}
     net.eval()
-    x1 = _inputs(cfg, 1, g)
+    x1 = tuple(x.to(device) for x in _inputs(cfg, 1, g))
 
     def forward() -> None:
         with torch.inference_mode():
             net(*x1)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
 
     t, row["discarded_fwd"] = _timed(forward, repeats, max_tries)
     row["latency_ms"] = 1000 * t
     if train_steps > 0:
         net.train()
-        xb = _inputs(cfg, batch, g)
-        model_gt = torch.rand(batch, cfg.nv_prior, 3, generator=g) - 0.5
-        nocs_gt = torch.rand(batch, cfg.n_pts, 3, generator=g) - 0.5
-        opt = torch.optim.Adam(net.parameters(), lr=1e-4, weight_decay=1e-6)
-
-        def step() -> None:
-            terms = total_loss(net(*xb), xb[4], model_gt, nocs_gt)
-            opt.zero_grad(set_to_none=True)
-            terms.total.backward()
-            opt.step()
-
-        t, row["discarded_train"] = _timed(step, train_steps, max_tries)
+        t, row["discarded_train"] = _timed(_train_step_fn(net, cfg, batch, g, device), train_steps, max_tries)
         row["train_step_s"] = t
         row["train_samples_per_s"] = batch / t
+        if max_batch > batch:
+            row["max_batch"], row["max_batch_samples_per_s"] = largest_batch(
+                net, cfg, 2 * batch, max_batch, train_steps, max_tries, device)
     channel_attention.flushed_softmax = _FLUSHED_SOFTMAX
     return row
 
@@ -148,9 +212,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--straightforward", action="store_true", help="also time the plain evaluation order")
     p.add_argument("--json", action="store_true", help="print one JSON object per row instead of a table")
+    p.add_argument("--max-batch", type=int, default=64,
+                   help="search the largest training batch that fits, doubling from 2 x --batch up to this (0: skip)")
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"], help="auto: CUDA when available")
+    p.add_argument("--no-record", action="store_true", help="do not append the rows to BENCHMARKS.md")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    device = torch.device("cuda" if args.device == "cuda" or args.device == "auto" and torch.cuda.is_available()
+                          else "cpu")
     rows = []
     for pair in args.pairs.split(","):
         rgb, point = pair.split("+")
@@ -158,22 +228,34 @@ def main(argv: list[str] | None = None) -> int:
             cfg = ModelConfig(rgb=rgb, point=point, variant=variant, img_size=args.img_size,
                               n_pts=args.n_pts, nv_prior=args.nv_prior)
             for plain in (False, True) if args.straightforward else (False,):
-                row = bench(cfg, args.repeats, args.train_steps, args.batch, args.max_tries, plain)
+                row = bench(cfg, args.repeats, args.train_steps, args.batch, args.max_tries, plain,
+                            max_batch=0 if plain else args.max_batch, device=device)
                 rows.append(row)
                 if args.json:
                     print(json.dumps(row), flush=True)
     if not args.json:
-        print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.n_pts} points, "
+        print(f"torch {torch.__version__}, {device}, {torch.get_num_threads()} threads, {args.n_pts} points, "
               f"{args.nv_prior} prior points, training batch {args.batch}")
         print(f"{'network':<24} {'variant':<15} {'S':>4} {'params':>11} {'fwd ms/inst':>12} "
-              f"{'train s/step':>13} {'samples/s':>10} {'discarded':>10}")
+              f"{'train s/step':>13} {'samples/s':>10} {'max batch':>10} {'samples/s':>10} {'discarded':>10}")
         for r in rows:
             train = (f"{r['train_step_s']:>13.3f} {r['train_samples_per_s']:>10.2f}" if "train_step_s" in r
                      else f"{'-':>13} {'-':>10}")
+            big = (f"{r['max_batch']:>10} {r['max_batch_samples_per_s']:>10.2f}" if "max_batch" in r
+                   else f"{'-':>10} {'-':>10}")
             name = f"{r['rgb']}+{r['point']}"
             discarded = f"{r['discarded_fwd']}/{r.get('discarded_train', 0)}"
             print(f"{name:<24} {r['variant']:<15} {r['img_size']:>4} {r['params']:>11,} "
-                  f"{r['latency_ms']:>12.1f} {train} {discarded:>10}")
+                  f"{r['latency_ms']:>12.1f} {train} {big} {discarded:>10}")
+    if not args.no_record:
+        for r in rows:
+            append_row("network", ["network", "variant", "S", "points", "forward ms / instance",
+                                   f"train samples/s (batch {args.batch})", "largest batch", "its samples/s",
+                                   "threads", "load"],
+                       [f"{r['rgb']} + {r['point']}", r["variant"], r["img_size"], r["n_pts"],
+                        f"{r['latency_ms']:.1f}", f"{r.get('train_samples_per_s', 0):.2f}",
+                        r.get("max_batch", "-"), f"{r.get('max_batch_samples_per_s', 0):.2f}",
+                        torch.get_num_threads() if device.type == "cpu" else str(device), load_note()])
     return 0
 
 

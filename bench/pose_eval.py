@@ -18,6 +18,7 @@ import argparse
 import os
 import platform
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,9 +26,11 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipelines.evaluate import evaluate_results, load_results, write_results
-from pipelines.metrics import evaluate
-from pipelines.pose import recover_pose, umeyama
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench.record import append_row, load_note  # noqa: E402
+from pipelines.evaluate import evaluate_results, load_results, write_results  # noqa: E402
+from pipelines.metrics import evaluate  # noqa: E402
+from pipelines.pose import recover_pose, umeyama  # noqa: E402
 
 
 def _instance(rng: np.random.Generator, n: int = 1024, outliers: float = 0.3):
@@ -119,6 +122,7 @@ def main() -> None:
     ap.add_argument("--instances", type=int, default=300)
     ap.add_argument("--images", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-record", action="store_true", help="do not append the row to BENCHMARKS.md")
     args = ap.parse_args()
     p = bench_pose(args.instances, args.seed)
     e = bench_eval(args.images, args.seed)
@@ -137,6 +141,13 @@ def main() -> None:
           f"translation {p['trans_cm']:.2f} cm, scale {p['scale_pct']:.2f} %")
     m = e["mAP"]["published"]
     print("synthetic-results mAP (published): " + ", ".join(f"{k} {100 * v:.1f}" for k, v in m.items()))
+    if not args.no_record:
+        append_row("pose-eval", ["recover_pose ms / instance (median / mean / p95)", "umeyama ms",
+                                 "evaluate-results s / 1000 images", "median rotation / translation / scale error",
+                                 "load"],
+                   [f"{p['median_ms']:.2f} / {p['mean_ms']:.2f} / {p['p95_ms']:.2f}", f"{p['umeyama_ms']:.3f}",
+                    f"{e['total_s'] * 1000 / args.images:.2f}",
+                    f"{p['rot_deg']:.2f} deg / {p['trans_cm']:.2f} cm / {p['scale_pct']:.2f} %", load_note()])
 
 
 if __name__ == "__main__":

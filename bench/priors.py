@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import argparse
 import platform
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from datagen.categories import CATEGORIES
-from datagen.priors import build_priors, distance_table, load_priors
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench.record import append_row  # noqa: E402
+from datagen.categories import CATEGORIES  # noqa: E402
+from datagen.priors import build_priors, distance_table, load_priors  # noqa: E402
 
 REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "spd_mean_shapes.npy"
 
@@ -29,6 +32,7 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=30)
     ap.add_argument("--priors", default=None, help="an existing priors .npy instead of building")
     ap.add_argument("--reference", default=str(REFERENCE))
+    ap.add_argument("--no-record", action="store_true", help="do not append the row to BENCHMARKS.md")
     args = ap.parse_args()
     t0 = time.perf_counter()
     if args.priors:
@@ -47,6 +51,10 @@ def main() -> None:
         ok = table[c, c] < 2.0 and int(np.argmin(table[c])) == c
         cells = [f"**{x:.2f}**" if j == c else f"{x:.2f}" for j, x in enumerate(table[c])]
         print(f"| {cat} | " + " | ".join(cells) + f" | {'yes' if ok else 'NO'} |")
+    if not args.no_record:
+        met = sum(table[c, c] < 2.0 and int(np.argmin(table[c])) == c for c in range(len(CATEGORIES)))
+        append_row("priors", ["priors", *CATEGORIES, "categories meeting the target"],
+                   [what, *(f"{table[c, c]:.2f}" for c in range(len(CATEGORIES))), f"{met} / {len(CATEGORIES)}"])
 
 
 if __name__ == "__main__":

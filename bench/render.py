@@ -85,11 +85,13 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--config", default=str(REPO / "configs" / "default.yaml"))
     p.add_argument("--frames", type=int, default=100)
-    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--workers", type=int, nargs="+", default=sorted({1, os.cpu_count() or 1}),
+                   help="worker counts to time (default: 1 process and all cores)")
     p.add_argument("--meshes", default=None, help="an existing mesh library (default: generate one)")
     p.add_argument("--instances", type=int, default=8, help="instances per category when generating")
     p.add_argument("--json", default=None, help="also write the results here")
     p.add_argument("--montage", default=None, help="also save a PNG montage of frames of the first run here")
+    p.add_argument("--no-record", action="store_true", help="do not append the rows to BENCHMARKS.md")
     args = p.parse_args(argv)
 
     from datagen.dataset_config import load_dataset_config
@@ -144,6 +146,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'sum':44s}" + "".join(f"{sum(r['stage_ms'].values()):10.1f}" for r in results))
         if args.json:
             Path(args.json).write_text(json.dumps(results, indent=1) + "\n")
+    if not args.no_record:
+        from bench.record import append_row, load_note
+
+        names = dict(STAGES)
+        for r in results:
+            slow = max(r["stage_ms"], key=r["stage_ms"].get)
+            append_row("render", ["processes", "frames", "frames/s", "CPU ms / frame", "stage ms / frame (sum)",
+                                  "slowest stage", "load"],
+                       [r["workers"], r["frames"], f"{r['frames_per_second']:.2f}",
+                        f"{1000 * r['cpu_seconds_per_frame']:.0f}", f"{sum(r['stage_ms'].values()):.0f}",
+                        f"{names.get(slow, slow)} {r['stage_ms'][slow]:.0f} ms", load_note()])
     return 0
 
 

@@ -8,11 +8,13 @@ plain data, which is written next to every output (``save_config``) and into che
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import json
 import types
 import typing
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -120,6 +122,31 @@ def read_yaml_mapping(path: str | Path, hint: str = "") -> dict:
     if data is not None and not isinstance(data, dict):
         raise UserError(f"{path}: the top level must be a mapping{hint}")
     return data or {}
+
+
+def apply_overrides(raw: dict, overrides: Sequence[str], where: str = "--set") -> dict:
+    """``raw`` with each ``dotted.key=value`` of ``overrides`` set (values read as YAML scalars/lists).
+
+    Missing intermediate mappings are created; the key names themselves are checked later, by the
+    dataclass the mapping is read into, so a typo still fails naming the key.
+    """
+    out = copy.deepcopy(raw)
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(parts):
+            raise UserError(f"{where}: expected KEY=VALUE with a dotted KEY (e.g. model.rgb=psp), got {item!r}")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise UserError(f"{where} {key}: the value {text!r} is not valid YAML") from None
+        node = out
+        for i, part in enumerate(parts[:-1]):
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise UserError(f"{where} {key}: {'.'.join(parts[:i + 1])} is not a mapping")
+        node[parts[-1]] = value
+    return out
 
 
 def load_config(cls: type[T], path: str | Path) -> T:

@@ -139,8 +139,9 @@ class DeformNet(nn.Module):
     """
 
     def __init__(self, rgb_backbone: nn.Module, point_backbone: nn.Module,
-                 heads: MultiSourceAggregation) -> None:
+                 heads: MultiSourceAggregation, center_points: bool = False) -> None:
         super().__init__()
+        self.center_points = center_points
         self.rgb_backbone = rgb_backbone
         self.point_backbone = point_backbone
         self.heads = heads
@@ -182,5 +183,7 @@ class DeformNet(nn.Module):
                 prior: torch.Tensor) -> NetOutput:
         self._check_inputs(rgb, points, choose, category, prior)
         pix = self.pixel_features(rgb, choose)  # (B, 32, N)
+        if self.center_points:
+            points = points - points.mean(1, keepdim=True)  # (B, N, 3), each instance about its centroid
         geo = self.point_backbone(points)  # (B, 64, N)
         return self.heads(pix, geo, category, prior)

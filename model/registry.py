@@ -51,7 +51,10 @@ class ModelConfig:
     """What network to build. ``img_size = 0`` means the variant's default (paper 256, lite 128);
     after construction it always holds the resolved crop size. ``n_pts`` is the number of observed
     points the data pipeline samples (the network accepts any N); ``nv_prior`` is the number of
-    prior points, which sizes the assignment head; ``pt_k`` is Point Transformer's neighbourhood."""
+    prior points, which sizes the assignment head; ``pt_k`` is Point Transformer's neighbourhood.
+    ``center_points`` subtracts each instance's point centroid before the point backbone (SPD and
+    6D-ViT feed camera-frame points as they are; the NOCS target does not depend on the
+    translation, so centring only removes what the network would have to learn to ignore)."""
 
     rgb: str = "pixelformer"
     point: str = "pointformer"
@@ -61,6 +64,7 @@ class ModelConfig:
     nv_prior: int = 1024
     n_cat: int = 6
     pt_k: int = 16
+    center_points: bool = False
 
     def __post_init__(self) -> None:
         for key, value, known in (("rgb", self.rgb, RGB_BACKBONES), ("point", self.point, POINT_BACKBONES),
@@ -121,7 +125,8 @@ def build_model(cfg: ModelConfig, seed: int = 0) -> DeformNet:
         net = DeformNet(build_rgb_backbone(cfg.rgb, cfg.variant, cfg.img_size),
                         build_point_backbone(cfg.point, cfg.variant, cfg.pt_k),
                         MultiSourceAggregation(HEADS_LITE if cfg.variant == "lite" else HEADS_PAPER,
-                                               n_cat=cfg.n_cat, nv_prior=cfg.nv_prior))
+                                               n_cat=cfg.n_cat, nv_prior=cfg.nv_prior),
+                        center_points=cfg.center_points)
     net.to_empty(device="cpu")
     init_parameters(net, torch.Generator().manual_seed(seed))
     return net.train()

@@ -33,7 +33,7 @@ def _evaluate_results(args: argparse.Namespace) -> None:
 def _run_train_eval(args: argparse.Namespace) -> None:
     from pipelines.run import run_train_eval
 
-    run_train_eval(args.config, out=args.out, workers=args.workers)
+    run_train_eval(args.config, out=args.out, workers=args.workers, overrides=args.set)
 
 
 def _train(args: argparse.Namespace) -> None:
@@ -44,7 +44,7 @@ def _train(args: argparse.Namespace) -> None:
     from pipelines.run import ensure_meshes, ensure_priors, make_validator
     from pipelines.train import train
 
-    cfg = load_pipeline_config(args.config)
+    cfg = load_pipeline_config(args.config, args.set)
     run_dir = Path(args.out or Path("runs") / cfg.name)
     ensure_meshes(cfg)
     priors, _ = ensure_priors(cfg)
@@ -60,7 +60,7 @@ def _eval(args: argparse.Namespace) -> None:
     from pipelines.config import load_pipeline_config
     from pipelines.run import ensure_priors, evaluate_run
 
-    cfg = load_pipeline_config(args.config)
+    cfg = load_pipeline_config(args.config, args.set)
     run_dir = Path(args.out or Path("runs") / cfg.name)
     ckpt = Path(args.checkpoint) if args.checkpoint else run_dir / "checkpoints" / "last.pt"
     priors, how = ensure_priors(cfg)
@@ -89,6 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_evaluate_results)
 
     fmt = argparse.ArgumentDefaultsHelpFormatter
+    set_help = "override a config key, e.g. --set model.rgb=psp --set train.time_budget_min=30 (repeatable)"
     p = sub.add_parser("run", help="end-to-end jobs")
     jobs = p.add_subparsers(dest="job", required=True, metavar="JOB")
     j = jobs.add_parser("train-eval", help="meshes, priors, frames, training, poses, metrics and report; resumes",
@@ -96,6 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
     j.add_argument("--config", required=True, help="pipeline config (YAML), e.g. configs/default.yaml")
     j.add_argument("--out", default=None, help="run folder (default: runs/<name>)")
     j.add_argument("--workers", type=int, default=2, help="rendering processes")
+    j.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
     j.set_defaults(func=_run_train_eval)
 
     p = sub.add_parser("train", help="train the config's model (its meshes, priors and frames must exist)",
@@ -103,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", required=True, help="pipeline config (YAML)")
     p.add_argument("--out", default=None, help="run folder (default: runs/<name>)")
     p.add_argument("--resume", action="store_true", help="continue from the run folder's last checkpoint")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
     p.set_defaults(func=_train)
 
     p = sub.add_parser("eval", help="poses, NOCS metrics and report of a checkpoint on the config's eval split",
@@ -110,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", required=True, help="pipeline config (YAML)")
     p.add_argument("--out", default=None, help="run folder (default: runs/<name>)")
     p.add_argument("--checkpoint", default=None, help="checkpoint (default: <run>/checkpoints/last.pt)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
     p.set_defaults(func=_eval)
     return parser
 

@@ -18,11 +18,12 @@ SPD's preprocessing leaves them (kind ``camera`` or ``real``); left empty they u
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from datagen.configtools import from_dict, read_yaml_mapping
+from datagen.configtools import apply_overrides, from_dict, read_yaml_mapping
 from datagen.dataset_config import DatasetConfig, dataset_config_from_dict
 from datagen.errors import UserError
 from model.losses import LossWeights
@@ -144,5 +145,7 @@ class _PipelineRest:
     eval: EvalConfig = field(default_factory=EvalConfig)
 
 
-def load_pipeline_config(path: str | Path) -> PipelineConfig:
-    return pipeline_config_from_dict(read_yaml_mapping(path), str(path))
+def load_pipeline_config(path: str | Path, overrides: Sequence[str] = ()) -> PipelineConfig:
+    """Reads a pipeline YAML; ``overrides`` are ``dotted.key=value`` strings applied first (``--set``)."""
+    raw = apply_overrides(read_yaml_mapping(path), overrides, f"{path} --set")
+    return pipeline_config_from_dict(raw, str(path))

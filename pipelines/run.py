@@ -109,9 +109,9 @@ def make_validator(cfg: PipelineConfig, priors: np.ndarray):
     return validate
 
 
-def run_train_eval(config: str | Path, out: str | Path | None = None, workers: int = 2, progress: bool = True
-                   ) -> Path:
-    cfg = load_pipeline_config(config)
+def run_train_eval(config: str | Path, out: str | Path | None = None, workers: int = 2, progress: bool = True,
+                   overrides: tuple[str, ...] | list[str] = ()) -> Path:
+    cfg = load_pipeline_config(config, overrides)
     run_dir = ensure_dir(out or Path("runs") / cfg.name)
     save_config(cfg, run_dir / "config.yaml")
     t_all = time.perf_counter()

@@ -173,7 +173,12 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     length = tc.iters_per_epoch * tc.batch_size if tc.iters_per_epoch else n_items
     ds = TrainDataset(sources, priors, cfg.model.img_size, cfg.model.n_pts, augment=True, seed=tc.seed,
                       length=length)
+    # The budget covers earlier invocations too (their epochs' step time, from the checkpoint), so
+    # a resumed run stops where an uninterrupted one would, give or take their validation time.
+    spent_min = sum(float(h.get("seconds", 0.0)) for h in history) / 60
     t_run = time.perf_counter()
+    if tc.time_budget_min and spent_min >= tc.time_budget_min:
+        return TrainResult(last, start, True)
     for epoch in range(start, tc.epochs):
         ds.set_epoch(epoch)
         gen = torch.Generator().manual_seed(tc.seed * 100_003 + epoch)
@@ -217,7 +222,8 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
             val = " ".join(f"{k}={row[k]}" for k in row if k.startswith("val_"))
             print(f"epoch {epoch + 1}/{tc.epochs}: loss {row['loss']:.4f} ({steps} steps, {secs:.0f} s, "
                   f"{row['samples_per_s']} samples/s, {skipped} frames skipped) {val}", flush=True)
-        if tc.time_budget_min and (time.perf_counter() - t_run) / 60 >= tc.time_budget_min and epoch + 1 < tc.epochs:
+        used_min = spent_min + (time.perf_counter() - t_run) / 60
+        if tc.time_budget_min and used_min >= tc.time_budget_min and epoch + 1 < tc.epochs:
             print(f"time budget of {tc.time_budget_min} min reached after epoch {epoch + 1}; stopping", flush=True)
             return TrainResult(last, epoch + 1, True)
     return TrainResult(last, len(history), False)

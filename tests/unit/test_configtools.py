@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from datagen.configtools import config_hash, from_dict, load_config, save_config, to_dict
+from datagen.configtools import apply_overrides, config_hash, from_dict, load_config, save_config, to_dict
 from datagen.errors import UserError
 
 
@@ -59,3 +59,17 @@ def test_missing_file_and_bad_yaml(tmp_path):
     (tmp_path / "b.yaml").write_text("a: [1,\n")
     with pytest.raises(UserError, match="not valid YAML"):
         load_config(Outer, tmp_path / "b.yaml")
+
+
+def test_overrides_set_nested_keys_without_touching_the_input():
+    raw = {"name": "a", "model": {"rgb": "pixelformer"}}
+    out = apply_overrides(raw, ["model.rgb=psp", "train.lr=1.0e-3", "train.sizes=[1, 2]", "name=b"])
+    assert out == {"name": "b", "model": {"rgb": "psp"}, "train": {"lr": 1e-3, "sizes": [1, 2]}}
+    assert raw == {"name": "a", "model": {"rgb": "pixelformer"}}
+
+
+@pytest.mark.parametrize("item, words", [("model", "KEY=VALUE"), ("=3", "KEY=VALUE"), ("a..b=1", "KEY=VALUE"),
+                                         ("name.x=1", "name is not a mapping"), ("a=[1", "not valid YAML")])
+def test_bad_overrides_name_the_problem(item, words):
+    with pytest.raises(UserError, match=words):
+        apply_overrides({"name": "a"}, [item])

@@ -248,3 +248,16 @@ def test_forward_rejects_bad_inputs() -> None:
         net(rgb, points, choose, category, prior[:, :10])
     with pytest.raises(ValueError, match="choose"):
         net(rgb, points, choose.int(), category, prior)
+
+
+def test_center_points_makes_the_outputs_translation_invariant() -> None:
+    rgb, points, choose, category, prior = _inputs(2)
+    shift = torch.tensor([0.3, -0.2, 0.9])
+    centred = build_model(ModelConfig(variant="lite", img_size=S, nv_prior=NC, center_points=True)).eval()
+    plain = build_model(ModelConfig(variant="lite", img_size=S, nv_prior=NC)).eval()
+    with torch.no_grad():
+        a, b = (centred(rgb, p, choose, category, prior) for p in (points, points + shift))
+        c, d = (plain(rgb, p, choose, category, prior) for p in (points, points + shift))
+    torch.testing.assert_close(a.assign, b.assign, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(a.deform, b.deform, atol=1e-5, rtol=1e-4)
+    assert (c.assign - d.assign).abs().max() > 1e-3  # without centring the shift does reach the output

@@ -1,0 +1,90 @@
+#!/usr/bin/env bash
+# The paper-size 6D-ViT on one NVIDIA GPU, from a bare machine: set-up, meshes, priors, frames,
+# about 8 minutes of training, evaluation on unseen instances; 12 minutes in all on a 16-core host.
+#
+#   bash bench/gpu.sh                      # results in runs/gpu/, a summary in runs/gpu/gpu_bench.md
+#   GPU_BENCH_TRAIN_MIN=8 GPU_BENCH_FRAMES=4000 GPU_BENCH_OUT=/tmp/out bash bench/gpu.sh
+#
+# Model: configs/paper.yaml as it is (46,695,764 parameters, 256 x 256 crops, 1024 points and
+# prior points, batch 32). What changes for a 12-minute run, each with --set: a 50 / 10 instance
+# library per category instead of CAMERA's 1085 / 184 models (meshes take time on the CPU), as
+# many frames as the budget can use, 200-step epochs so that the time budget stops the run close
+# to its mark, and lr 1e-3 halved every 3 epochs (the paper's 1e-4 suits 100 epochs, not 8 min).
+#
+# Python, in this order: .venv if it holds a CUDA torch; else python3 if it imports everything
+# (wheels from $GPU_BENCH_WHEELS, default .whl/, are installed offline into /tmp/gpu-site first);
+# else `make setup` with a CUDA torch from PyPI (needs the internet). Rendering: EGL on the GPU
+# when libEGL loads, else OSMesa on the CPU cores.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+T0=$(date +%s)
+OUT=${GPU_BENCH_OUT:-runs/gpu}
+TRAIN_MIN=${GPU_BENCH_TRAIN_MIN:-8}
+FRAMES=${GPU_BENCH_FRAMES:-4000}
+EVAL_FRAMES=${GPU_BENCH_EVAL_FRAMES:-300}
+WHEELS=${GPU_BENCH_WHEELS:-.whl}
+EXTRA=${GPU_BENCH_SET:-}          # more --set overrides, space-separated (the CPU dry run uses it)
+NPROC=$(nproc)
+log() { echo "[gpu.sh $(( $(date +%s) - T0 ))s] $*"; }
+
+imports='import torch, numpy, scipy, cv2, yaml, trimesh, pyrender, matplotlib, tqdm, PIL'
+if [ -x .venv/bin/python ] && .venv/bin/python -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)" 2>/dev/null; then
+    PY=.venv/bin/python
+else
+    PY=python3
+    if [ -d "$WHEELS" ] && ls "$WHEELS"/*.whl >/dev/null 2>&1; then
+        log "installing the wheels of $WHEELS offline into /tmp/gpu-site"
+        $PY -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/gpu-site "$WHEELS"/*.whl
+        export PYTHONPATH=/tmp/gpu-site${PYTHONPATH:+:$PYTHONPATH}
+    fi
+    if ! $PY -c "$imports" 2>/dev/null; then
+        log "python3 lacks the project's packages: make setup with a CUDA torch"
+        bash tools/setup.sh --cuda
+        PY=.venv/bin/python
+    fi
+fi
+export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
+if [ -z "${GPU_BENCH_ALLOW_CPU:-}" ]; then
+    $PY -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 'bench/gpu.sh: torch sees no CUDA GPU')"
+fi
+if [ -z "${PYOPENGL_PLATFORM:-}" ] && $PY -c "import ctypes; ctypes.CDLL('libEGL.so.1')" 2>/dev/null; then
+    export PYOPENGL_PLATFORM=egl
+fi
+GPU=$($PY -c "import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else 'no GPU (CPU dry run)')")
+log "python $($PY -c 'import sys, torch; print(sys.version.split()[0], "torch", torch.__version__)'); $GPU; $NPROC CPUs; GL ${PYOPENGL_PLATFORM:-osmesa}"
+
+SETS=(--set name=gpu --set dataset=data/gpu --set data.meshes=data/gpu-meshes
+      --set meshes.train=50 --set meshes.val=10 --set priors.per_category=50
+      --set data.splits.train.frames="$FRAMES" --set data.splits.val.frames="$EVAL_FRAMES"
+      --set train.iters_per_epoch=200 --set train.lr=1.0e-3 --set train.lr_step_epochs=3
+      --set train.time_budget_min="$TRAIN_MIN" --set train.workers=$(( NPROC > 12 ? 12 : NPROC ))
+      --set train.val_frames=50)
+for s in $EXTRA; do SETS+=(--set "$s"); done
+
+$PY -m pipelines.cli run train-eval --config configs/paper.yaml --out "$OUT" --workers "$NPROC" "${SETS[@]}"
+
+mkdir -p "$OUT"
+$PY - "$OUT" "$GPU" "$(( $(date +%s) - T0 ))" <<'EOF'
+import json, sys
+from pathlib import Path
+
+out, gpu, seconds = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+m = json.loads((out / "metrics.json").read_text())
+run = m["run"]
+keys = ("3D50", "3D75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm")
+lines = [f"# bench/gpu.sh on {gpu}", "",
+         f"{run['model']}, {run['parameters']:,} parameters; {run['train_minutes']:.1f} min of training "
+         f"({run['epochs']} epochs, {run['train_steps']} steps of batch {run['batch_size']}); "
+         f"{run['eval_instances']} unseen instances; whole script {seconds / 60:.1f} min", "",
+         "| IoU | 3D50 | 3D75 | 5°2cm | 5°5cm | 10°2cm | 10°5cm | 10°10cm |", "|---|---|---|---|---|---|---|---|"]
+for f in ("published", "corrected"):
+    lines.append(f"| {f} | " + " | ".join(f"{100 * m[f][k]:.1f}" for k in keys) + " |")
+(out / "gpu_bench.md").write_text("\n".join(lines) + "\n")
+print("\n".join(lines))
+from bench.record import append_row
+append_row("gpu", ["GPU", "training", "published 3D50 / 5°5cm / 10°5cm", "corrected 3D50", "whole script"],
+           [gpu, f"{run['train_minutes']:.1f} min, {run['train_steps']} x {run['batch_size']}",
+            " / ".join(f"{100 * m['published'][k]:.1f}" for k in ("3D50", "5deg5cm", "10deg5cm")),
+            f"{100 * m['corrected']['3D50']:.1f}", f"{seconds / 60:.1f} min"])
+EOF
+log "done: $OUT/gpu_bench.md"

@@ -1,0 +1,42 @@
+# The accuracy benchmark (BENCHMARKS.md, `bench/accuracy.py`): a fixed synthetic CAMERA-style
+# split, rendered deterministically. Training frames show only the library's 50 train instances per
+# category; evaluation frames show only its 10 val instances per category, which training never
+# sees (CAMERA25's split idea). The model here is the lite 6D-ViT; the SPD baseline is the same
+# file with `--set name=bench-spd --set model.rgb=psp --set model.point=mlp`. bench/accuracy.py
+# trains both at once, one core each, for the same wall-clock budget.
+name: bench
+dataset: data/bench
+meshes: {train: 50, val: 10, seed: 0}
+priors: {source: build, per_category: 50, iterations: 30}
+model: {rgb: pixelformer, point: pointformer, variant: lite, img_size: 96, n_pts: 512, nv_prior: 256,
+        center_points: true}
+train:
+  epochs: 100                 # the budget ends training first
+  batch_size: 16
+  iters_per_epoch: 200
+  lr: 1.0e-3
+  lr_step_epochs: 4
+  lr_gamma: 0.5
+  workers: 1
+  threads: 1
+  val_frames: 30
+  time_budget_min: 60
+eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6}
+data:
+  meshes: data/bench-meshes
+  seed: 1
+  splits:
+    train: {frames: 3000}
+    val: {frames: 300, instances: val}
+  camera: {width: 640, height: 480, fx: 577.5, fy: 577.5, cx: 319.5, cy: 239.5,
+           distance: [0.55, 1.1], elevation_deg: [20.0, 70.0]}
+  scene:
+    support: random
+    min_objects: 3
+    max_objects: 10
+    min_distractors: 0
+    max_distractors: 3
+    frames_per_layout: 5
+  noise: {enabled: false}
+  background: {mode: room}
+  output: {png_compression: 1, float_nocs: false}
