@@ -111,6 +111,73 @@ def tables(runs: dict[str, dict]) -> str:
     return "\n".join(out)
 
 
+def pose_error_table(runs: dict[str, dict]) -> str:
+    """Median rotation / translation error and predicted / true scale per category (GT masks: pairs in order)."""
+    import numpy as np
+
+    from pipelines.evaluate import load_results
+    from pipelines.metrics import pose_errors
+
+    out = ["| network | " + " | ".join(f"{c}" for c in CATS) + " |", "|---|" + "---|" * len(CATS)]
+    for net, r in runs.items():
+        rows = {c: [] for c in range(6)}
+        for res in load_results(REPO / "runs" / f"bench-{net}" / "results"):
+            if len(res["pred_class_ids"]) != len(res["gt_class_ids"]):
+                continue  # detections: no one-to-one pairs
+            cls = np.asarray(res["gt_class_ids"]) - 1
+            err = pose_errors(res["pred_RTs"], res["gt_RTs"], np.isin(cls, (0, 1, 3)))
+            ratio = np.cbrt(np.linalg.det(res["pred_RTs"][:, :3, :3]) / np.linalg.det(res["gt_RTs"][:, :3, :3]))
+            for c, e, q in zip(cls, err, ratio):
+                rows[int(c)].append((e[0], e[1], q))
+        cells = []
+        for c in range(6):
+            v = np.array(rows[c])
+            cells.append("-" if not len(v) else
+                         f"{np.median(v[:, 0]):.0f}° / {np.median(v[:, 1]):.1f} cm / x{np.median(v[:, 2]):.2f}")
+        out.append(f"| {r['metrics']['run']['model']} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def nocs_error_table(runs: dict[str, dict], n: int = 192) -> str:
+    """Mean NOCS error (L2, NOCS units) of the last checkpoint on training-instance and unseen frames.
+
+    Equal errors on both say the model has not overfitted its training instances: what it lacks
+    is training, not data. The "zero" column is the error of predicting the origin everywhere.
+    """
+    import torch
+
+    from pipelines.config import SourceConfig, load_pipeline_config
+    from pipelines.dataset import TrainDataset, collate
+    from pipelines.run import ensure_priors
+    from pipelines.train import load_model, resolve_source
+
+    out = ["| network | frames | " + " | ".join(CATS) + " | mean | zero |", "|---|---|" + "---|" * (len(CATS) + 2)]
+    for net, r in runs.items():
+        d = REPO / "runs" / f"bench-{net}"
+        cfg = load_pipeline_config(d / "config.yaml")
+        priors, _ = ensure_priors(cfg)
+        model, mcfg, _ = load_model(d / "checkpoints" / "last.pt")
+        for split, src_cfg in (("train", SourceConfig(kind="synthetic", split="train")), ("val", cfg.eval.source)):
+            source = resolve_source(src_cfg, cfg)
+            ds = TrainDataset([source], priors, mcfg.img_size, mcfg.n_pts, augment=False, seed=11, length=n)
+            err = {c: [] for c in range(6)}
+            zero = []
+            with torch.inference_mode():
+                for b in torch.utils.data.DataLoader(ds, batch_size=32, collate_fn=collate):
+                    o = model(b["rgb"], b["points"], b["choose"], b["cat_id"], b["prior"])
+                    nocs = torch.softmax(o.assign, -1) @ (b["prior"] + o.deform)  # (B, N, 3)
+                    e = (nocs - b["nocs"]).norm(dim=-1).mean(1)  # (B,)
+                    zero += b["nocs"].norm(dim=-1).mean(1).tolist()
+                    for c, x in zip(b["cat_id"].tolist(), e.tolist()):
+                        err[c].append(x)
+            allv = [x for v in err.values() for x in v]
+            label = "training instances" if split == "train" else "unseen instances"
+            out.append(f"| {r['metrics']['run']['model']} | {label} | " + " | ".join(
+                f"{sum(err[c]) / len(err[c]):.3f}" if err[c] else "-" for c in range(6)) +
+                f" | {sum(allv) / len(allv):.3f} | {sum(zero) / len(zero):.3f} |")
+    return "\n".join(out)
+
+
 def plot(runs: dict[str, dict], path: Path) -> None:
     import matplotlib
 
@@ -178,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
             return 1
     runs = {n: read_run(n) for n in nets}
     print(tables(runs))
+    print("\nmedian rotation error / translation error / predicted over true scale:\n" + pose_error_table(runs))
+    print("\nmean NOCS error (L2, NOCS units), last checkpoint:\n" + nocs_error_table(runs))
     plot(runs, REPO / args.curves)
     if not args.no_record:
         for r in runs.values():

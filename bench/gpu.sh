@@ -4,6 +4,7 @@
 #
 #   bash bench/gpu.sh                      # results in runs/gpu/, a summary in runs/gpu/gpu_bench.md
 #   GPU_BENCH_TRAIN_MIN=8 GPU_BENCH_FRAMES=4000 GPU_BENCH_OUT=/tmp/out bash bench/gpu.sh
+#   GPU_BENCH_ALLOW_CPU=1 GPU_BENCH_NO_RECORD=1 GPU_BENCH_SET="..." bash bench/gpu.sh   # a CPU dry run
 #
 # Model: configs/paper.yaml as it is (46,695,764 parameters, 256 x 256 crops, 1024 points and
 # prior points, batch 32). What changes for a 12-minute run, each with --set: a 50 / 10 instance
@@ -14,7 +15,7 @@
 # Python, in this order: .venv if it holds a CUDA torch; else python3 if it imports everything
 # (wheels from $GPU_BENCH_WHEELS, default .whl/, are installed offline into /tmp/gpu-site first);
 # else `make setup` with a CUDA torch from PyPI (needs the internet). Rendering: EGL on the GPU
-# when libEGL loads, else OSMesa on the CPU cores.
+# when NVIDIA's libEGL is there, else OSMesa on the CPU cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 T0=$(date +%s)
@@ -23,6 +24,7 @@ TRAIN_MIN=${GPU_BENCH_TRAIN_MIN:-8}
 FRAMES=${GPU_BENCH_FRAMES:-4000}
 EVAL_FRAMES=${GPU_BENCH_EVAL_FRAMES:-300}
 WHEELS=${GPU_BENCH_WHEELS:-.whl}
+DATA=${GPU_BENCH_DATA:-data/gpu}
 EXTRA=${GPU_BENCH_SET:-}          # more --set overrides, space-separated (the CPU dry run uses it)
 NPROC=$(nproc)
 log() { echo "[gpu.sh $(( $(date +%s) - T0 ))s] $*"; }
@@ -47,13 +49,14 @@ export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 if [ -z "${GPU_BENCH_ALLOW_CPU:-}" ]; then
     $PY -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 'bench/gpu.sh: torch sees no CUDA GPU')"
 fi
-if [ -z "${PYOPENGL_PLATFORM:-}" ] && $PY -c "import ctypes; ctypes.CDLL('libEGL.so.1')" 2>/dev/null; then
+# EGL only with NVIDIA's EGL driver: Mesa's EGL has no GPU to use here and OSMesa is the tested path.
+if [ -z "${PYOPENGL_PLATFORM:-}" ] && ldconfig -p 2>/dev/null | grep -q libEGL_nvidia; then
     export PYOPENGL_PLATFORM=egl
 fi
 GPU=$($PY -c "import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else 'no GPU (CPU dry run)')")
 log "python $($PY -c 'import sys, torch; print(sys.version.split()[0], "torch", torch.__version__)'); $GPU; $NPROC CPUs; GL ${PYOPENGL_PLATFORM:-osmesa}"
 
-SETS=(--set name=gpu --set dataset=data/gpu --set data.meshes=data/gpu-meshes
+SETS=(--set name=gpu --set dataset="$DATA" --set data.meshes="$DATA-meshes"
       --set meshes.train=50 --set meshes.val=10 --set priors.per_category=50
       --set data.splits.train.frames="$FRAMES" --set data.splits.val.frames="$EVAL_FRAMES"
       --set train.iters_per_epoch=200 --set train.lr=1.0e-3 --set train.lr_step_epochs=3
@@ -65,7 +68,7 @@ $PY -m pipelines.cli run train-eval --config configs/paper.yaml --out "$OUT" --w
 
 mkdir -p "$OUT"
 $PY - "$OUT" "$GPU" "$(( $(date +%s) - T0 ))" <<'EOF'
-import json, sys
+import json, os, sys
 from pathlib import Path
 
 out, gpu, seconds = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
@@ -81,6 +84,8 @@ for f in ("published", "corrected"):
     lines.append(f"| {f} | " + " | ".join(f"{100 * m[f][k]:.1f}" for k in keys) + " |")
 (out / "gpu_bench.md").write_text("\n".join(lines) + "\n")
 print("\n".join(lines))
+if os.environ.get("GPU_BENCH_NO_RECORD"):
+    sys.exit(0)
 from bench.record import append_row
 append_row("gpu", ["GPU", "training", "published 3D50 / 5°5cm / 10°5cm", "corrected 3D50", "whole script"],
            [gpu, f"{run['train_minutes']:.1f} min, {run['train_steps']} x {run['batch_size']}",

@@ -65,6 +65,27 @@ def test_resumed_training_equals_uninterrupted(tiny_world):
     assert mcfg == cfg.model and not net.training
 
 
+def test_time_budget_counts_the_epochs_of_earlier_invocations(tiny_world):
+    over = {"train": {"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
+            "model": {"img_size": 32, "n_pts": 64}}
+    cfg = load_pipeline_config(write_config(tiny_world, **over))
+    priors, _ = ensure_priors(cfg)
+    run = tiny_world / "budget"
+    train(cfg, run, priors, progress=False)
+    last = run / "checkpoints" / "last.pt"
+    state = read_checkpoint(last)
+    state["history"][0]["seconds"] = 90.0  # as if the first epoch had taken 1.5 minutes
+    torch.save(state, last)
+    longer = {**over["train"], "epochs": 3, "time_budget_min": 1.0}
+    res = train(load_pipeline_config(write_config(tiny_world, **{**over, "train": longer})), run, priors,
+                resume=True, progress=False)
+    assert res.stopped_by_budget and res.epochs == 1
+    assert read_checkpoint(last)["epoch"] == 0  # nothing more was trained
+    res = train(load_pipeline_config(write_config(tiny_world, **{**over, "train": {**longer, "time_budget_min": 60}})),
+                run, priors, resume=True, progress=False)
+    assert not res.stopped_by_budget and res.epochs == 3
+
+
 def test_non_finite_loss_stops_with_clear_error_and_keeps_checkpoint(tiny_world):
     over = {"train": {"epochs": 2, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
             "model": {"img_size": 32, "n_pts": 64}}
