@@ -46,14 +46,18 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
     assert (run / "checkpoints" / "last.pt").stat().st_mtime_ns == before
 
 
+def quick_config(folder, **train):
+    """The tiny config with a 32 px, 64-point model and one-step epochs; ``train`` updates its train section."""
+    return load_pipeline_config(write_config(folder, model={"img_size": 32, "n_pts": 64},
+                                             train={"epochs": 1, "iters_per_epoch": 1, "batch_size": 2,
+                                                    "val_frames": 0, **train}))
+
+
 def test_resumed_training_equals_uninterrupted(tiny_world):
-    over = {"train": {"epochs": 2, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
-            "model": {"img_size": 32, "n_pts": 64}}
-    cfg = load_pipeline_config(write_config(tiny_world, **over))
+    cfg = quick_config(tiny_world, epochs=2)
     priors, _ = ensure_priors(cfg)
     train(cfg, tiny_world / "straight", priors, progress=False)
-    short = load_pipeline_config(write_config(tiny_world, **{**over, "train": {**over["train"], "epochs": 1}}))
-    train(short, tiny_world / "resumed", priors, progress=False)  # "interrupted" after epoch 1
+    train(quick_config(tiny_world), tiny_world / "resumed", priors, progress=False)  # "interrupted" after epoch 1
     assert read_checkpoint(tiny_world / "resumed" / "checkpoints" / "last.pt")["epoch"] == 0
     train(cfg, tiny_world / "resumed", priors, resume=True, progress=False)
     a = read_checkpoint(tiny_world / "straight" / "checkpoints" / "last.pt")
@@ -66,9 +70,7 @@ def test_resumed_training_equals_uninterrupted(tiny_world):
 
 
 def test_time_budget_counts_the_epochs_of_earlier_invocations(tiny_world):
-    over = {"train": {"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
-            "model": {"img_size": 32, "n_pts": 64}}
-    cfg = load_pipeline_config(write_config(tiny_world, **over))
+    cfg = quick_config(tiny_world)
     priors, _ = ensure_priors(cfg)
     run = tiny_world / "budget"
     train(cfg, run, priors, progress=False)
@@ -76,24 +78,18 @@ def test_time_budget_counts_the_epochs_of_earlier_invocations(tiny_world):
     state = read_checkpoint(last)
     state["history"][0]["seconds"] = 90.0  # as if the first epoch had taken 1.5 minutes
     torch.save(state, last)
-    longer = {**over["train"], "epochs": 3, "time_budget_min": 1.0}
-    res = train(load_pipeline_config(write_config(tiny_world, **{**over, "train": longer})), run, priors,
-                resume=True, progress=False)
+    res = train(quick_config(tiny_world, epochs=3, time_budget_min=1.0), run, priors, resume=True, progress=False)
     assert res.stopped_by_budget and res.epochs == 1
     assert read_checkpoint(last)["epoch"] == 0  # nothing more was trained
-    res = train(load_pipeline_config(write_config(tiny_world, **{**over, "train": {**longer, "time_budget_min": 60}})),
-                run, priors, resume=True, progress=False)
+    res = train(quick_config(tiny_world, epochs=3, time_budget_min=60), run, priors, resume=True, progress=False)
     assert not res.stopped_by_budget and res.epochs == 3
 
 
 def test_non_finite_loss_stops_with_clear_error_and_keeps_checkpoint(tiny_world):
-    over = {"train": {"epochs": 2, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
-            "model": {"img_size": 32, "n_pts": 64}}
-    cfg = load_pipeline_config(write_config(tiny_world, **over))
+    cfg = quick_config(tiny_world, epochs=2)
     priors, _ = ensure_priors(cfg)
     run = tiny_world / "nan"
-    train(load_pipeline_config(write_config(tiny_world, **{**over, "train": {**over["train"], "epochs": 1}})), run,
-          priors, progress=False)
+    train(quick_config(tiny_world), run, priors, progress=False)
     good = (run / "checkpoints" / "last.pt").read_bytes()
     bad = priors.copy()
     bad[:] = np.nan
@@ -103,9 +99,7 @@ def test_non_finite_loss_stops_with_clear_error_and_keeps_checkpoint(tiny_world)
 
 
 def test_checkpoint_of_another_architecture_is_one_clear_error(tiny_world, tmp_path):
-    over = {"train": {"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
-            "model": {"img_size": 32, "n_pts": 64}}
-    cfg = load_pipeline_config(write_config(tiny_world, **over))
+    cfg = quick_config(tiny_world)
     priors, _ = ensure_priors(cfg)
     run = tiny_world / "arch"
     train(cfg, run, priors, progress=False)
