@@ -121,13 +121,16 @@ def square_crop(bbox: np.ndarray, height: int, width: int, max_side: int = 440) 
 def sample_choose(valid: np.ndarray, n_pts: int, rng: np.random.Generator | None) -> np.ndarray:
     """Flat crop indices of ``valid`` pixels: a random subset of n_pts, or wrap-padded if fewer.
 
-    With rng None the subset is the first n_pts (deterministic evaluation).
+    With rng None (deterministic evaluation) the subset is evenly strided over the valid pixels in
+    raster order, so that it covers the whole instance as SPD's random test-time subset does; the
+    first n_pts pixels would be a strip along the top of a large object.
     """
     choose = np.flatnonzero(valid)
     if len(choose) == 0:
         raise ValueError("no valid pixel to choose from")
     if len(choose) > n_pts:
-        sel = rng.choice(len(choose), n_pts, replace=False) if rng is not None else np.arange(n_pts)
+        sel = rng.choice(len(choose), n_pts, replace=False) if rng is not None else \
+            np.linspace(0, len(choose) - 1, n_pts).round().astype(np.int64)
         choose = choose[np.sort(sel)]
     elif len(choose) < n_pts:
         choose = np.pad(choose, (0, n_pts - len(choose)), mode="wrap")

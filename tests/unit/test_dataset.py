@@ -70,6 +70,17 @@ def test_choose_subset_and_wrap_padding():
     assert len(np.unique(got)) == 10 and np.all(np.diff(got) > 0)
 
 
+def test_deterministic_choose_covers_the_whole_instance():
+    """Evaluation (rng None) must not take the first rows of a large mask: the subset spans all of it."""
+    valid = np.zeros((40, 40), bool)
+    valid[5:35, 8:30] = True  # 660 pixels for 64 points
+    got = sample_choose(valid.ravel(), 64, None)
+    rows = got // 40
+    assert len(np.unique(got)) == 64 and np.all(valid.ravel()[got])
+    assert rows.min() <= 6 and rows.max() >= 33  # top to bottom
+    np.testing.assert_array_equal(got, sample_choose(valid.ravel(), 64, None))  # deterministic
+
+
 def test_remap_choose_matches_formula():
     choose = np.array([0, 41, 120 * 120 - 1, 5 * 120 + 77])
     got = remap_choose(choose, 120, 64)
