@@ -146,6 +146,7 @@ def nocs_error_table(runs: dict[str, dict], n: int = 192) -> str:
     """
     import torch
 
+    from model.outputs import nocs_estimate
     from pipelines.config import SourceConfig, load_pipeline_config
     from pipelines.dataset import TrainDataset, collate
     from pipelines.run import ensure_priors
@@ -165,7 +166,7 @@ def nocs_error_table(runs: dict[str, dict], n: int = 192) -> str:
             with torch.inference_mode():
                 for b in torch.utils.data.DataLoader(ds, batch_size=32, collate_fn=collate):
                     o = model(b["rgb"], b["points"], b["choose"], b["cat_id"], b["prior"])
-                    nocs = torch.softmax(o.assign, -1) @ (b["prior"] + o.deform)  # (B, N, 3)
+                    nocs = nocs_estimate(o, b["prior"])  # (B, N, 3)
                     e = (nocs - b["nocs"]).norm(dim=-1).mean(1)  # (B,)
                     zero += b["nocs"].norm(dim=-1).mean(1).tolist()
                     for c, x in zip(b["cat_id"].tolist(), e.tolist()):

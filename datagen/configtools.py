@@ -12,6 +12,7 @@ import copy
 import dataclasses
 import hashlib
 import json
+import re
 import types
 import typing
 from collections.abc import Sequence
@@ -124,6 +125,9 @@ def read_yaml_mapping(path: str | Path, hint: str = "") -> dict:
     return data or {}
 
 
+_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def apply_overrides(raw: dict, overrides: Sequence[str], where: str = "--set") -> dict:
     """``raw`` with each ``dotted.key=value`` of ``overrides`` set (values read as YAML scalars/lists).
 
@@ -140,6 +144,8 @@ def apply_overrides(raw: dict, overrides: Sequence[str], where: str = "--set") -
             value = yaml.safe_load(text)
         except yaml.YAMLError:
             raise UserError(f"{where} {key}: the value {text!r} is not valid YAML") from None
+        if isinstance(value, str) and _FLOAT.fullmatch(value.strip()):
+            value = float(value)  # YAML 1.1 reads 3e-4 (no dot) as a string
         node = out
         for i, part in enumerate(parts[:-1]):
             node = node.setdefault(part, {})

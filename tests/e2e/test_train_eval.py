@@ -140,6 +140,16 @@ def test_bad_config_names_key_and_file(tmp_path):
         load_pipeline_config(cfg)
 
 
+def test_set_overrides_reach_the_config_and_are_checked(tmp_path):
+    cfg = write_config(tmp_path)
+    got = load_pipeline_config(cfg, ["model.rgb=psp", "train.lr=3e-4", "data.splits.train.frames=7"])
+    assert (got.model.rgb, got.train.lr, got.data.splits["train"].frames) == ("psp", 3e-4, 7)
+    proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "eval", "--config", str(cfg),
+                           "--set", "model.rgbx=psp"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "unknown key 'model.rgbx'" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
 def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
     """Mask R-CNN results in SPD's layout drive the predictions: their classes, boxes and scores."""
     import pickle

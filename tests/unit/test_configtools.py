@@ -63,8 +63,8 @@ def test_missing_file_and_bad_yaml(tmp_path):
 
 def test_overrides_set_nested_keys_without_touching_the_input():
     raw = {"name": "a", "model": {"rgb": "pixelformer"}}
-    out = apply_overrides(raw, ["model.rgb=psp", "train.lr=1.0e-3", "train.sizes=[1, 2]", "name=b"])
-    assert out == {"name": "b", "model": {"rgb": "psp"}, "train": {"lr": 1e-3, "sizes": [1, 2]}}
+    out = apply_overrides(raw, ["model.rgb=psp", "train.lr=1.0e-3", "train.sizes=[1, 2]", "name=b", "train.wd=3e-4"])
+    assert out == {"name": "b", "model": {"rgb": "psp"}, "train": {"lr": 1e-3, "sizes": [1, 2], "wd": 3e-4}}
     assert raw == {"name": "a", "model": {"rgb": "pixelformer"}}
 
 
