@@ -70,6 +70,14 @@ def _eval(args: argparse.Namespace) -> None:
     print(json.dumps({k: data[k] for k in ("published", "corrected", "images")}, indent=1))
 
 
+def _config_args(p: argparse.ArgumentParser, config_help: str = "pipeline config (YAML)") -> None:
+    """--config, --out and --set: what every subcommand that runs a config takes."""
+    p.add_argument("--config", required=True, help=config_help)
+    p.add_argument("--out", default=None, help="run folder (default: runs/<name>)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. --set model.rgb=psp --set train.time_budget_min=30 (repeatable)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pipeline", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -89,31 +97,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_evaluate_results)
 
     fmt = argparse.ArgumentDefaultsHelpFormatter
-    set_help = "override a config key, e.g. --set model.rgb=psp --set train.time_budget_min=30 (repeatable)"
     p = sub.add_parser("run", help="end-to-end jobs")
     jobs = p.add_subparsers(dest="job", required=True, metavar="JOB")
     j = jobs.add_parser("train-eval", help="meshes, priors, frames, training, poses, metrics and report; resumes",
                         formatter_class=fmt)
-    j.add_argument("--config", required=True, help="pipeline config (YAML), e.g. configs/default.yaml")
-    j.add_argument("--out", default=None, help="run folder (default: runs/<name>)")
+    _config_args(j, "pipeline config (YAML), e.g. configs/default.yaml")
     j.add_argument("--workers", type=int, default=2, help="rendering processes")
-    j.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
     j.set_defaults(func=_run_train_eval)
 
     p = sub.add_parser("train", help="train the config's model (its meshes, priors and frames must exist)",
                        formatter_class=fmt)
-    p.add_argument("--config", required=True, help="pipeline config (YAML)")
-    p.add_argument("--out", default=None, help="run folder (default: runs/<name>)")
+    _config_args(p)
     p.add_argument("--resume", action="store_true", help="continue from the run folder's last checkpoint")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
     p.set_defaults(func=_train)
 
     p = sub.add_parser("eval", help="poses, NOCS metrics and report of a checkpoint on the config's eval split",
                        formatter_class=fmt)
-    p.add_argument("--config", required=True, help="pipeline config (YAML)")
-    p.add_argument("--out", default=None, help="run folder (default: runs/<name>)")
+    _config_args(p)
     p.add_argument("--checkpoint", default=None, help="checkpoint (default: <run>/checkpoints/last.pt)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
     p.set_defaults(func=_eval)
     return parser
 
