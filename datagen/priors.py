@@ -23,6 +23,7 @@ reference priors in shared/reference/spd_mean_shapes.npy.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -134,3 +135,28 @@ def make_priors(per_category: int, out: str | Path, seed: int = 0, iterations: i
 def distance_table(priors: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """(6, 6) Chamfer distances: row = built prior, column = reference category."""
     return np.array([[chamfer(p, r) for r in reference] for p in priors])
+
+
+class ScaledDistance(NamedTuple):
+    scale: float  # the uniform scale about the origin applied to the prior
+    chamfer: float  # Chamfer distance of the scaled prior to the reference
+
+
+def scale_aligned_chamfer(prior: np.ndarray, reference: np.ndarray, lo: float = 0.6, hi: float = 1.2,
+                          step: float = 0.005) -> ScaledDistance:
+    """The Chamfer distance of ``prior`` (n, 3) to ``reference`` (m, 3) at the best uniform scale.
+
+    Separates shape from size: SPD's means are decoded mean embeddings, smaller than the
+    barycentres of unit-diagonal instances (by 4-6 % for most categories and 21 % for the camera,
+    BENCHMARKS.md), so the raw distance mixes the two.
+    The scale is searched on a grid of ``step`` over [lo, hi] (the cost is not convex in it).
+    """
+    for name, a in (("prior", prior), ("reference", reference)):
+        if a.ndim != 2 or a.shape[1] != 3:
+            raise ValueError(f"{name} must be (n, 3), got {a.shape}")
+    if not 0 < lo < hi:
+        raise ValueError(f"need 0 < lo < hi, got {lo}, {hi}")
+    grid = np.arange(lo, hi + step / 2, step)
+    costs = [chamfer(s * prior, reference) for s in grid]
+    k = int(np.argmin(costs))
+    return ScaledDistance(float(grid[k]), float(costs[k]))

@@ -61,12 +61,15 @@ def ensure_priors(cfg: PipelineConfig) -> tuple[np.ndarray, str]:
 
 
 def _priors_file(cfg: PipelineConfig) -> tuple[np.ndarray, str]:
+    from datagen.library import GENERATOR
     from datagen.priors import build_priors, load_priors
 
     p = cfg.priors
     if p.source != "build":
         return load_priors(p.source), f"loaded from {p.source}"
-    path = Path(cfg.data.meshes) / f"priors_n{p.per_category}_s{cfg.meshes.seed}_it{p.iterations}.npy"
+    # The generator's hash is in the name: after a change to the shape code the library's
+    # instances are regenerated, and priors built from the old ones must not be taken for theirs.
+    path = Path(cfg.data.meshes) / f"priors_n{p.per_category}_s{cfg.meshes.seed}_it{p.iterations}_g{GENERATOR[:12]}.npy"
     how = (f"Chamfer barycentre of {p.per_category} training instances per category "
            f"({p.iterations} iterations), {path}")
     if path.is_file():

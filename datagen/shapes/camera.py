@@ -24,19 +24,24 @@ from datagen.shapes.base import (
 STYLES = ("compact", "mirrorless", "dslr")
 _Y_TO_X = rot_z(-np.pi / 2)  # lathe axis (y) -> lens axis (+x)
 _WIDTH = {"compact": (0.09, 0.11), "mirrorless": (0.11, 0.13), "dslr": (0.13, 0.15)}  # metres
-# Proportions: body height / W, body depth / W, lens radius / body height, lens length / W.
-# Tuned so that the Chamfer mean of many instances matches the reference mean shape.
+# Proportions, from the published bodies of real cameras: body height / W, body depth / W,
+# lens radius / body height, lens length / W. Compacts (e.g. 95-105 x 54-61 x 22-41 mm, W x H x
+# D) have H/W 0.55-0.6 and a lens barrel of 0.6-0.8 H across, retracted to extended. Mirrorless
+# bodies (116-120 x 67-88 x 47-59 mm with the grip) and DSLRs (124-141 x 97-113 x 70-78 mm with
+# the grip and the prism hump) are taller; their kit lenses are 61-69 mm across and 30-65 mm
+# long (pancake to a retracted zoom). SPD's camera mean has the same proportions (H/W 0.65,
+# D/W 0.33, lens r/H 0.38, measured by bench/camera_reference.py), at a smaller size.
 _RATIOS = {
-    "compact": ((0.405, 0.478), (0.172, 0.219), (0.492, 0.608), (0.110, 0.200)),
-    "mirrorless": ((0.405, 0.478), (0.181, 0.229), (0.550, 0.667), (0.140, 0.220)),
-    "dslr": ((0.421, 0.494), (0.190, 0.238), (0.550, 0.667), (0.140, 0.220)),
+    "compact": ((0.55, 0.62), (0.22, 0.32), (0.30, 0.40), (0.08, 0.25)),
+    "mirrorless": ((0.52, 0.62), (0.25, 0.33), (0.36, 0.46), (0.20, 0.45)),
+    "dslr": ((0.56, 0.64), (0.30, 0.38), (0.30, 0.40), (0.20, 0.45)),
 }
-_CORNER = 0.55  # largest top-corner radius of the body's front outline / body height
+_CORNER = 0.4  # largest top-corner radius of the body's front outline / body height
 _GRIP = ((0.26, 0.38), (0.25, 0.42))  # grip width / W, grip depth / body depth
-_HUMP = ((0.3, 0.5), (0.32, 0.48))  # DSLR viewfinder hump: height / body height, width / W
-_FLASH_P = 0.5  # share of DSLR / mirrorless bodies with an external flash on the hot shoe
+_HUMP = ((0.22, 0.38), (0.32, 0.48))  # DSLR viewfinder hump: height / body height, width / W
+_FLASH_P = 0.15  # share of DSLR / mirrorless bodies with an external flash on the hot shoe
 _FLASH_H = (0.3, 0.5)  # flash body height / body height
-_LENS_DROP = 0.15  # how far the lens barrel may reach below the body's bottom, / body height
+_LENS_DROP = 0.05  # how far the lens barrel may reach below the body's bottom, / body height
 
 
 def _lens(rng, r: float, length: float, front: float, mat: Material, steps: int):
@@ -66,8 +71,7 @@ def generate(rng: np.random.Generator) -> Shape:
     dark = rng.random() < 0.7
     body_mat = materials.plastic(rng, dark=dark) if style != "compact" or rng.random() < 0.5 else \
         materials.metal(rng, tint=rng.random() < 0.5)
-    # The body: a prism along the lens axis whose front outline is a rounded rectangle; its top
-    # corners are rounded more on bigger bodies (the dome-like silhouette of the reference).
+    # The body: a prism along the lens axis whose front outline is a rounded rectangle.
     bv, bf = rounded_prism(Db, Hb, W, _CORNER * Hb * rng.uniform(0.6, 1.0), 0.08 * Hb)
     parts = [make_part("body", transform(bv, None, (-Db / 2, 0.0, 0.0)), bf, body_mat)]
     lens_z = 0.0
@@ -102,7 +106,7 @@ def generate(rng: np.random.Generator) -> Shape:
     lens_mat = materials.plastic(rng, dark=True) if rng.random() < 0.8 else materials.metal(rng)
     lens_mat = Material(lens_mat.base_color, lens_mat.metallic, lens_mat.roughness,
                         materials.ring_texture(rng, lens_mat.base_color))
-    # Big lenses sit low, their barrel level with the bottom of the body (as on most DSLRs).
+    # Interchangeable lenses sit low, their barrel near the bottom of the body (as on most DSLRs).
     lens_y = -(Hb / 2 - lens_r) - Hb * rng.uniform(0.0, _LENS_DROP) if style != "compact" else 0.0
     barrel, glass = _lens(rng, lens_r, lens_len, 0.0, lens_mat, int(rng.integers(2, 5)))
     for p in (barrel, glass):

@@ -15,6 +15,7 @@ from datagen.priors import (
     distance_table,
     load_priors,
     make_priors,
+    scale_aligned_chamfer,
 )
 
 
@@ -55,9 +56,9 @@ def test_prior_shape_and_order(built_priors):
 
 
 def _xfail_camera(cat):
-    # Known gap, measured in BENCHMARKS.md: the reference camera mean is a blurred average with a
-    # dome-like silhouette; cameras that still look like cameras reach ~2.3e-3, not 2.0e-3.
-    mark = pytest.mark.xfail(strict=True, reason="camera prior CD to the reference is ~2.3e-3 (target 2.0e-3)")
+    # Known gap, measured in BENCHMARKS.md: SPD's camera mean is a camera of realistic proportions
+    # at 0.79 of the size of unit-diagonal cameras, in a halo; unscaled, real proportions reach ~3.8e-3.
+    mark = pytest.mark.xfail(strict=True, reason="camera prior CD to the reference is ~3.8e-3 (target 2.0e-3)")
     return pytest.param(cat, marks=mark) if cat == "camera" else cat
 
 
@@ -72,7 +73,28 @@ def test_priors_nearest_own_category(built_priors, reference_priors_path):
     table = distance_table(built_priors, load_priors(reference_priors_path))
     for c, cat in enumerate(CATEGORIES):
         assert np.argmin(table[c]) == c, f"{cat} is nearer another category: {table[c]}"
-        assert table[c, c] < 3.5e-3, f"{cat}: CD to reference {table[c, c]:.2e}"
+        assert table[c, c] < 5e-3, f"{cat}: CD to reference {table[c, c]:.2e}"
+        others = np.delete(table[c], c)
+        assert others.min() > 2 * table[c, c], f"{cat}: another category is not far: {table[c]}"
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_prior_shapes_match_reference_at_best_scale(built_priors, reference_priors_path, category):
+    c = CATEGORIES.index(category)
+    ref = load_priors(reference_priors_path)[c].astype(np.float64)
+    scale, cd = scale_aligned_chamfer(built_priors[c].astype(np.float64), ref)
+    assert cd < 2.0e-3, f"{category}: CD to reference at the best scale {scale:.3f} is {cd:.2e}"
+    assert 0.7 < scale <= 1.05, f"{category}: best scale {scale:.3f}"
+
+
+def test_scale_aligned_chamfer_recovers_a_known_scale():
+    rng = np.random.default_rng(0)
+    ref = rng.normal(size=(512, 3)) * [0.3, 0.2, 0.1]
+    s, cd = scale_aligned_chamfer(ref / 0.85, ref)
+    assert abs(s - 0.85) <= 0.005 and cd < 1e-4
+    assert scale_aligned_chamfer(ref, ref).scale == pytest.approx(1.0)
+    with pytest.raises(ValueError, match=r"prior must be \(n, 3\)"):
+        scale_aligned_chamfer(ref[:, :2], ref)
 
 
 def test_reference_priors_load_as_drop_in(reference_priors_path):
@@ -96,3 +118,19 @@ def test_make_priors_writes_atomically(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["p.npy"]
     with pytest.raises(UserError, match=r"\.npy"):
         make_priors(1, tmp_path / "p.txt")
+
+
+def test_cached_priors_belong_to_the_generator_that_built_them(tmp_path, monkeypatch):
+    import datagen.library
+    from pipelines.config import load_pipeline_config
+    from pipelines.run import ensure_priors
+
+    cfg = load_pipeline_config("configs/tiny.yaml", [f"data.meshes={tmp_path}", "priors.per_category=1",
+                                                     "priors.iterations=1"])
+    first, how = ensure_priors(cfg)
+    assert len(list(tmp_path.glob("priors_*.npy"))) == 1 and datagen.library.GENERATOR[:12] in how
+    again, _ = ensure_priors(cfg)  # cached
+    np.testing.assert_array_equal(first, again)
+    monkeypatch.setattr(datagen.library, "GENERATOR", "0" * 64)  # as after an edit to the shape code
+    _, how = ensure_priors(cfg)
+    assert len(list(tmp_path.glob("priors_*.npy"))) == 2 and "_g000000000000" in how
