@@ -97,7 +97,8 @@ def main() -> None:
     ap.add_argument("--reference", default=str(REFERENCE))
     args = ap.parse_args()
     ref = load_priors(args.reference)[2].astype(np.float64)
-    print(f"reference camera: box extents {np.round(ref.max(0) - ref.min(0), 3).tolist()}, diagonal {diagonal(ref):.3f}")
+    ext = np.round(ref.max(0) - ref.min(0), 3).tolist()
+    print(f"reference camera: box extents {ext}, diagonal {diagonal(ref):.3f}")
 
     print("\n| box + lens solid | box diagonal | Chamfer to the reference | H / W | D / W | r / H | L / W |")
     print("|---|---|---|---|---|---|---|")
