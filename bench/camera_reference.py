@@ -17,7 +17,7 @@ cylinder (radius r, length L) on its +x face, 2048 points sampled over its surfa
    datagen/priors.py builds them, and Wasserstein-2, which averages matched points) of 16
    unit-diagonal solids whose H, D, r, L are log-normally spread with sigma 0 ... 0.7.
 
-Prints three markdown tables (Chamfer x 1e-3). About two minutes on one core.
+Prints three markdown tables (Chamfer x 1e-3) and a line of halo quantiles; a few minutes on one core.
 """
 
 from __future__ import annotations
