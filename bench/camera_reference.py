@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.priors import REFERENCE  # noqa: E402
 from datagen.priors import chamfer, chamfer_barycentre, load_priors  # noqa: E402
 
-# Start of every fit: the proportions read off the reference's slices (metres of NOCS space).
+# Start of every fit: the proportions read off the reference's slices (NOCS units).
 START = np.array([0.57, 0.37, 0.18, 0.14, 0.10, -0.02, 0.02, 0.08])
 
 
