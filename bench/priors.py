@@ -25,7 +25,7 @@ from bench.record import append_row  # noqa: E402
 from datagen.categories import CATEGORIES  # noqa: E402
 from datagen.priors import build_priors, distance_table, load_priors, scale_aligned_chamfer  # noqa: E402
 
-REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "spd_mean_shapes.npy"
+REFERENCE = Path(__file__).resolve().parents[1] / "assets" / "spd_mean_shapes.npy"
 
 
 def main() -> None:

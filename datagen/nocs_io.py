@@ -13,7 +13,8 @@ Layout: the frame with index i of a split lives at ``<root>/<split>/<i // 10:05d
                    bbox_obj, bbox_visib) plus frame flags (SPD rules, placement retries)
     _nocs.npy      optional: (H, W, 3) float32 NOCS, NaN off-instance (lossless)
     _depth_clean.png  optional: exact uint16 mm depth when sensor noise is on
-    _label.pkl     SPD's label keys (written last: it completes the frame)
+    _label.pkl     SPD's label keys (written last: it completes the frame); mug poses in SPD's mug
+                   frame, everything else in the plain NOCS frame (datagen/labels.py)
 
 Units: metres in memory, millimetres on disk. NOCS coordinates are in [-0.5, 0.5].
 
@@ -36,6 +37,7 @@ import numpy as np
 from datagen.errors import UserError
 from datagen.fileio import ensure_dir
 
+FORMAT = "datagen-nocs/2"  # dataset.json's format: 2 = mug labels in SPD's mug frame (1: plain NOCS frame)
 FRAMES_PER_FOLDER = 10
 BASE_FILES = ("color.png", "depth.png", "mask.png", "coord.png", "meta.txt", "gt_info.json")
 LABEL_FILE = "label.pkl"

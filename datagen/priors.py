@@ -17,7 +17,7 @@ only lower the objective, so the iteration decreases monotonically. It starts fr
 instance (smallest summed Chamfer distance to the others).
 
 Frames: NOCS canonical frame; mugs in SPD's mug frame (origin on the body axis), like the
-reference priors in shared/reference/spd_mean_shapes.npy.
+reference priors in assets/spd_mean_shapes.npy (SPD, MIT licence).
 """
 
 from __future__ import annotations

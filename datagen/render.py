@@ -42,6 +42,22 @@ from dataclasses import dataclass, field
 _OPENGL_FIRST = "OpenGL" in sys.modules and "PYOPENGL_PLATFORM" not in os.environ
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
+
+def _load_triton_first() -> None:
+    """PyPI's torch (a CUDA build) brings triton, whose libtriton carries its own copy of LLVM.
+    Loaded after OSMesa's llvmpipe (Mesa's libLLVM) in one process, its static initialisers bind to
+    Mesa's LLVM and segfault, which happens as soon as torch.optim imports torch._dynamo after a
+    render. Loaded first, it keeps its symbols local and each library keeps its own LLVM."""
+    import importlib.util
+
+    if "triton" not in sys.modules and importlib.util.find_spec("triton") is not None:
+        with contextlib.suppress(ImportError, OSError):
+            import triton._C.libtriton  # noqa: F401
+
+
+if os.environ["PYOPENGL_PLATFORM"] == "osmesa":
+    _load_triton_first()
+
 import OpenGL  # noqa: E402
 
 # PyOpenGL calls glGetError after every GL call by default, which doubles the Python cost of a

@@ -1,4 +1,4 @@
-"""Rendering a dataset in shards: which frames a shard owns, resume, labels, manifests, workers.
+"""Rendering a dataset in shards: which frames a shard owns, resume, manifests, workers.
 
 ``render_shard(config, shard, num_shards, out, ...)`` renders shard I of N of every split the
 config names (or of one split) into the dataset root ``out``, in the layout of nocs_io.py.
@@ -19,12 +19,9 @@ split in index order (SPD's ``<split>_list.txt``); ``is_frame_complete`` tells w
 Resume. Complete frames are skipped; temporaries of incomplete ones are removed and the frame
 is rendered again. Killing a render loses at most the frames in flight.
 
-Labels (``_label.pkl``) come from the exact scene: the poses the layout placed and the
-renderer's mask; SPD's rules are applied as SPD applies them: an instance with fewer than 64
-pixels of valid depth is left out of the label (kept in _meta.txt and _gt_info.json with
-``in_label: false``), and a frame where an instance box is wider than 600 or taller than 440 px
-(scaled to the image size) is flagged ``spd_valid: false`` in the label, _gt_info.json and the
-manifest (viewpoints are resampled to make that rare).
+Labels come from the exact scene (datagen/labels.py, which states their pose convention: mugs in
+SPD's mug frame). ``FORMAT`` versions that convention: a folder written with another format is
+refused with a line that says to re-render, and pipelines' loaders refuse it too.
 """
 
 from __future__ import annotations
@@ -52,22 +49,12 @@ from datagen.configtools import config_hash, to_dict
 from datagen.dataset_config import DatasetConfig, load_dataset_config
 from datagen.errors import UserError
 from datagen.fileio import atomic_pickle, atomic_write_text, ensure_dir
+from datagen.labels import make_labels
 from datagen.library import MeshLibrary
-from datagen.scene import (
-    SPD_MIN_PIXELS,
-    STREAM_NOISE,
-    Intrinsics,
-    Layout,
-    cam_T_obj,
-    frame_rng,
-    layout_index,
-    sample_layout,
-    sample_view,
-    spd_box_limits,
-)
+from datagen.scene import STREAM_NOISE, Intrinsics, Layout, frame_rng, layout_index, sample_layout, sample_view
 
 log = logging.getLogger(__name__)
-FORMAT = "datagen-nocs/1"
+FORMAT = nocs_io.FORMAT
 
 
 # ---------------------------------------------------------------------------------------------
@@ -95,13 +82,6 @@ def frame_extras(cfg: DatasetConfig) -> tuple[str, ...]:
 
 # ---------------------------------------------------------------------------------------------
 # One frame
-
-
-def _bbox_spd(mask: np.ndarray) -> list[int]:
-    """SPD's box of a boolean mask: [y1, x1, y2, x2] with y2 and x2 exclusive."""
-    rows = np.flatnonzero(mask.any(1))
-    cols = np.flatnonzero(mask.any(0))
-    return [int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1]
 
 
 def _no_instances(cfg: DatasetConfig, split: str) -> str:
@@ -202,94 +182,21 @@ class FrameMaker:
         times["compose_noise"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        label, gt_info, meta, nocs_float = self._labels(split, index, layout, view, res, depth_mm,
-                                                         depth_exact, background_name)
+        labels = make_labels(nocs_io.frame_name(split, index), intr, layout, view, res.inst, res.px_all,
+                             res.bbox_all, res.handle, depth_mm, depth_exact, self.metas, self._sizes(layout),
+                             cfg.output.handle_min_pixels, cfg.output.float_nocs, background_name)
         times["labels"] = time.perf_counter() - t
         frame = nocs_io.FrameData(
             color=np.ascontiguousarray(color, dtype=np.uint8), depth_mm=depth_mm, mask=mask, coord=res.nocs,
-            meta=meta, label=label, gt_info=gt_info, nocs_float=nocs_float,
+            meta=labels.meta, label=labels.label, gt_info=labels.gt_info, nocs_float=labels.nocs_float,
             depth_clean_mm=(nocs_io.depth_to_mm(depth_exact)
                             if nocs_io.CLEAN_DEPTH_FILE in frame_extras(cfg) else None))
         return frame, times
 
-    def _labels(self, split, index, layout, view, res, depth_mm, depth_exact, background_name):
-        cfg, intr = self.cfg, self.intr
-        inst = res.inst
-        max_w, max_h = spd_box_limits(intr.width, intr.height)
-        lab = {k: [] for k in ("instance_ids", "class_ids", "bboxes", "scales", "rotations", "translations",
-                               "model_list", "handle_visibility", "size", "poses")}
-        objects_info, meta, reasons = [], [], []
-        nocs_float = np.full((*inst.shape, 3), np.nan, dtype=np.float32) if cfg.output.float_nocs else None
-        if nocs_float is not None:
-            v, u = np.mgrid[0:inst.shape[0], 0:inst.shape[1]]
-        has_depth = depth_mm > 0
-        for obj in layout.objects:
-            m = inst == obj.inst_id
-            px_visib = int(m.sum())
-            px_valid = int((m & has_depth).sum())
-            px_all = int(res.px_all.get(obj.inst_id, 0))
-            info = {"inst_id": obj.inst_id, "class_id": obj.class_id, "model_id": obj.model_id,
-                    "category": obj.category, "rest": obj.rest, "px_count_all": px_all,
-                    "px_count_visib": px_visib, "px_count_valid": px_valid,
-                    "visib_fract": round(px_visib / px_all, 6) if px_all > 0 else 0.0,
-                    "bbox_obj": list(res.bbox_all.get(obj.inst_id, (-1, -1, -1, -1))),
-                    "bbox_visib": [-1, -1, -1, -1], "in_label": False}
-            if px_visib:
-                y1, x1, y2, x2 = _bbox_spd(m)
-                info["bbox_visib"] = [x1, y1, x2 - x1, y2 - y1]
-                meta.append((obj.inst_id, obj.class_id, obj.synset, obj.model_id))
-            if obj.class_id > 0 and px_visib:
-                if x2 - x1 > max_w or y2 - y1 > max_h:
-                    reasons.append(f"box of instance {obj.inst_id} is {x2 - x1} x {y2 - y1} px "
-                                   f"(SPD limit {max_w:.0f} x {max_h:.0f})")
-                s, R, t = cam_T_obj(view, obj)
-                if obj.category == "mug":
-                    hp = int((res.handle & m).sum())
-                    info["handle_px"] = hp
-                    info["handle_visible"] = hp >= cfg.output.handle_min_pixels
-                if px_valid >= SPD_MIN_PIXELS:
-                    info["in_label"] = True
-                    lab["instance_ids"].append(obj.inst_id)
-                    lab["class_ids"].append(obj.class_id)
-                    lab["bboxes"].append([y1, x1, y2, x2])
-                    lab["scales"].append(s)
-                    lab["rotations"].append(R)
-                    lab["translations"].append(t)
-                    lab["model_list"].append(obj.model_id)
-                    lab["handle_visibility"].append(int(info.get("handle_visible", True)))
-                    lab["size"].append(self.renderer.assets(self.metas[obj.model_id]).nocs_size)
-                    pose = np.eye(4)
-                    pose[:3, :3] = s * R
-                    pose[:3, 3] = t
-                    lab["poses"].append(pose)
-                if nocs_float is not None:
-                    z = depth_exact[m].astype(np.float64)
-                    p = np.stack([(u[m] - intr.cx) * z / intr.fx, (v[m] - intr.cy) * z / intr.fy, z], 1)
-                    nocs_float[m] = ((p - t) @ R / s).astype(np.float32)
-            objects_info.append(info)
-        if not lab["instance_ids"]:
-            reasons.append("no instance with 64 valid depth pixels")
-        n = len(lab["instance_ids"])
-        label = {
-            "instance_ids": [int(i) for i in lab["instance_ids"]],
-            "class_ids": [int(c) for c in lab["class_ids"]],
-            "bboxes": np.array(lab["bboxes"], dtype=np.int32).reshape(n, 4),
-            "scales": np.array(lab["scales"], dtype=np.float32).reshape(n),
-            "rotations": np.array(lab["rotations"], dtype=np.float32).reshape(n, 3, 3),
-            "translations": np.array(lab["translations"], dtype=np.float32).reshape(n, 3),
-            "model_list": [str(x) for x in lab["model_list"]],
-            "handle_visibility": np.array(lab["handle_visibility"], dtype=np.int32).reshape(n),
-            "size": np.array(lab["size"], dtype=np.float32).reshape(n, 3),
-            "poses": np.array(lab["poses"], dtype=np.float32).reshape(n, 4, 4),
-            "spd_valid": not reasons,
-        }
-        gt_info = {"frame": nocs_io.frame_name(split, index), "layout": layout.index,
-                   "support": layout.support, "background": background_name, "spd_valid": not reasons,
-                   "spd_reasons": reasons, "layout_retries": layout.retries,
-                   "objects_skipped": layout.skipped, "view_retries": view.retries,
-                   "view_spd_boxes_ok": view.spd_boxes_ok,
-                   "objects": objects_info}
-        return label, gt_info, meta, nocs_float
+    def _sizes(self, layout: Layout) -> dict:
+        """model_id -> NOCS extent (3,) of the category objects of a layout."""
+        return {o.model_id: self.renderer.assets(self.metas[o.model_id]).nocs_size
+                for o in layout.objects if o.class_id > 0}
 
     def write(self, root: str | Path, split: str, index: int) -> dict:
         """Renders, encodes and writes one frame; returns its summary (with stage times)."""
@@ -449,6 +356,9 @@ def _shared_files(cfg: DatasetConfig, root: Path, library: MeshLibrary, pools: d
             old = json.loads(path.read_text())
         except ValueError:
             old = {}
+        if old.get("format") != FORMAT:
+            raise UserError(f"{root} holds a dataset of format {old.get('format')} (this version writes {FORMAT}: "
+                            f"mug labels in SPD's mug frame); render into a new --out folder or delete it")
         if old.get("content_hash") != chash:
             raise UserError(f"{root} holds a dataset rendered with another config or library (content hash "
                             f"{old.get('content_hash')}, this run {chash}); render into a new --out folder")

@@ -15,8 +15,12 @@ of side (max(h, w) // 40 + 1) * 40 (at most 440) centred on its box and shifted 
 points back-projected there (OpenCV camera frame, metres); nocs = decoded coord there; the crop is
 resized to img_size and ``choose`` remapped; ImageNet normalisation. Training adds colour jitter,
 one global shift U(-0.01, 0.01)^3 m to the points and the translation, and per-point jitter.
-Mugs move to SPD's mug frame with (T0, s0); symmetric classes (bottle, bowl, can) get the
-canonical rotation about y. Labels: cam_T_obj = [sR | t], p_cam = s R p_nocs + t.
+Labels are read as stored: cam_T_obj = [sR | t], p_cam = s R p + t, where for mugs p and the
+label are in SPD's mug frame (SPD's preprocessing writes mug labels that way, and so does datagen:
+datagen/labels.py). Only the mugs' NOCS coordinates move, nocs <- s0 (nocs + T0) with the model's
+(T0, s0) of mug_meta.pkl. Symmetric classes (bottle, bowl, can) get the canonical rotation about y.
+A rendered dataset of an older format (mug labels in the plain frame) is refused with a line that
+says to re-render it.
 
 Randomness: each sample draws from ``np.random.default_rng((seed, epoch, index))``, so a sample is
 the same whatever the number of DataLoader workers and whichever worker builds it.
@@ -37,7 +41,8 @@ import torch
 
 from datagen.categories import CATEGORIES
 from datagen.errors import UserError
-from datagen.nocs_io import read_color, read_coord, read_depth, read_label, read_mask
+from datagen.labels import to_mug_frame
+from datagen.nocs_io import FORMAT, read_color, read_coord, read_depth, read_label, read_mask
 
 CAMERA_K = (577.5, 577.5, 319.5, 239.5)
 REAL_K = (591.0125, 590.16775, 322.525, 244.11084)
@@ -80,6 +85,19 @@ def _read_list(path: Path) -> tuple[str, ...]:
     return lines
 
 
+def _check_format(root: Path) -> None:
+    """A rendered dataset must be of this version's format (the mug-label convention changed in 2)."""
+    path = root / "dataset.json"
+    try:
+        fmt = json.loads(path.read_text()).get("format") if path.is_file() else None
+    except ValueError:
+        fmt = None
+    if fmt != FORMAT:
+        raise UserError(f"{root} was rendered in format {fmt or 'unknown (no dataset.json)'}, this version reads "
+                        f"{FORMAT} (mug labels in SPD's mug frame): re-render it with datagen render into a new "
+                        f"folder")
+
+
 def open_source(root: str | Path, split: str, kind: str = "synthetic") -> FrameSource:
     """Opens one split of a dataset laid out as ``kind`` (synthetic, camera or real)."""
     root = Path(root)
@@ -89,6 +107,7 @@ def open_source(root: str | Path, split: str, kind: str = "synthetic") -> FrameS
         intr_path = root / "intrinsics.json"
         if not intr_path.is_file():
             raise UserError(f"not a rendered dataset (no intrinsics.json): {root}")
+        _check_format(root)
         intr = json.loads(intr_path.read_text())
         return FrameSource(f"synthetic:{split}", root, _read_list(root / f"{split}_list.txt"),
                            _read_pickle(root / "obj_models" / f"{split}.pkl", "object models"),
@@ -248,12 +267,11 @@ def build_sample(frame: Frame, idx: int, source: FrameSource, priors: np.ndarray
     s = float(np.asarray(lab["scales"][idx]).reshape(-1)[0])
     R = np.asarray(lab["rotations"][idx], dtype=np.float64)
     t = np.asarray(lab["translations"][idx], dtype=np.float64)
-    if cat == MUG_ID:
+    if cat == MUG_ID:  # the label is in the mug frame already; the coord map is not
+        if model_name not in source.mug_meta:
+            raise UserError(f"mug model '{model_name}' is not in the mug meta of {source.name}")
         T0, s0 = source.mug_meta[model_name]
-        T0 = np.asarray(T0, dtype=np.float64)
-        nocs = (s0 * (nocs + T0)).astype(np.float32)
-        t = t - s * R @ T0
-        s = s / s0
+        nocs = to_mug_frame(nocs, T0, s0)
     if augment:
         shift = rng.uniform(-0.01, 0.01, 3)
         points = points + shift.astype(np.float32)

@@ -5,9 +5,9 @@ its ground-truth mask (the SPD recipe, no augmentation), the network predicts th
 deformation, and Umeyama + RANSAC fits cam_T_obj = [sR | t] from the NOCS estimate to the observed
 points; the size is 2 max |p| per axis of the reconstructed model (prior + D).
 
-Frames: predictions live in the prior's frame, so mugs are in SPD's mug frame; the ground truth
-written beside them is moved to the same frame (t <- t - s R T0, s <- s / s0), exactly as SPD's
-test labels are, and its size is that of the GT model points (2 max |p| per axis).
+Frames: predictions live in the prior's frame, so mugs are in SPD's mug frame; so are the mug
+labels (SPD's convention, datagen/labels.py), which are written beside them as stored, with the
+size of the GT model points (2 max |p| per axis, mugs in the mug frame).
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from tqdm import tqdm
 
 from datagen.categories import CATEGORIES
 from pipelines.dataset import (
-    MUG_ID,
     EvalDataset,
     Frame,
     FrameSource,
@@ -54,16 +53,11 @@ class PredictionSummary:
 
 
 def gt_pose(label: dict, i: int, source: FrameSource) -> tuple[np.ndarray, np.ndarray]:
-    """Instance i's ground truth in the prior's frame: cam_T_obj (4, 4) and model size (3,)."""
-    cat = int(label["class_ids"][i]) - 1
+    """Instance i's ground truth in the prior's frame, as the label stores it: cam_T_obj (4, 4) and model size (3,)."""
     name = str(label["model_list"][i])
     s = float(np.asarray(label["scales"][i]).reshape(-1)[0])
     R = np.asarray(label["rotations"][i], dtype=np.float64)
     t = np.asarray(label["translations"][i], dtype=np.float64)
-    if cat == MUG_ID:
-        T0, s0 = source.mug_meta[name]
-        t = t - s * R @ np.asarray(T0, dtype=np.float64)
-        s = s / float(s0)
     sRT = np.eye(4)
     sRT[:3, :3], sRT[:3, 3] = s * R, t
     return sRT, model_size(np.asarray(source.models[name]))

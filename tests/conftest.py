@@ -1,4 +1,4 @@
-"""Shared fixtures: paths of the repository and of the shared reference data."""
+"""Shared fixtures: paths of the repository and of the reference data it ships."""
 
 from __future__ import annotations
 
@@ -7,12 +7,10 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
-REFERENCE_PRIORS = SHARED / "reference" / "spd_mean_shapes.npy"
+REFERENCE_PRIORS = REPO / "assets" / "spd_mean_shapes.npy"  # SPD's published means (assets/README.md)
 
 
 @pytest.fixture(scope="session")
 def reference_priors_path() -> Path:
-    if not REFERENCE_PRIORS.is_file():
-        pytest.skip(f"reference priors not found at {REFERENCE_PRIORS}")
+    assert REFERENCE_PRIORS.is_file(), f"the repository's copy of SPD's means is missing: {REFERENCE_PRIORS}"
     return REFERENCE_PRIORS

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -219,10 +220,40 @@ def test_ground_truth_nocs_round_trip_scores_perfectly(tiny_world):
             if m.n_gt[c]:
                 assert m.summary(cat)["3D75"] == 1.0 and m.summary(cat)["5deg2cm"] == 1.0, (formula, cat)
     assert (metrics["published"].n_gt > 0).sum() >= 4  # most categories appear in the tiny frames
+    assert metrics["published"].n_gt[list(metrics["published"].classes).index("mug")] > 0  # mugs round-trip too
+
+
+def _spd_label(source, prefix: str) -> dict:
+    """The frame's _label.pkl as SPD's preprocessing writes it, from the plain NOCS pose of each object
+    (kept in _gt_info.json) and mug_meta.pkl: mugs get scales s / s0, translations t - s R T0 and
+    poses [(s / s0) R | t - s R T0]; the other keys are copied."""
+    from datagen.nocs_io import read_label
+
+    base = str(source.root / prefix)
+    ours = read_label(base + "_label.pkl")
+    plain = {o["inst_id"]: np.asarray(o["cam_T_obj"], dtype=np.float64)
+             for o in json.loads(Path(base + "_gt_info.json").read_text())["objects"] if "cam_T_obj" in o}
+    lab = {k: ours[k] for k in ("instance_ids", "class_ids", "bboxes", "model_list", "handle_visibility", "size")}
+    scales, rotations, translations, poses = [], [], [], []
+    for iid, cid, name in zip(ours["instance_ids"], ours["class_ids"], ours["model_list"]):
+        sR, t = plain[iid][:3, :3], plain[iid][:3, 3]
+        s = np.cbrt(np.linalg.det(sR))
+        R = sR / s
+        if cid == 6:
+            T0, s0 = source.mug_meta[name]
+            t = t - s * R @ np.asarray(T0)
+            s = s / s0
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = s * R, t
+        scales.append(s), rotations.append(R), translations.append(t), poses.append(pose)
+    lab.update(scales=np.array(scales, np.float32), rotations=np.array(rotations, np.float32),
+               translations=np.array(translations, np.float32), poses=np.array(poses, np.float32))
+    return lab
 
 
 def test_camera25_layout_reads_like_the_rendered_frames(tiny_world, tmp_path):
-    """The same frames laid out as SPD's CAMERA25 (composed 3-channel depth, camera_<split>.pkl) load alike."""
+    """The same frames laid out as SPD's CAMERA25 (composed 3-channel depth, camera_<split>.pkl, mug labels
+    written as SPD's preprocessing writes them) give the same samples as the rendered frames."""
     import pickle
     import shutil
 
@@ -239,8 +270,9 @@ def test_camera25_layout_reads_like_the_rendered_frames(tiny_world, tmp_path):
     for prefix in ours.prefixes:
         dst = root / "CAMERA" / prefix
         dst.parent.mkdir(parents=True, exist_ok=True)
-        for suffix in ("color.png", "mask.png", "coord.png", "meta.txt", "label.pkl"):
+        for suffix in ("color.png", "mask.png", "coord.png", "meta.txt"):
             shutil.copy(str(ours.root / prefix) + "_" + suffix, str(dst) + "_" + suffix)
+        (Path(str(dst) + "_label.pkl")).write_bytes(pickle.dumps(_spd_label(ours, prefix), protocol=2))
         depth = cv2.imread(str(ours.root / prefix) + "_depth.png", cv2.IMREAD_UNCHANGED).astype(np.int64)
         composed = np.zeros(depth.shape + (3,), np.uint8)  # NOCS load_depth: ch1 * 256 + ch2 of BGR, 32001 = none
         d = np.where(depth > 0, depth, 32001)
@@ -257,5 +289,12 @@ def test_camera25_layout_reads_like_the_rendered_frames(tiny_world, tmp_path):
         assert x["kept"] == y["kept"]
         for sx, sy in zip(x["samples"], y["samples"]):
             np.testing.assert_array_equal(sx["raw_choose"], sy["raw_choose"])
-            np.testing.assert_array_equal(sx["nocs"], sy["nocs"])
+            # symmetric classes: nocs @ S with S from each label's R (float32 vs the float64 plain pose)
+            np.testing.assert_allclose(sx["nocs"], sy["nocs"], atol=1e-6)
             np.testing.assert_allclose(sx["points"][:, 2], sy["points"][:, 2])  # same depth; x, y follow K
+            for key in ("cat_id", "model"):
+                np.testing.assert_array_equal(sx[key], sy[key])
+            for key in ("scale", "rotation", "translation"):
+                np.testing.assert_allclose(sx[key], sy[key], atol=1e-6)
+            np.testing.assert_allclose(sx["sRT"], sy["sRT"], atol=1e-6)
+    assert any(int(s["cat_id"]) == 5 for k in range(len(a)) for s in a[k]["samples"]), "no mug in the frames"

@@ -64,14 +64,22 @@ def test_layout_and_shared_files(tiny_dataset, tiny_config, library):
     assert manifest["frames_spd_invalid"] == len(manifest["spd_invalid_frames"])
 
 
+def _mug_meta(root):
+    with open(root / "obj_models" / "mug_meta.pkl", "rb") as fh:
+        return pickle.load(fh)
+
+
 def test_nocs_agrees_with_depth(tiny_dataset, capsys):
-    """Back-projected depth == s R (decoded NOCS) + t for every label pixel with depth.
+    """The label convention: back-projected depth == s R nocs' + t from _label.pkl, as stored, for every
+    label pixel with depth; nocs' = s0 (nocs + T0) for mugs (SPD's mug frame), the decoded coord otherwise.
 
     The NOCS map comes from its own flat render pass (vertex colours = NOCS), the depth from the
-    id pass's depth buffer, the pose from the layout: nothing here is fitted.
+    id pass's depth buffer, the pose from the layout: nothing here is fitted. Mugs are checked with
+    the handle on either side of the view (the mug-frame offset T0 is along the handle axis).
     """
     K = _K(tiny_dataset)
-    residuals = []
+    mug_meta = _mug_meta(tiny_dataset)
+    residuals, mug_residuals = [], {"handle left": [], "handle right": []}
     for prefix in _prefixes(tiny_dataset):
         f = nocs_io.load_frame(prefix)
         P = nocs_io.back_project(f.depth_mm, K)
@@ -79,7 +87,15 @@ def test_nocs_agrees_with_depth(tiny_dataset, capsys):
         for k, iid in enumerate(lab["instance_ids"]):
             m = (f.mask == iid) & (f.depth_mm > 0)
             s, R, t = float(lab["scales"][k]), lab["rotations"][k].astype(np.float64), lab["translations"][k]
-            residuals.append(np.linalg.norm(P[m] - (s * f.nocs[m] @ R.T + t), axis=1))
+            nocs = f.nocs[m].astype(np.float64)
+            if lab["class_ids"][k] == 6:
+                T0, s0 = mug_meta[lab["model_list"][k]]
+                nocs = s0 * (nocs + T0)
+            r = np.linalg.norm(P[m] - (s * nocs @ R.T + t), axis=1)
+            residuals.append(r)
+            if lab["class_ids"][k] == 6:
+                side = "handle right" if R[0, 0] > 0 else "handle left"  # NOCS +x (the handle) in the image
+                mug_residuals[side].append(r)
     r = np.concatenate(residuals) * 1000.0
     med, p99 = float(np.median(r)), float(np.percentile(r, 99))
     with capsys.disabled():
@@ -88,6 +104,35 @@ def test_nocs_agrees_with_depth(tiny_dataset, capsys):
     # quantisation: depth 0.5 mm, NOCS 0.5 / 255 of the object's size per axis
     assert len(r) > 5000
     assert med < 1.0 and p99 < 2.5
+    for side, rs in mug_residuals.items():
+        assert rs, f"no mug with the {side} in the tiny dataset"
+        rm = np.concatenate(rs) * 1000.0
+        assert np.median(rm) < 1.0 and np.percentile(rm, 99) < 2.5, (side, np.median(rm))
+
+
+def test_mug_labels_are_in_spds_mug_frame(tiny_dataset):
+    """_label.pkl's mug pose = SPD's preprocessing of the plain pose kept in _gt_info.json:
+    scales s / s0, translations t - s R T0, poses [(s / s0) R | t - s R T0]; other categories plain."""
+    mug_meta = _mug_meta(tiny_dataset)
+    mugs = 0
+    for prefix in _prefixes(tiny_dataset):
+        lab = nocs_io.read_label(f"{prefix}_label.pkl")
+        plain = {o["inst_id"]: np.asarray(o["cam_T_obj"]) for o in nocs_io.read_gt_info(f"{prefix}_gt_info.json")
+                 ["objects"] if "cam_T_obj" in o}
+        for k, iid in enumerate(lab["instance_ids"]):
+            T = plain[iid]
+            s = np.cbrt(np.linalg.det(T[:3, :3]))
+            R, t = T[:3, :3] / s, T[:3, 3]
+            np.testing.assert_allclose(lab["rotations"][k], R, atol=1e-6)
+            if lab["class_ids"][k] == 6:
+                mugs += 1
+                T0, s0 = mug_meta[lab["model_list"][k]]
+                s, t = s / s0, t - s * R @ T0
+            np.testing.assert_allclose(lab["scales"][k], s, rtol=1e-6)
+            np.testing.assert_allclose(lab["translations"][k], t, atol=1e-6)
+            np.testing.assert_allclose(lab["poses"][k][:3, :3], s * R, atol=1e-6)
+            np.testing.assert_allclose(lab["poses"][k][:3, 3], t, atol=1e-6)
+    assert mugs > 0
 
 
 def test_ids_boxes_and_units_are_consistent(tiny_dataset):
@@ -147,7 +192,8 @@ def test_labels_match_the_library(tiny_dataset, library):
         lab = nocs_io.read_label(f"{prefix}_label.pkl")
         for k, mid in enumerate(lab["model_list"]):
             meta = metas[mid]
-            assert np.isclose(lab["scales"][k], meta.scale, rtol=1e-6)
+            s0 = meta.mug_s0 if meta.category == "mug" else 1.0  # mugs: SPD's mug frame
+            assert np.isclose(lab["scales"][k], meta.scale / s0, rtol=1e-6)
             assert np.allclose(lab["size"][k], meta.extent, atol=1e-5), "2 max |p| of the centred model"
 
 

@@ -86,3 +86,21 @@ def test_a_folder_of_another_dataset_is_refused(tmp_path, tiny_config):
     render_shard(cfg, 0, 1, out, frames=2)  # more frames of the same dataset: fine
     with pytest.raises(UserError, match="another config"):
         render_shard(cfg, 0, 1, out, seed=5)
+
+
+def test_a_dataset_of_the_old_label_format_is_refused_by_render_and_loader(tmp_path, tiny_config):
+    """Format 1 labelled mugs in the plain NOCS frame: neither a re-render nor a loader may mix it in."""
+    import json
+
+    from pipelines.dataset import open_source
+
+    cfg = dataclasses.replace(tiny_config, splits={"val": SplitConfig(frames=1, instances="val")})
+    out = tmp_path / "o"
+    render_shard(cfg, 0, 1, out)
+    open_source(out, "val")  # this version's format loads
+    ident = json.loads((out / "dataset.json").read_text())
+    (out / "dataset.json").write_text(json.dumps(dict(ident, format="datagen-nocs/1")))
+    with pytest.raises(UserError, match="format datagen-nocs/1.*new --out folder"):
+        render_shard(cfg, 0, 1, out)
+    with pytest.raises(UserError, match="rendered in format datagen-nocs/1.*re-render"):
+        open_source(out, "val")

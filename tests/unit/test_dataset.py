@@ -125,14 +125,21 @@ def test_sample_matches_hand_computation():
 
 
 def test_mug_frame_and_symmetric_rotation_keep_the_pose_consistent():
+    """Labels are read as stored (mugs: SPD's mug frame); only a mug's NOCS moves, s0 (nocs + T0)."""
     for cat in ("mug", "bottle"):
         frame, source = hand_made_frame(cat)
         lab = frame.label
         smp = build_sample(frame, 0, source, np.zeros((6, 1024, 3), np.float32), 64, 128, None, False)
-        # the same camera point must follow from the raw label and from the sample's (moved) frame
-        s0, R0, t0 = lab["scales"][0], lab["rotations"][0], lab["translations"][0]
-        raw_nocs = frame.coord[smp["raw_choose"] // 120 + 80, smp["raw_choose"] % 120 + 190]
-        p_raw = s0 * raw_nocs @ R0.T + t0
+        # the same camera point must follow from the stored label and from the sample
+        s, R, t = lab["scales"][0], lab["rotations"][0], lab["translations"][0]
+        raw_nocs = frame.coord[smp["raw_choose"] // 120 + 80, smp["raw_choose"] % 120 + 190].astype(np.float64)
+        if cat == "mug":
+            T0, s0 = source.mug_meta["m0"]
+            raw_nocs = s0 * (raw_nocs + T0)
+            np.testing.assert_allclose(smp["nocs"], raw_nocs, atol=1e-6)
+            np.testing.assert_allclose(smp["sRT"][:3, :3], s * R, atol=1e-6)  # the label as stored
+            np.testing.assert_allclose(smp["sRT"][:3, 3], t, atol=1e-6)
+        p_raw = s * raw_nocs @ R.T + t
         p_smp = smp["nocs"] @ smp["sRT"][:3, :3].T + smp["sRT"][:3, 3]
         np.testing.assert_allclose(p_smp, p_raw, atol=1e-5)
     assert smp["rotation"][0, 2] == pytest.approx(smp["rotation"][2, 0], abs=1e-6)  # bottle: canonical

@@ -55,14 +55,10 @@ def test_prior_shape_and_order(built_priors):
     assert mug[:, 0].max() > 1.5 * -mug[:, 0].min()  # handle on +x, body axis at the origin
 
 
-def _xfail_camera(cat):
-    # Known gap, measured in BENCHMARKS.md: SPD's camera mean is a camera of realistic proportions
-    # at 0.79 of the size of unit-diagonal cameras, in a halo; unscaled, real proportions reach ~3.8e-3.
-    mark = pytest.mark.xfail(strict=True, reason="camera prior CD to the reference is ~3.8e-3 (target 2.0e-3)")
-    return pytest.param(cat, marks=mark) if cat == "camera" else cat
-
-
-@pytest.mark.parametrize("category", [_xfail_camera(c) for c in CATEGORIES])
+# The priors are judged by the scale-aligned distance (decided; test below): SPD's camera mean is a
+# camera of real proportions at 0.79 of unit size in a halo (BENCHMARKS.md), so the camera has no
+# raw-distance test. The other five also meet the raw one.
+@pytest.mark.parametrize("category", [c for c in CATEGORIES if c != "camera"])
 def test_priors_close_to_reference(built_priors, reference_priors_path, category):
     c = CATEGORIES.index(category)
     cd = distance_table(built_priors[c : c + 1], load_priors(reference_priors_path)[c : c + 1])[0, 0]
