@@ -58,7 +58,8 @@ def prepare(config: str, overrides: list[str]) -> None:
 
 def launch(config: str, net: str, overrides: list[str], sequential: bool) -> subprocess.Popen:
     name = f"bench-{net}"
-    sets = [f"name={name}", *overrides, *NETWORKS[net]]
+    # the pose networks alone, on ground-truth masks: bench/detection.py trains the config's detector
+    sets = [f"name={name}", "detector=null", *overrides, *NETWORKS[net]]
     if sequential:
         sets += ["train.threads=0", f"train.workers={max(1, (os.cpu_count() or 2) // 2)}"]
     cmd = [str(REPO / ".venv" / "bin" / "pipeline"), "run", "train-eval", "--config", config,

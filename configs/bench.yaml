@@ -21,6 +21,28 @@ train:
   threads: 1
   val_frames: 30
   time_budget_min: 60
+# The detector benchmark (BENCHMARKS.md): the demo's CPU Mask R-CNN for 60 minutes on both cores, about
+# 3000 steps of batch 4; the learning rate drops x 0.1 after 2400 steps (epoch 12 of 200 steps).
+detector:
+  backbone: resnet18
+  width: 320
+  height: 240
+  fpn_channels: 128
+  anchor_sizes: [16, 32, 64, 128, 256]
+  epochs: 100
+  batch_size: 4
+  iters_per_epoch: 200
+  optimizer: adamw
+  lr: 3.0e-4
+  weight_decay: 1.0e-4
+  warmup_iters: 100
+  lr_step_epochs: 12
+  lr_gamma: 0.1
+  workers: 1
+  rpn_post_nms_train: 500
+  box_batch_per_image: 128
+  time_budget_min: 60
+  min_score: 0.5
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6}
 data:
   meshes: data/bench-meshes

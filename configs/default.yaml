@@ -1,6 +1,6 @@
 # The demo (`make demo`): the whole job on this 2-core CPU in under 20 minutes. 24 procedural
 # instances per category for training and 6 unseen ones for evaluation, 600 + 100 CAMERA-style
-# frames, the lite 6D-ViT trained for a fixed wall-clock budget. `datagen render` reads only the
+# frames, the lite 6D-ViT and a Mask R-CNN trained for fixed wall-clock budgets (8 + 5 minutes). `datagen render` reads only the
 # `data:` section. Paths are relative to the working directory.
 name: default
 dataset: data/default
@@ -18,7 +18,30 @@ train:
   lr_gamma: 0.5
   workers: 1
   val_frames: 20
-  time_budget_min: 11
+  time_budget_min: 8            # with the detector's 5 minutes, the demo stays under 20 minutes from nothing
+# The detection stage (the paper scores poses on Mask R-CNN detections): torchvision's Mask R-CNN, a CPU-sized
+# ResNet-18-FPN with 128 FPN channels at 320 x 240 (frames halved), anchors halved to match, fewer RoIs than
+# torchvision's defaults, from scratch for a 5-minute budget (about 250 steps of batch 4 with bf16 autocast).
+# AdamW: from scratch and this short, it learnt faster than SGD's 0.02 recipe.
+detector:
+  backbone: resnet18
+  width: 320
+  height: 240
+  fpn_channels: 128
+  anchor_sizes: [16, 32, 64, 128, 256]
+  epochs: 100                   # the budget ends training first
+  batch_size: 4
+  iters_per_epoch: 50
+  optimizer: adamw
+  lr: 3.0e-4
+  weight_decay: 1.0e-4
+  warmup_iters: 100
+  lr_step_epochs: 100
+  workers: 1
+  rpn_post_nms_train: 500
+  box_batch_per_image: 128
+  time_budget_min: 5
+  min_score: 0.5
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6}
 data:
   meshes: data/meshes          # datagen meshes --out data/meshes (train and val instances)

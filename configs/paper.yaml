@@ -32,3 +32,24 @@ train:
   device: auto
   val_frames: 200
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 64, box_images: 6}
+# The detection stage the paper scores on (NOCS: a ResNet-101-FPN Mask R-CNN): torchvision's ResNet-50-FPN
+# Mask R-CNN at 640 x 480, from scratch (GroupNorm) unless detector.weights names a torchvision weights file;
+# the 1x schedule of torchvision's detection references (SGD 0.02 at batch 16, x 0.1 late), in epochs of CAMERA.
+detector:
+  backbone: resnet50
+  width: 640
+  height: 480
+  epochs: 12
+  batch_size: 16
+  optimizer: sgd
+  lr: 0.02
+  momentum: 0.9
+  weight_decay: 1.0e-4
+  warmup_iters: 1000
+  lr_step_epochs: 8
+  lr_gamma: 0.1
+  workers: 8
+  rpn_post_nms_train: 2000      # torchvision's defaults
+  box_batch_per_image: 512
+  max_detections: 100
+  min_score: 0.5

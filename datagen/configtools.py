@@ -39,6 +39,9 @@ def _convert(tp: Any, value: Any, key: str, where: str) -> Any:
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
+        real = [a for a in args if a is not type(None)]
+        if len(real) == 1:  # an optional value: its own error names the key inside it
+            return _convert(real[0], value, key, where)
         errors = []
         for a in args:
             if a is type(None):

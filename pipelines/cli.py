@@ -1,4 +1,4 @@
-"""`pipeline`: model summary, training, evaluation and the end-to-end job.
+"""`pipeline`: model summary, training, detection, evaluation and the end-to-end job.
 
 Each subcommand's handler imports its module lazily so that `pipeline --help` stays fast and
 importing this module never parses arguments.
@@ -70,6 +70,45 @@ def _eval(args: argparse.Namespace) -> None:
     print(json.dumps({k: data[k] for k in ("published", "corrected", "images")}, indent=1))
 
 
+def _train_detector(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from datagen.configtools import save_config
+    from pipelines.config import load_pipeline_config
+    from pipelines.detection.train import train_detector
+
+    cfg = load_pipeline_config(args.config, args.set)
+    run_dir = Path(args.out or Path("runs") / cfg.name)
+    save_config(cfg, run_dir / "config.yaml")
+    res = train_detector(cfg, run_dir, resume=args.resume)
+    print(f"trained the detector {res.epochs} epochs; checkpoint {res.checkpoint}")
+
+
+def _detect(args: argparse.Namespace) -> None:
+    import dataclasses
+    from pathlib import Path
+
+    from datagen.errors import UserError
+    from pipelines.config import load_pipeline_config
+    from pipelines.run import run_detector
+    from pipelines.train import resolve_source
+
+    cfg = load_pipeline_config(args.config, args.set)
+    if cfg.detector is None:
+        raise UserError(f"{args.config} has no detector: section")
+    run_dir = Path("runs") / cfg.name
+    ckpt = Path(args.checkpoint) if args.checkpoint else run_dir / "checkpoints" / "detector_last.pt"
+    source = resolve_source(dataclasses.replace(cfg.eval.source, split=args.split), cfg)
+    out = Path(args.out or run_dir / f"detections_{args.split}")
+    coco = run_detector(cfg, ckpt, source, out, max_frames=args.max_frames or None)
+    n = len(list(out.glob("results_*.pkl")))
+    print(f"{n} detections files in {out}")
+    if coco is not None:
+        print(f"COCO mask AP {100 * coco['segm']['AP']:.1f}, AP50 {100 * coco['segm']['AP50']:.1f}, "
+              f"box AP {100 * coco['bbox']['AP']:.1f}, AP50 {100 * coco['bbox']['AP50']:.1f} "
+              f"({coco['frames']} frames; {out / 'coco_metrics.json'})")
+
+
 def _config_args(p: argparse.ArgumentParser, config_help: str = "pipeline config (YAML)") -> None:
     """--config, --out and --set: what every subcommand that runs a config takes."""
     p.add_argument("--config", required=True, help=config_help)
@@ -110,6 +149,23 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.add_argument("--resume", action="store_true", help="continue from the run folder's last checkpoint")
     p.set_defaults(func=_train)
+
+    p = sub.add_parser("train-detector", help="train the config's detector (Mask R-CNN) on its training frames",
+                       formatter_class=fmt)
+    _config_args(p)
+    p.add_argument("--resume", action="store_true", help="continue from the run folder's last detector checkpoint")
+    p.set_defaults(func=_train_detector)
+
+    p = sub.add_parser("detect", help="detections of a split in SPD's layout (results_<split>_<scene>_<frame>.pkl), "
+                       "and COCO AP where the frames have masks", formatter_class=fmt)
+    p.add_argument("--config", required=True, help="pipeline config (YAML) with a detector: section")
+    p.add_argument("--checkpoint", default=None, help="detector checkpoint (default: runs/<name>/checkpoints/"
+                   "detector_last.pt)")
+    p.add_argument("--split", default="val", help="split of the config's eval source")
+    p.add_argument("--out", default=None, help="folder of detections files (default: runs/<name>/detections_<split>)")
+    p.add_argument("--max-frames", type=int, default=0, help="a subset spread over the split (0: all frames)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    p.set_defaults(func=_detect)
 
     p = sub.add_parser("eval", help="poses, NOCS metrics and report of a checkpoint on the config's eval split",
                        formatter_class=fmt)

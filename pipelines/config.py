@@ -9,6 +9,7 @@ Top-level sections::
     priors: {source: build, per_category: 20}   # or source: <path to a (6, 1024, 3) .npy>
     model: {rgb: pixelformer, point: pointformer, variant: lite}
     train: {...}                  # TrainConfig
+    detector: {...}               # DetectorConfig (optional): train-eval then scores on detections
     eval: {...}                   # EvalConfig
 
 Real data. ``train.sources`` / ``eval.source`` may name CAMERA25 / REAL275 folders laid out as
@@ -89,6 +90,75 @@ class TrainConfig:
             raise ValueError("train.lr must be > 0, train.lr_gamma in (0, 1], train.weight_decay >= 0")
 
 
+DETECTOR_BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101")
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """torchvision's Mask R-CNN (FPN), trained from scratch on the rendered frames (or from ``weights``).
+
+    The paper-size setting is resnet50 at 640 x 480 (NOCS used a ResNet-101 FPN Mask R-CNN); the
+    CPU configs use resnet18 at 320 x 240. Frames are resized to ``width`` x ``height`` before the
+    network, and masks and boxes are mapped back to the frame's size.
+    """
+
+    backbone: Literal["resnet18", "resnet34", "resnet50", "resnet101"] = "resnet50"
+    # auto: GroupNorm from scratch (batch statistics of a few images are too noisy), torchvision's
+    # frozen BatchNorm when starting from weights (what its weight files were trained with)
+    norm: Literal["auto", "group", "batch", "frozen_batch"] = "auto"
+    weights: str = ""  # a torchvision state dict (Mask R-CNN, or an ImageNet ResNet for the backbone); never fetched
+    width: int = 640
+    height: int = 480
+    fpn_channels: int = 256  # torchvision's; fewer make every head cheaper (the CPU configs)
+    # RPN anchor side (px at the network's input) on each of the 5 FPN levels (P2-P5, pool), 3 aspect
+    # ratios each; torchvision's are for 800-px COCO images, the CPU configs halve them for 320 x 240
+    anchor_sizes: tuple[int, int, int, int, int] = (32, 64, 128, 256, 512)
+    epochs: int = 30
+    batch_size: int = 4
+    iters_per_epoch: int = 0  # 0: one pass over the training frames
+    optimizer: Literal["sgd", "adamw"] = "sgd"
+    lr: float = 0.01
+    momentum: float = 0.9  # sgd
+    weight_decay: float = 1e-4
+    warmup_iters: int = 500  # linear warm-up from lr / 1000
+    lr_step_epochs: int = 10
+    lr_gamma: float = 0.1
+    precision: Literal["auto", "fp32", "bf16"] = "auto"  # auto: bf16 autocast where the CPU / GPU has it
+    flip: bool = True  # horizontal flips (augmentation); colour jitter always
+    workers: int = 1
+    threads: int = 0  # torch intra-op threads (0: torch's default)
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    seed: int = 0
+    time_budget_min: float = 0.0  # stop after the epoch that crosses it (0: none)
+    rpn_post_nms_train: int = 1000  # proposals kept per image in training (torchvision: 2000)
+    box_batch_per_image: int = 256  # RoIs sampled per image for the box head (torchvision: 512)
+    max_detections: int = 20  # per image, after NMS
+    min_score: float = 0.5  # detections written for the pose network (COCO AP uses all above 0.05)
+
+    def __post_init__(self) -> None:
+        for key in ("epochs", "batch_size", "lr_step_epochs", "width", "height", "max_detections",
+                    "rpn_post_nms_train", "box_batch_per_image"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"detector.{key} must be at least 1, got {getattr(self, key)}")
+        if self.width < 64 or self.height < 64:
+            raise ValueError(f"detector.width and detector.height must be at least 64, "
+                             f"got {self.width} x {self.height}")
+        if self.iters_per_epoch < 0 or self.workers < 0 or self.warmup_iters < 0 or self.threads < 0:
+            raise ValueError("detector.iters_per_epoch, workers, warmup_iters and threads must be >= 0")
+        if not (self.lr > 0 and 0 < self.lr_gamma <= 1 and self.weight_decay >= 0 and 0 <= self.momentum < 1):
+            raise ValueError("detector.lr must be > 0, lr_gamma in (0, 1], weight_decay >= 0, momentum in [0, 1)")
+        if self.fpn_channels < 8 or min(self.anchor_sizes) < 4:
+            raise ValueError("detector.fpn_channels must be >= 8 and detector.anchor_sizes >= 4 px")
+        if not 0 <= self.min_score < 1:
+            raise ValueError(f"detector.min_score must be in [0, 1), got {self.min_score}")
+        if self.norm == "batch" and self.batch_size < 2:
+            raise ValueError("detector.norm 'batch' needs detector.batch_size >= 2")
+
+    @property
+    def resolved_norm(self) -> str:
+        return ("frozen_batch" if self.weights else "group") if self.norm == "auto" else self.norm
+
+
 @dataclass(frozen=True)
 class EvalConfig:
     split: str = "val"
@@ -115,6 +185,7 @@ class PipelineConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    detector: DetectorConfig | None = None
 
     @property
     def dataset_root(self) -> Path:
@@ -143,6 +214,7 @@ class _PipelineRest:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    detector: DetectorConfig | None = None
 
 
 def load_pipeline_config(path: str | Path, overrides: Sequence[str] = ()) -> PipelineConfig:

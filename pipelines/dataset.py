@@ -350,6 +350,13 @@ class TrainDataset(torch.utils.data.Dataset):
         return None
 
 
+def spread_subset(n: int, max_frames: int | None) -> np.ndarray:
+    """Indices of at most ``max_frames`` of ``n`` frames (all for 0 / None), spread evenly over the split
+    so that a subset spans many scene layouts."""
+    return np.arange(n) if not max_frames or max_frames >= n else \
+        np.unique(np.linspace(0, n - 1, max_frames).round().astype(int))
+
+
 @dataclass(frozen=True)
 class EvalItem:
     frame: int  # index into the source's prefixes
@@ -366,10 +373,7 @@ class EvalDataset(torch.utils.data.Dataset):
                  max_frames: int | None = None, gt_samples: bool = True):
         self.source, self.priors, self.img_size, self.n_pts = source, priors, img_size, n_pts
         self.gt_samples = gt_samples
-        n = len(source.prefixes)
-        # a subset is spread evenly over the split, so that it spans many scene layouts
-        self.frames = np.arange(n) if not max_frames or max_frames >= n else \
-            np.unique(np.linspace(0, n - 1, max_frames).round().astype(int))
+        self.frames = spread_subset(len(source.prefixes), max_frames)
 
     def __len__(self) -> int:
         return len(self.frames)

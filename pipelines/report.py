@@ -81,8 +81,24 @@ def write_metrics(out: Path, summary: dict, chamfer: dict, run: dict) -> dict:
     return data
 
 
-def write_report_md(out: Path, data: dict[str, Any], images: list[str]) -> Path:
+def _det_rows(det: dict) -> list[str]:
+    """COCO box and mask AP (%) of the detector, overall and per category."""
+    cats = [c for c in CATEGORIES]
+    lines = [
+        "| | AP | AP50 | AP75 | " + " | ".join(f"{c} AP50" for c in cats) + " |",
+        "|---" * (4 + len(cats)) + "|",
+    ]
+    for kind, name in (("segm", "mask"), ("bbox", "box")):
+        m = det[kind]
+        lines.append(f"| {name} | {_fmt(m['AP'])} | {_fmt(m['AP50'])} | {_fmt(m['AP75'])} | "
+                     + " | ".join(_fmt(m["per_class"][c]["AP50"]) for c in cats) + " |")
+    return lines
+
+
+def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_images: list[str] = ()) -> Path:
     run = data["run"]
+    wd = data.get("with_detections")
+    det = data.get("detection")
     lines = [f"# Run report: {run.get('name', '')}", ""]
     lines += [
         "## What was trained and evaluated",
@@ -92,16 +108,30 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str]) -> Path:
         f"- Training: {run['epochs']} epochs, {run['train_steps']} steps of batch {run['batch_size']}, "
         f"{run['train_minutes']:.1f} min on {run['device']}"
         + (" (stopped by the time budget)" if run.get("stopped_by_budget") else "") + ".",
-        f"- Evaluation data: {run['eval_data']}; {data['images']} images, {run['eval_instances']} instances, "
-        f"ground-truth masks; {run['pose_failures']} RANSAC failures (identity pose).",
+        f"- Evaluation data: {run['eval_data']}; {data['images']} images, {run['eval_instances']} instances "
+        f"with ground-truth masks; {run['pose_failures']} RANSAC failures (identity pose).",
         f"- Priors: {run['priors']}.",
+    ]
+    if det is not None:
+        lines.append(f"- Detector: {det['detector']}, trained {det['train_minutes']:.1f} min ({det['train_images']} "
+                     f"images, {det['train_epochs']} epochs); detections with score >= {det['min_score']} feed the "
+                     f"pose network; {det['frames_per_s']} frames/s.")
+    if wd is not None:
+        lines.append(f"- On detections ({wd['detections']}): {wd['instances']} detected instances, "
+                     f"{wd['pose_failures']} RANSAC failures.")
+    lines += [
         "",
         "## Pose (mAP %, mean over the six categories)",
         "",
         "| | " + " | ".join(HEADERS) + " |",
         "|---" * (len(HEADERS) + 1) + "|",
-        _row("ours, published IoU formula", data["published"]),
-        _row("ours, corrected IoU formula", data["corrected"]),
+    ]
+    if wd is not None:
+        lines += [_row("ours, detections (the paper's protocol), published IoU", wd["published"]),
+                  _row("ours, detections, corrected IoU", wd["corrected"])]
+    lines += [
+        _row("ours, ground-truth masks, published IoU formula", data["published"]),
+        _row("ours, ground-truth masks, corrected IoU formula", data["corrected"]),
     ]
     for name, vals in PAPER_ROWS.items():
         lines.append(f"| {name} | " + " | ".join("-" if v is None else f"{v:.1f}" for v in vals) + " |")
@@ -112,12 +142,22 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str]) -> Path:
         "'published' reproduces the 3D IoU of every paper's evaluation code (bounds taken per corner "
         "instead of per axis); 'corrected' takes the bounds per axis.",
         "",
-        "## Per category (mAP %, published IoU formula)",
+        "The paper's numbers are on Mask R-CNN detections; the ground-truth-mask rows isolate the pose "
+        "network from the detector.",
+        "",
+        "## Per category (mAP %, published IoU formula, ground-truth masks)",
         "",
         "| category | " + " | ".join(HEADERS) + " |",
         "|---" * (len(HEADERS) + 1) + "|",
     ]
     lines += [_row(c, data["per_class"][c]) for c in CATEGORIES]
+    if wd is not None:
+        lines += ["", "## Per category on detections (mAP %, published IoU formula)", "",
+                  "| category | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
+        lines += [_row(c, wd["per_class"][c]) for c in CATEGORIES]
+    if det is not None:
+        lines += ["", f"## Detection (COCO AP %, pycocotools, {det['frames']} frames of unseen instances)", ""]
+        lines += _det_rows(det)
     ch = data["chamfer_x1e3"]
     lines += [
         "",
@@ -133,10 +173,13 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str]) -> Path:
         "",
         "![AP vs 3D IoU](ap_iou.png) ![AP vs rotation](ap_rotation.png) ![AP vs translation](ap_translation.png)",
         "",
-        "## Boxes (ground truth green, prediction red)",
+        "## Boxes (ground truth green, prediction red" + (", poses on detections)" if wd is not None else ")"),
         "",
     ]
     lines += [f"![{Path(p).stem}]({p})" for p in images]
+    if mask_images:
+        lines += ["", "## Detected masks (category and score)", ""]
+        lines += [f"![{Path(p).stem}]({p})" for p in mask_images]
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path

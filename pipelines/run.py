@@ -1,20 +1,30 @@
-"""`pipeline run train-eval`: meshes -> priors -> frames -> training -> poses -> metrics -> report.
+"""`pipeline run train-eval`: meshes -> priors -> frames -> training -> [detector -> detections] ->
+poses -> metrics -> report.
 
 Each stage skips itself when its outputs are present and complete: mesh instances and frames
-are checked one by one (datagen resumes them), the priors file exists, training resumes from
-its last checkpoint and is done when ``train_done.json`` matches the config. Evaluation (a minute
-or less) always runs again, so the report always shows the last checkpoint. A second run of the
-same command therefore only does what the first did not finish.
+are checked one by one (datagen resumes them), the priors file exists, training (of the pose
+network, then of the detector when the config has a ``detector:`` section) resumes from its last
+checkpoint and is done when ``train_done.json`` / ``detector_done.json`` match the config.
+Detection and evaluation (minutes at most) always run again, so the report always shows the
+last checkpoints. A second run of the same command therefore only does what the first did not finish.
+
+With a detector, poses are scored twice: with ground-truth masks, and on the detector's masks,
+classes and scores (the paper's protocol, as NOCS, SPD and 6D-ViT report).
 
 Run folder ``runs/<name>/`` (or ``--out``): ``config.yaml`` (resolved), ``checkpoints/last.pt``,
-``train_log.csv``, ``results/*.pkl`` (NOCS layout), ``metrics.json``, ``report.md``,
-``ap_iou.png``, ``ap_rotation.png``, ``ap_translation.png``, ``boxes_*.png``.
+``train_log.csv``, ``results/*.pkl`` (NOCS layout, ground-truth masks), ``metrics.json``,
+``report.md``, ``ap_iou.png``, ``ap_rotation.png``, ``ap_translation.png``, ``boxes_*.png``; with a
+detector also ``checkpoints/detector_last.pt``, ``detector_log.csv``, ``detections/`` (SPD-layout
+detections of the eval split and ``coco_metrics.json``), ``results_detections/*.pkl``,
+``detections_*.png`` (detected masks).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import platform
+import shutil
 import time
 from pathlib import Path
 
@@ -141,39 +151,113 @@ def run_train_eval(config: str | Path, out: str | Path | None = None, workers: i
                 "minutes": done.get("minutes", 0.0) + (time.perf_counter() - t0) / 60}
         atomic_write_text(done_path, json.dumps(done, indent=1) + "\n")
 
+    if cfg.detector is not None:
+        ensure_detector(cfg, run_dir, progress)
+        stage(f"detect: {cfg.eval.split} split into {run_dir / 'detections'}")
+        run_detector(cfg, run_dir / "checkpoints" / "detector_last.pt", _eval_source(cfg), run_dir / "detections",
+                     max_frames=cfg.eval.max_frames or None, progress=progress)
+
     evaluate_run(cfg, run_dir, priors, priors_how, done, progress=progress)
     stage(f"done in {(time.perf_counter() - t_all) / 60:.1f} min: {run_dir / 'report.md'}")
     return run_dir
 
 
+def ensure_detector(cfg: PipelineConfig, run_dir: Path, progress: bool = True) -> dict:
+    """Trains the detector unless ``detector_done.json`` matches the config; returns its facts."""
+    from pipelines.detection.train import checkpoint_path, train_detector
+
+    done_path = run_dir / "detector_done.json"
+    chash = config_hash({"detector": to_dict(cfg.detector), "data": to_dict(cfg.data),
+                         "sources": [to_dict(s) for s in cfg.train.sources]})
+    done = json.loads(done_path.read_text()) if done_path.is_file() else {}
+    if done.get("config_hash") == chash and checkpoint_path(run_dir).is_file():
+        stage("detector: complete, skipped")
+        return done
+    d = cfg.detector
+    stage(f"detector: Mask R-CNN {d.backbone}-FPN at {d.width} x {d.height}, "
+          + (f"{d.time_budget_min:g} min budget" if d.time_budget_min else f"{d.epochs} epochs"))
+    t0 = time.perf_counter()
+    res = train_detector(cfg, run_dir, resume=True, progress=progress)
+    done = {"config_hash": chash, "epochs": res.epochs, "stopped_by_budget": res.stopped_by_budget,
+            "minutes": done.get("minutes", 0.0) + (time.perf_counter() - t0) / 60}
+    atomic_write_text(done_path, json.dumps(done, indent=1) + "\n")
+    return done
+
+
+def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_frames: int | None = None,
+                 progress: bool = True) -> dict | None:
+    """Detections of ``source`` into ``out`` (SPD layout) and, where its frames have masks, COCO AP in
+    ``out/coco_metrics.json``; returns those metrics (None without ground truth)."""
+    from pipelines.detection.coco import coco_metrics
+    from pipelines.detection.data import FRAME_FILES, frame_instances
+    from pipelines.detection.infer import detect_source
+    from pipelines.detection.train import load_detector
+    from pipelines.train import resolve_device
+
+    net, dc, state = load_detector(checkpoint, expect=cfg.detector)
+    net = net.to(resolve_device(dc.device))
+    s = detect_source(net, dc, source, out, max_frames=max_frames, progress=progress)
+    have_gt = all(Path(f"{f.prefix}_{x}").is_file() for f in s.frames for x in FRAME_FILES)
+    if not have_gt or not s.frames:
+        return None
+    metrics = coco_metrics([frame_instances(f.prefix) for f in s.frames], s.frames)
+    metrics.update(frames=len(s.frames), seconds=round(s.seconds, 1), frames_per_s=round(len(s.frames) / s.seconds, 2),
+                   min_score=dc.min_score, detector=f"Mask R-CNN {dc.backbone}-FPN, {dc.width} x {dc.height}",
+                   train_epochs=len(state.get("history", [])),
+                   train_minutes=round(sum(float(h.get("seconds", 0)) for h in state.get("history", [])) / 60, 2),
+                   train_images=int(sum(h.get("steps", 0) for h in state.get("history", [])) * dc.batch_size))
+    atomic_write_text(out / "coco_metrics.json", json.dumps(metrics, indent=1) + "\n")
+    return metrics
+
+
+def _predict_into(res_dir: Path, **kwargs):
+    """Runs predict into a fresh temporary folder and swaps it for ``res_dir`` only when complete."""
+    from pipelines.predict import predict
+
+    tmp = res_dir.with_name("." + res_dir.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    s = predict(results_dir=tmp, **kwargs)
+    shutil.rmtree(res_dir, ignore_errors=True)
+    if tmp.is_dir():
+        os.replace(tmp, res_dir)
+    return s
+
+
 def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_how: str, train_facts: dict,
                  checkpoint: Path | None = None, progress: bool = True) -> dict:
-    """Predictions -> results pickles -> metrics.json -> report.md, plots and box images."""
+    """Predictions -> results pickles -> metrics.json -> report.md, plots and box images.
+
+    Poses are scored with ground-truth masks, and also on detections: the run's own
+    (``<run>/detections``, when the config has a detector) or ``eval.detections`` (eval.masks:
+    detections).
+    """
     from datagen.nocs_io import read_color
     from model.registry import count_parameters
-    from pipelines.drawing import draw_results
+    from pipelines.drawing import draw_detections, draw_results
     from pipelines.evaluate import load_results, metrics_json
     from pipelines.metrics import evaluate
-    from pipelines.predict import predict
     from pipelines.report import plot_curves, write_metrics, write_report_md
     from pipelines.train import load_model, resolve_device
 
+    source = _eval_source(cfg)
+    n_frames = len(source.prefixes) if not cfg.eval.max_frames else min(cfg.eval.max_frames, len(source.prefixes))
+    det_dir = run_dir / "detections" if cfg.detector is not None else \
+        (Path(cfg.eval.detections) if cfg.eval.masks == "detections" else None)
+    if det_dir is not None:
+        from pipelines.detection.infer import check_detections_folder
+
+        check_detections_folder(det_dir, source, n_frames)  # before anything is written
     ckpt = checkpoint or run_dir / "checkpoints" / "last.pt"
     net, mcfg, state = load_model(ckpt)
     device = resolve_device(cfg.train.device)
     net = net.to(device)
-    source = _eval_source(cfg)
-    res_dir = ensure_dir(run_dir / "results")
-    n_frames = len(source.prefixes) if not cfg.eval.max_frames else min(cfg.eval.max_frames, len(source.prefixes))
-    stage(f"eval: {n_frames} frames of {source.name}")
-    for old in res_dir.glob("*.pkl"):
-        old.unlink()
-    s = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, max_frames=n_frames, batch_size=cfg.eval.batch_size,
-                seed=cfg.eval.seed, results_dir=res_dir, progress=progress,
-                detections=cfg.eval.detections if cfg.eval.masks == "detections" else None)
+    common = dict(net=net, source=source, priors=priors, img_size=mcfg.img_size, n_pts=mcfg.n_pts,
+                  max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress)
+    stage(f"eval: {n_frames} frames of {source.name}, ground-truth masks")
+    s = _predict_into(run_dir / "results", **common)
     if not s.results:
         raise UserError(f"no evaluation frame could be read from {source.root}")
-    results = load_results(res_dir)
+    results = load_results(run_dir / "results")
     metrics = evaluate(results, formulas=("published", "corrected"))
     summary = metrics_json(metrics)
     hist = state.get("history", [])
@@ -193,16 +277,42 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         "eval_instances": s.instances, "pose_failures": s.pose_failures, "eval_seconds": round(s.seconds, 1),
         "skipped_frames": s.skipped_frames, "priors": priors_how, "config": str(run_dir / "config.yaml"),
     }
-    data = write_metrics(run_dir, summary, s.chamfer_table(), run)
+    extra = {}
+    det_results = None
+    if det_dir is not None:
+        stage(f"eval: {n_frames} frames of {source.name}, detections of {det_dir}")
+        sd = _predict_into(run_dir / "results_detections", detections=det_dir, **common)
+        det_results = load_results(run_dir / "results_detections")
+        dm = evaluate(det_results, formulas=("published", "corrected"))
+        extra["with_detections"] = metrics_json(dm) | {"detections": str(det_dir), "instances": sd.instances,
+                                                      "pose_failures": sd.pose_failures}
+        coco = det_dir / "coco_metrics.json"
+        if coco.is_file():
+            extra["detection"] = json.loads(coco.read_text())
+    data = write_metrics(run_dir, summary | extra, s.chamfer_table(), run)
     plot_curves(metrics["published"], run_dir)
     images = []
     K = source.K
-    for k, r in enumerate(results[: cfg.eval.box_images]):
-        rgb = read_color(r["image_path"] + "_color.png")
-        img = draw_results(rgb, r, K)
-        name = f"boxes_{k}.png"
-        ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-        atomic_write(run_dir / name, lambda p, buf=buf: p.write_bytes(buf.tobytes()))
-        images.append(name)
-    write_report_md(run_dir, data, images)
+    shown = det_results if det_results is not None else results  # the paper's figures: poses on detections
+    for k, r in enumerate(shown[: cfg.eval.box_images]):
+        img = draw_results(read_color(r["image_path"] + "_color.png"), r, K)
+        images.append(_write_png(run_dir / f"boxes_{k}.png", img))
+    masks = []
+    if det_dir is not None:
+        from pipelines.dataset import detections_path, read_detections
+
+        for k, r in enumerate(results[: cfg.eval.box_images]):
+            prefix = r["image_path"]
+            det = read_detections(detections_path(det_dir, str(Path(prefix).relative_to(source.root))))
+            masks.append(_write_png(run_dir / f"detections_{k}.png",
+                                    draw_detections(read_color(prefix + "_color.png"), det)))
+    write_report_md(run_dir, data, images, masks)
     return data
+
+
+def _write_png(path: Path, rgb: np.ndarray) -> str:
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError(f"PNG encoding failed for {path}")
+    atomic_write(path, lambda p: p.write_bytes(buf.tobytes()))
+    return path.name

@@ -119,13 +119,40 @@ def _forward_losses(net, batch, weights, device):
     return total_loss(out, batch["prior"], batch["model"], batch["nocs"], weights)
 
 
-def _append_log(path: Path, row: dict) -> None:
+def append_log(path: Path, row: dict, fields: tuple[str, ...] = LOG_FIELDS) -> None:
+    """Appends one row to a CSV log (header first when new)."""
     new = not path.is_file()
     with path.open("a", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=LOG_FIELDS)
+        w = csv.DictWriter(fh, fieldnames=fields)
         if new:
             w.writeheader()
-        w.writerow({k: row.get(k, "") for k in LOG_FIELDS})
+        w.writerow({k: row.get(k, "") for k in fields})
+
+
+def truncate_log(path: Path, start: int, fields: tuple[str, ...] = LOG_FIELDS) -> None:
+    """Drops the rows of epochs >= start (an interrupted epoch after the checkpoint a run resumes from)."""
+    if path.is_file():
+        rows = [r for r in csv.DictReader(path.open()) if int(r["epoch"]) < start]
+        path.unlink()
+        for r in rows:
+            append_log(path, r, fields)
+
+
+def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
+    """The autocast dtype of a ``precision`` setting (auto / fp32 / bf16) on ``device``; None = fp32.
+
+    auto picks bfloat16 where the hardware computes it natively: CUDA GPUs that support it, and CPUs
+    with AMX or AVX512-BF16 (there it made Mask R-CNN and the paper-size 6D-ViT about 2x faster).
+    """
+    if precision == "fp32":
+        return None
+    if precision == "bf16":
+        return torch.bfloat16
+    if device.type == "cuda":
+        return torch.bfloat16 if torch.cuda.is_bf16_supported() else None
+    native = any(getattr(torch.cpu, f, lambda: False)() for f in
+                 ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+    return torch.bfloat16 if native else None
 
 
 def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: bool = False,
@@ -158,11 +185,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
         sched.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["torch_rng"])
         start, history = state["epoch"] + 1, list(state["history"])
-        if log_path.is_file():  # drop log rows of epochs after the checkpoint (an interrupted epoch)
-            rows = [r for r in csv.DictReader(log_path.open()) if int(r["epoch"]) < start]
-            log_path.unlink()
-            for r in rows:
-                _append_log(log_path, r)
+        truncate_log(log_path, start)
     elif log_path.is_file():
         log_path.unlink()
     if start >= tc.epochs:
@@ -217,7 +240,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
             row.update({f"val_{k}": round(v, 4) for k, v in validate(net, epoch).items()})
         history.append(row)
         save_checkpoint(last, net, opt, sched, epoch, cfg, history)
-        _append_log(log_path, row)
+        append_log(log_path, row)
         if progress:
             val = " ".join(f"{k}={row[k]}" for k in row if k.startswith("val_"))
             print(f"epoch {epoch + 1}/{tc.epochs}: loss {row['loss']:.4f} ({steps} steps, {secs:.0f} s, "

@@ -38,12 +38,21 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
     assert len(list((run / "results").glob("*.pkl"))) == metrics["images"]
     report = (run / "report.md").read_text()
     assert "CAMERA25 (paper)" in report and "corrected" in report
+    # the detection stage (the tiny config has a detector): detections of every eval frame, poses on them,
+    # COCO AP, both pose tables and pictures of the detected masks
+    n_val = TINY["data"]["splits"]["val"]["frames"]
+    assert len(list((run / "detections").glob("results_val_*.pkl"))) == n_val
+    assert len(list((run / "results_detections").glob("*.pkl"))) == n_val
+    assert set(metrics["with_detections"]["published"]) == KEYS
+    assert {"bbox", "segm"} <= set(metrics["detection"]) and 0 <= metrics["detection"]["segm"]["AP50"] <= 1
+    assert "detections (the paper's protocol)" in report and "ground-truth masks" in report and "COCO AP" in report
+    assert (run / "detections_0.png").is_file() and (run / "checkpoints" / "detector_last.pt").is_file()
     # a second run skips training (the checkpoint is complete) and rewrites the report
     before = (run / "checkpoints" / "last.pt").stat().st_mtime_ns
     proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "run", "train-eval", "--config", str(cfg_path),
                            "--out", str(run)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "train: complete, skipped" in proc.stdout
+    assert "train: complete, skipped" in proc.stdout and "detector: complete, skipped" in proc.stdout
     assert (run / "checkpoints" / "last.pt").stat().st_mtime_ns == before
 
 

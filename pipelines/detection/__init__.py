@@ -1,0 +1,6 @@
+"""The detection stage: torchvision's Mask R-CNN trained on the rendered frames, its detections in
+SPD's layout, and COCO box / mask AP. The paper scores poses on such detections.
+
+model.py (the network), data.py (frames -> instance targets), train.py (the loop), infer.py
+(detections files), coco.py (COCO metrics).
+"""

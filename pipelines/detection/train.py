@@ -1,0 +1,182 @@
+"""Training the detector: the pose network's machinery (time budget, a checkpoint every epoch,
+resume, CSV log, progress bar, stop on a non-finite loss), with Mask R-CNN's losses.
+
+Schedule: linear warm-up over ``warmup_iters`` steps from lr / 1000, then lr * gamma ** (epoch //
+lr_step_epochs). Precision: bfloat16 autocast of the backbone and mask head where the hardware has
+it (``precision: auto``; model.use_autocast says why not the rest), weights and optimiser in fp32.
+
+Files: ``<run>/checkpoints/detector_last.pt`` (model, optimiser, step, epoch, RNG, history and the
+resolved config; written atomically) and ``<run>/detector_log.csv`` (one row per epoch).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from datagen.configtools import from_dict, to_dict
+from datagen.errors import UserError
+from datagen.fileio import atomic_write, ensure_dir
+from pipelines.config import DetectorConfig, PipelineConfig
+from pipelines.dataset import worker_init
+from pipelines.detection.data import DetectionDataset, check_frames, collate
+from pipelines.detection.model import NUM_CLASSES, build_detector, use_autocast
+from pipelines.train import (
+    TrainResult,
+    append_log,
+    autocast_dtype,
+    read_checkpoint,
+    resolve_device,
+    train_sources,
+    truncate_log,
+)
+
+LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
+LOG_FIELDS = ("epoch", "loss", *LOSSES, "lr", "steps", "seconds", "images_per_s", "skipped")
+CHECKPOINT_NAME = "detector_last.pt"
+# what must match between a checkpoint and the config that loads it (the rest is training schedule)
+ARCH_KEYS = ("backbone", "norm", "width", "height", "fpn_channels", "anchor_sizes")
+
+
+def checkpoint_path(run_dir: str | Path) -> Path:
+    return Path(run_dir) / "checkpoints" / CHECKPOINT_NAME
+
+
+def _lr(dc: DetectorConfig, step: int, epoch: int) -> float:
+    warm = 1.0 if step >= dc.warmup_iters else 1e-3 + (1 - 1e-3) * step / max(dc.warmup_iters, 1)
+    return dc.lr * warm * dc.lr_gamma ** (epoch // dc.lr_step_epochs)
+
+
+def _optimizer(net: torch.nn.Module, dc: DetectorConfig) -> torch.optim.Optimizer:
+    params = [p for p in net.parameters() if p.requires_grad]
+    if dc.optimizer == "adamw":
+        return torch.optim.AdamW(params, lr=dc.lr, weight_decay=dc.weight_decay)
+    return torch.optim.SGD(params, lr=dc.lr, momentum=dc.momentum, weight_decay=dc.weight_decay)
+
+
+def load_detector(path: str | Path, expect: DetectorConfig | None = None
+                  ) -> tuple[torch.nn.Module, DetectorConfig, dict]:
+    """The detector of a checkpoint, in eval mode, with its config and state; UserError when the file is
+    not a detector checkpoint, has another class count, or another architecture than ``expect``."""
+    state = read_checkpoint(path)
+    if state.get("kind") != "detector":
+        raise UserError(f"{path} is not a detector checkpoint (it holds a {state.get('kind', 'pose')} network)")
+    if state.get("num_classes") != NUM_CLASSES:
+        raise UserError(f"detector checkpoint {path} has {state.get('num_classes')} classes; this project detects "
+                        f"6 categories + background ({NUM_CLASSES})")
+    dc = from_dict(DetectorConfig, state["model_config"], f"{path}: model_config")
+    if expect is not None:
+        for key in ARCH_KEYS:
+            if getattr(dc, key) != getattr(expect, key):
+                raise UserError(f"detector checkpoint {path} has detector.{key} = {getattr(dc, key)!r}, the config "
+                                f"asks for {getattr(expect, key)!r}; use a new --out folder or the same config")
+    # the checkpoint holds every weight: the weights file it started from is not needed (nor read) again
+    net = build_detector(dataclasses.replace(dc, weights="", norm=dc.resolved_norm))
+    try:
+        net.load_state_dict(state["model"])
+    except RuntimeError as e:
+        raise UserError(f"detector checkpoint {path} does not fit its own config ({str(e).splitlines()[0]})") from None
+    return net.eval(), dc, state
+
+
+def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True, progress: bool = True) -> TrainResult:
+    """Trains ``cfg.detector`` on the config's training frames; returns the checkpoint, epochs and budget stop."""
+    dc = cfg.detector
+    if dc is None:
+        raise UserError("the config has no detector: section")
+    run_dir = ensure_dir(run_dir)
+    ensure_dir(run_dir / "checkpoints")
+    last = checkpoint_path(run_dir)
+    log_path = run_dir / "detector_log.csv"
+    if dc.threads:
+        torch.set_num_threads(dc.threads)
+    device = resolve_device(dc.device)
+    amp = autocast_dtype(dc.precision, device)
+    torch.manual_seed(dc.seed)  # torchvision's initialisers draw from the global generator
+    net = use_autocast(build_detector(dc).to(device), amp, device.type)
+    opt = _optimizer(net, dc)
+    start, step, history = 0, 0, []
+    if resume and last.is_file():
+        state = load_detector(last, expect=dc)[2]
+        net.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        start, step, history = state["epoch"] + 1, int(state["step"]), list(state["history"])
+        truncate_log(log_path, start, LOG_FIELDS)
+    elif log_path.is_file():
+        log_path.unlink()
+    if start >= dc.epochs:
+        return TrainResult(last, start, False)
+
+    sources = train_sources(cfg)
+    for s in {id(s): s for s in sources}.values():  # a weighted source is listed several times
+        check_frames(s, "detector training")
+    n_items = sum(len(s.prefixes) for s in sources)
+    length = dc.iters_per_epoch * dc.batch_size if dc.iters_per_epoch else n_items
+    ds = DetectionDataset(sources, dc, seed=dc.seed, length=length)
+    spent_min = sum(float(h.get("seconds", 0.0)) for h in history) / 60
+    if dc.time_budget_min and spent_min >= dc.time_budget_min:
+        return TrainResult(last, start, True)
+    t_run = time.perf_counter()
+    for epoch in range(start, dc.epochs):
+        ds.set_epoch(epoch)
+        gen = torch.Generator().manual_seed(dc.seed * 100_003 + epoch)
+        loader = torch.utils.data.DataLoader(
+            ds, batch_size=dc.batch_size, sampler=torch.utils.data.RandomSampler(ds, generator=gen),
+            num_workers=dc.workers, collate_fn=collate, worker_init_fn=worker_init, persistent_workers=False)
+        net.train()
+        sums = dict.fromkeys(("loss", *LOSSES), 0.0)
+        steps = images = skipped = 0
+        t0 = time.perf_counter()
+        bar = tqdm(loader, desc=f"detector epoch {epoch + 1}/{dc.epochs}", unit="step", disable=not progress,
+                   leave=False)
+        for imgs, targets, n_bad in bar:
+            skipped += n_bad
+            if not imgs:
+                continue
+            lr = _lr(dc, step, epoch)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            imgs = [i.to(device, non_blocking=True) for i in imgs]
+            targets = [{k: v.to(device, non_blocking=True) for k, v in t.items()} for t in targets]
+            parts = net(imgs, targets)
+            loss = sum(parts.values())
+            if not torch.isfinite(loss):
+                raise UserError(f"detector: non-finite loss at epoch {epoch + 1}, step {steps + 1} ("
+                                + ", ".join(f"{k} {v.item():.3g}" for k, v in parts.items())
+                                + f"); training stopped, the last good checkpoint is "
+                                f"{last if last.is_file() else 'none (first epoch)'}")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            steps += 1
+            images += len(imgs)
+            sums["loss"] += float(loss.detach())
+            for k in LOSSES:
+                sums[k] += float(parts[k].detach()) if k in parts else 0.0
+            bar.set_postfix(loss=f"{sums['loss'] / steps:.3f}")
+        secs = time.perf_counter() - t0
+        row = {"epoch": epoch, **{k: round(v / max(steps, 1), 5) for k, v in sums.items()},
+               "lr": round(_lr(dc, step, epoch), 8), "steps": steps, "seconds": round(secs, 2),
+               "images_per_s": round(images / max(secs, 1e-9), 3), "skipped": skipped}
+        history.append(row)
+        state = {"version": 1, "kind": "detector", "epoch": epoch, "step": step, "num_classes": NUM_CLASSES,
+                 "config": to_dict(cfg), "model_config": to_dict(dc),
+                 "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+                 "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "history": history}
+        atomic_write(last, lambda p, state=state: torch.save(state, p))
+        append_log(log_path, row, LOG_FIELDS)
+        if progress:
+            print(f"detector epoch {epoch + 1}/{dc.epochs}: loss {row['loss']:.4f} (mask {row['loss_mask']:.3f}, "
+                  f"{steps} steps, {secs:.0f} s, {row['images_per_s']} images/s, {skipped} frames skipped)", flush=True)
+        used_min = spent_min + (time.perf_counter() - t_run) / 60
+        if dc.time_budget_min and used_min >= dc.time_budget_min and epoch + 1 < dc.epochs:
+            print(f"detector: time budget of {dc.time_budget_min} min reached after epoch {epoch + 1}; stopping",
+                  flush=True)
+            return TrainResult(last, epoch + 1, True)
+    return TrainResult(last, len(history), False)
