@@ -4,6 +4,7 @@
 #
 #   bash bench/gpu.sh                      # results in runs/gpu/, a summary in runs/gpu/gpu_bench.md
 #   GPU_BENCH_TRAIN_MIN=8 GPU_BENCH_FRAMES=4000 GPU_BENCH_OUT=/tmp/out bash bench/gpu.sh
+#   GPU_BENCH_TRAIN_MIN=5 GPU_BENCH_DET_MIN=3 bash bench/gpu.sh    # + the paper-size detector, poses on detections
 #   GPU_BENCH_ALLOW_CPU=1 GPU_BENCH_NO_RECORD=1 GPU_BENCH_SET="..." bash bench/gpu.sh   # a CPU dry run
 #
 # Model: configs/paper.yaml as it is (46,695,764 parameters, 256 x 256 crops, 1024 points and
@@ -62,6 +63,15 @@ SETS=(--set name=gpu --set dataset="$DATA" --set data.meshes="$DATA-meshes"
       --set train.iters_per_epoch=200 --set train.lr=1.0e-3 --set train.lr_step_epochs=3
       --set train.time_budget_min="$TRAIN_MIN" --set train.workers=$(( NPROC > 12 ? 12 : NPROC ))
       --set train.val_frames=50)
+# The paper's detector (ResNet-50-FPN Mask R-CNN, 640 x 480) for GPU_BENCH_DET_MIN minutes (default 0: none,
+# the pose network alone on ground-truth masks, as the history rows below were measured).
+DET_MIN=${GPU_BENCH_DET_MIN:-0}
+if [ "$DET_MIN" = 0 ]; then
+    SETS+=(--set detector=null)
+else
+    SETS+=(--set detector.time_budget_min="$DET_MIN" --set detector.iters_per_epoch=100
+           --set detector.workers=$(( NPROC > 12 ? 12 : NPROC )))
+fi
 for s in $EXTRA; do SETS+=(--set "$s"); done
 
 $PY -m pipelines.cli run train-eval --config configs/paper.yaml --out "$OUT" --workers "$NPROC" "${SETS[@]}"

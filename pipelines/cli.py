@@ -109,6 +109,19 @@ def _detect(args: argparse.Namespace) -> None:
               f"({coco['frames']} frames; {out / 'coco_metrics.json'})")
 
 
+def _predict(args: argparse.Namespace) -> None:
+    from pipelines.predict_frames import predict_frames
+
+    flags = (args.fx, args.fy, args.cx, args.cy)
+    s = predict_frames(args.run, args.input, args.out, intrinsics=args.intrinsics, flags=flags, depth=args.depth,
+                       depth_scale=args.depth_scale, masks=args.masks, min_score=args.min_score, device=args.device,
+                       batch_size=args.batch_size)
+    for name, why in s.failed:
+        print(f"failed: {name}: {why}")
+    print(s.table())
+    print(f"wrote {args.out}")
+
+
 def _config_args(p: argparse.ArgumentParser, config_help: str = "pipeline config (YAML)") -> None:
     """--config, --out and --set: what every subcommand that runs a config takes."""
     p.add_argument("--config", required=True, help=config_help)
@@ -166,6 +179,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, default=0, help="a subset spread over the split (0: all frames)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     p.set_defaults(func=_detect)
+
+    p = sub.add_parser("predict", help="6D poses and sizes in your own RGB-D frames, with a run's detector and "
+                       "pose network", formatter_class=fmt)
+    p.add_argument("--run", required=True, help="run folder of `pipeline run train-eval` (checkpoints, config, priors)")
+    p.add_argument("--input", required=True, help="folder of <prefix>_color.png + <prefix>_depth.png (searched "
+                   "recursively), or one colour image with --depth")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--depth", default=None, help="the depth image of a single --input colour image")
+    p.add_argument("--intrinsics", default=None, help="JSON with fx, fy, cx, cy [, width, height] (default: "
+                   "intrinsics.json at the input's root)")
+    for k in ("fx", "fy", "cx", "cy"):
+        p.add_argument(f"--{k}", type=float, default=None, help=f"intrinsics {k} (pixels), instead of a file")
+    p.add_argument("--depth-scale", type=float, default=1.0, help="millimetres per depth unit")
+    p.add_argument("--masks", default=None, help="folder of given masks in the detections layout (replaces the "
+                   "detector)")
+    p.add_argument("--min-score", type=float, default=None, help="detections kept (default: the run's "
+                   "detector.min_score; 0 with --masks)")
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"], help="where the networks run")
+    p.add_argument("--batch-size", type=int, default=4, help="frames per detector batch")
+    p.set_defaults(func=_predict)
 
     p = sub.add_parser("eval", help="poses, NOCS metrics and report of a checkpoint on the config's eval split",
                        formatter_class=fmt)

@@ -302,9 +302,10 @@ def read_detections(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def detections_path(folder: str | Path, prefix: str) -> Path:
-    """SPD's name of the detections of a frame: results_<split>_<scene>_<frame>.pkl."""
+    """SPD's name of the detections of a frame: results_<split>_<scene>_<frame>.pkl (the last three parts of
+    its prefix; a prefix of fewer parts, as a user's own frames may have, joins the ones it has)."""
     parts = prefix.strip("/").split("/")
-    return Path(folder) / f"results_{parts[-3]}_{parts[-2]}_{parts[-1]}.pkl"
+    return Path(folder) / f"results_{'_'.join(parts[-3:])}.pkl"
 
 
 # ---------------------------------------------------------------------------------------------

@@ -87,3 +87,25 @@ def draw_detections(rgb: np.ndarray, det: dict, alpha: float = 0.45) -> np.ndarr
         cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.4, tuple(int(x) for x in color), 1, cv2.LINE_AA)
     return img
+
+
+def draw_pose(rgb: np.ndarray, sRT: np.ndarray, size: np.ndarray, K, color, label: str = "",
+              thickness: int = 2) -> np.ndarray:
+    """One object's 3D box in ``color``, its axes from the centre (x red, y green, z blue, half the box
+    long) and ``label`` beside the box, on a copy of ``rgb`` (H, W, 3) uint8 RGB."""
+    img = draw_box(rgb, sRT, size, K, color, thickness)
+    sRT, size = np.asarray(sRT, np.float64), np.asarray(size, np.float64)
+    corners = box_corners(sRT, size)
+    if np.any(corners[:, 2] <= 0):
+        return img
+    centre = sRT[:3, 3]
+    ends = centre + (sRT[:3, :3] * (size / 2)).T  # (3, 3): the end of each axis
+    uv = np.round(project(np.vstack([centre, ends]), K)).astype(np.int32)
+    for end, axis_color in zip(uv[1:], ((255, 0, 0), (0, 200, 0), (0, 80, 255))):
+        cv2.line(img, tuple(int(x) for x in uv[0]), tuple(int(x) for x in end), axis_color, thickness, cv2.LINE_AA)
+    if label:
+        box = np.round(project(corners, K)).astype(np.int32)
+        org = (int(box[:, 0].min()), max(int(box[:, 1].min()) - 4, 10))
+        cv2.putText(img, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(img, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1, cv2.LINE_AA)
+    return img

@@ -63,6 +63,43 @@ def gt_pose(label: dict, i: int, source: FrameSource) -> tuple[np.ndarray, np.nd
     return sRT, model_size(np.asarray(source.models[name]))
 
 
+@dataclass
+class StageTimes:
+    """Seconds spent in the pose network and in Umeyama + RANSAC (``estimate_poses`` adds to it)."""
+
+    network: float = 0.0
+    umeyama: float = 0.0
+
+
+@torch.inference_mode()
+def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
+                   times: StageTimes | None = None) -> list[tuple]:
+    """(pose estimate, reconstructed model (Nc, 3)) of each network-input sample, in batches.
+
+    A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
+    """
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    device = next(net.parameters()).device
+    out_list = []
+    for b0 in range(0, len(samples), batch_size):
+        chunk = samples[b0 : b0 + batch_size]
+        t = time.perf_counter()
+        batch = {k: torch.from_numpy(np.stack([s[k] for s in chunk])).to(device) for k in
+                 ("rgb", "points", "choose", "cat_id", "prior")}
+        out = net(batch["rgb"], batch["points"], batch["choose"], batch["cat_id"], batch["prior"])
+        recon = batch["prior"] + out.deform  # (B, Nc, 3)
+        model = recon.float().cpu().numpy()
+        nocs = (torch.softmax(out.assign, dim=-1) @ recon).float().cpu().numpy()  # (B, N, 3)
+        t1 = time.perf_counter()
+        for j, smp in enumerate(chunk):
+            out_list.append((recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng), model[j]))
+        if times is not None:
+            times.network += t1 - t
+            times.umeyama += time.perf_counter() - t1
+    return out_list
+
+
 @torch.inference_mode()
 def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
             max_frames: int | None = None, batch_size: int = 16, seed: int = 0, results_dir: str | Path | None = None,
@@ -75,7 +112,6 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     """
     t0 = time.perf_counter()
     net.eval()
-    device = next(net.parameters()).device
     ds = EvalDataset(source, priors, img_size, n_pts, max_frames, gt_samples=detections is None)
     rng = np.random.default_rng(seed)
     summary = PredictionSummary(results=[])
@@ -95,21 +131,12 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         n_gt = len(lab["instance_ids"])
         gts = [gt_pose(lab, i, source) for i in range(n_gt)]
         pred_RTs, pred_scales = [], []
-        for b0 in range(0, len(samples), batch_size):
-            chunk = samples[b0 : b0 + batch_size]
-            batch = {k: torch.from_numpy(np.stack([s[k] for s in chunk])).to(device) for k in
-                     ("rgb", "points", "choose", "cat_id", "prior")}
-            out = net(batch["rgb"], batch["points"], batch["choose"], batch["cat_id"], batch["prior"])
-            recon = batch["prior"] + out.deform  # (B, Nc, 3)
-            model = recon.float().cpu().numpy()
-            nocs = (torch.softmax(out.assign, dim=-1) @ recon).float().cpu().numpy()  # (B, N, 3)
-            for j, smp in enumerate(chunk):
-                est = recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)
-                summary.pose_failures += int(not est.ok)
-                pred_RTs.append(est.sRT)
-                pred_scales.append(est.size)
-                if "model" in smp:
-                    summary.chamfer[CATEGORIES[int(smp["cat_id"])]].append(chamfer_distance(model[j], smp["model"]))
+        for smp, (est, model) in zip(samples, estimate_poses(net, samples, batch_size, rng)):
+            summary.pose_failures += int(not est.ok)
+            pred_RTs.append(est.sRT)
+            pred_scales.append(est.size)
+            if "model" in smp:
+                summary.chamfer[CATEGORIES[int(smp["cat_id"])]].append(chamfer_distance(model, smp["model"]))
         hv = lab.get("handle_visibility", np.ones(n_gt))
         result = {
             "image_path": item["prefix"],

@@ -132,6 +132,8 @@ def run_train_eval(config: str | Path, out: str | Path | None = None, workers: i
     stage(f"meshes: {cfg.data.meshes}")
     ensure_meshes(cfg)
     priors, priors_how = ensure_priors(cfg)
+    # the run folder keeps its priors: `pipeline predict --run` needs no mesh library
+    atomic_write(run_dir / "priors.npy", lambda p: np.save(p, priors))
     if not cfg.train.sources or not cfg.eval.source.root:
         stage(f"frames: rendering {cfg.dataset_root} (complete frames are skipped)")
         ensure_dataset(cfg, workers)

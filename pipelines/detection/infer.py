@@ -114,7 +114,8 @@ def check_detections_folder(folder: str | Path, source: FrameSource, max_frames:
     """Every frame the pose evaluation will read must have its detections file: one line naming the first missing."""
     folder = Path(folder)
     if not folder.is_dir():
-        raise UserError(f"detections folder not found: {folder}")
+        raise UserError(f"detections folder not found: {folder} (write it with: pipeline detect --config FILE "
+                        f"--out {folder})")
     idx = spread_subset(len(source.prefixes), max_frames)
     missing = [detections_path(folder, source.prefixes[int(i)]) for i in idx]
     missing = [p for p in missing if not p.is_file()]
