@@ -74,7 +74,7 @@ def main() -> None:
     ap.add_argument("--out", default="runs/bench-detector", help="the detector's run folder")
     ap.add_argument("--pose-run", default="runs/bench-6dvit", help="a pose run of the same config to score")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
-    ap.add_argument("--report-only", action="store_true", help="print the tables of finished runs")
+    ap.add_argument("--report-only", action="store_true", help="print (and record) the tables of finished runs")
     ap.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
     args = ap.parse_args()
     out, pose_run = REPO / args.out, REPO / args.pose_run
@@ -94,7 +94,7 @@ def main() -> None:
         print(f"detector trained {minutes:.1f} min in this invocation")
     lines, facts = tables(out / "detections", pose_run)
     print("\n".join(lines))
-    if not args.report_only and not args.no_record:
+    if not args.no_record:
         pose = facts.get("pose")
         append_row("detector", ["config", "train min", "mask AP / AP50 / AP75", "box AP50", "mask AP50 per category",
                                 "pose 3D50 / 10°5cm, GT masks -> detections", "load"],
