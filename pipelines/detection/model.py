@@ -109,6 +109,15 @@ def load_weights_file(net: nn.Module, path: str | Path) -> str:
     if misfit:
         raise UserError(f"detector.weights: {path} does not fit detector.backbone (first mismatch: {misfit[0]} "
                         f"{tuple(target[misfit[0]].shape)} vs {tuple(mine[misfit[0]].shape)})")
+    # every tensor of the file has its place, and the part it covers is covered whole (a ResNet-34 file
+    # into a ResNet-18 would otherwise load its first blocks and drop the rest without a word)
+    part = "backbone.body." if what == "ResNet backbone" else ""
+    extra = [k for k in target if k not in mine and not k.endswith("num_batches_tracked")]
+    missing = [k for k in mine if k.startswith(part) and k not in target and not k.startswith(_HEADS)
+               and not k.endswith("num_batches_tracked")]
+    if extra or missing:
+        how = f"unexpected tensor {extra[0]}" if extra else f"missing tensor {missing[0]}"
+        raise UserError(f"detector.weights: {path} does not fit detector.backbone ({how})")
     if not fit:
         raise UserError(f"detector.weights: no tensor of {path} fits this detector")
     net.load_state_dict(fit, strict=False)

@@ -195,3 +195,49 @@ def test_detector_config_errors_name_the_key(tmp_path):
         path.write_text(yaml.safe_dump(raw))
         with pytest.raises(UserError, match=match):
             load_pipeline_config(path)
+
+
+def test_a_weights_file_starts_the_detector_and_a_foreign_file_is_refused(tiny_world, tmp_path):
+    """detector.weights: a Mask R-CNN state dict (its class heads may differ), an ImageNet ResNet, or an error."""
+    import dataclasses
+
+    import torchvision
+
+    from pipelines.detection.model import build_detector
+
+    cfg = load_pipeline_config(write_config(tiny_world))
+    torch.manual_seed(1)
+    ref = build_detector(dataclasses.replace(cfg.detector, norm="frozen_batch"))
+    full = tmp_path / "maskrcnn.pt"
+    torch.save(ref.state_dict(), full)
+    net = build_detector(dataclasses.replace(cfg.detector, weights=str(full)))
+    for k, v in ref.state_dict().items():
+        torch.testing.assert_close(net.state_dict()[k], v, msg=k)
+    resnet = tmp_path / "resnet18.pt"
+    r18 = torchvision.models.resnet18(weights=None)
+    torch.save(r18.state_dict(), resnet)
+    net = build_detector(dataclasses.replace(cfg.detector, weights=str(resnet)))
+    torch.testing.assert_close(net.backbone.body.conv1.weight, r18.conv1.weight)
+    bad = tmp_path / "bad.pt"
+    torch.save({"foo": torch.zeros(3)}, bad)
+    with pytest.raises(UserError, match="neither a torchvision Mask R-CNN nor a ResNet"):
+        build_detector(dataclasses.replace(cfg.detector, weights=str(bad)))
+    with pytest.raises(UserError, match="file not found"):
+        build_detector(dataclasses.replace(cfg.detector, weights=str(tmp_path / "none.pt")))
+    r34 = tmp_path / "resnet34.pt"
+    torch.save(torchvision.models.resnet34(weights=None).state_dict(), r34)
+    with pytest.raises(UserError, match="does not fit detector.backbone"):
+        build_detector(dataclasses.replace(cfg.detector, weights=str(r34)))
+
+
+def test_detect_cli_writes_the_files_and_prints_coco_ap(trained, tiny_world, tmp_path, capsys):
+    from pipelines.cli import main
+
+    cfg, run, res = trained
+    out = tmp_path / "det"
+    path = write_config(tiny_world)
+    assert main(["detect", "--config", str(path), "--checkpoint", str(res.checkpoint), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "3 detections files" in text and "COCO mask AP" in text
+    assert main(["detect", "--config", str(path), "--checkpoint", str(tmp_path / "none.pt")]) == 2
+    assert "checkpoint not found" in capsys.readouterr().err

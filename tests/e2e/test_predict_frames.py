@@ -160,3 +160,33 @@ def test_cli_prints_the_summary_and_one_line_errors(run_folder, plain_input, tmp
     assert "frames: 3 done, 0 failed" in out and "| umeyama |" in out
     assert main(["predict", "--run", str(run), "--input", str(tmp_path / "nothing"), "--out", str(tmp_path)]) == 2
     assert "error: input not found" in capsys.readouterr().err
+
+
+def test_one_image_with_its_depth_and_a_depth_scale(run_folder, plain_input, tmp_path):
+    """--input one colour image + --depth; depth stored in half-millimetres read back with --depth-scale 0.5."""
+    from pipelines.predict_frames import predict_frames
+
+    cfg, run, _ = run_folder
+    source, inp, masks = plain_input
+    first = inp / source.prefixes[0]
+    ref = predict_frames(run, inp, tmp_path / "ref", masks=str(masks), progress=False)
+    name = source.prefixes[0]
+    want = json.loads((tmp_path / "ref" / f"{name}_poses.json").read_text())["objects"]
+    depth = cv2.imread(f"{first}_depth.png", cv2.IMREAD_UNCHANGED)
+    half = tmp_path / "half_depth.png"
+    cv2.imwrite(str(half), (depth.astype(np.uint32) * 2).clip(0, 65535).astype(np.uint16))
+    single = tmp_path / "single"
+    single.mkdir()
+    flat = single / "0000_color.png"
+    shutil.copy(f"{first}_color.png", flat)
+    shutil.copy(masks / f"results_{name.replace('/', '_')}.pkl", single / "results_0000.pkl")
+    intr = json.loads((inp / "intrinsics.json").read_text())
+    s = predict_frames(run, flat, tmp_path / "one", depth=str(half), depth_scale=0.5, masks=str(single),
+                       flags=(intr["fx"], intr["fy"], intr["cx"], intr["cy"]), progress=False)
+    assert s.frames == 1 and not s.failed and ref.frames == 3
+    got = json.loads((tmp_path / "one" / "0000_poses.json").read_text())["objects"]
+    assert [o["category"] for o in got] == [o["category"] for o in want]
+    for a, b in zip(got, want):
+        np.testing.assert_allclose(a["cam_T_obj"], b["cam_T_obj"], atol=2e-6)
+    with pytest.raises(UserError, match="give its depth with --depth"):
+        predict_frames(run, flat, tmp_path / "x", masks=str(single), progress=False)
