@@ -18,7 +18,8 @@ of the label (kept in _meta.txt and _gt_info.json with ``in_label: false``); a f
 instance box is wider than 600 or taller than 440 px (scaled to the image size) is flagged
 ``spd_valid: false`` in the label and _gt_info.json.
 
-Units: metres; boxes [y1, x1, y2, x2] with y2, x2 exclusive; ``size`` in NOCS units (plain frame).
+Units: metres; boxes [y1, x1, y2, x2] with y2, x2 exclusive; ``size`` = 2 max |p| per axis in NOCS
+units, for mugs in the mug frame (of the obj_models points), which SPD's evaluation pairs with ``poses``.
 """
 
 from __future__ import annotations

@@ -194,9 +194,18 @@ class FrameMaker:
         return frame, times
 
     def _sizes(self, layout: Layout) -> dict:
-        """model_id -> NOCS extent (3,) of the category objects of a layout."""
-        return {o.model_id: self.renderer.assets(self.metas[o.model_id]).nocs_size
-                for o in layout.objects if o.class_id > 0}
+        """model_id -> the label's ``size`` (3,) of the category objects of a layout: 2 max |p| per axis
+        of the model, mugs in SPD's mug frame (of the obj_models points, as SPD's preprocessing takes it)."""
+        out = {}
+        for o in layout.objects:
+            if o.class_id > 0:
+                m = self.metas[o.model_id]
+                if o.category == "mug":
+                    pts = m.mug_s0 * (self.library.points(m).astype(np.float64) + np.asarray(m.mug_T0))
+                    out[o.model_id] = 2.0 * np.abs(pts).max(0)
+                else:
+                    out[o.model_id] = self.renderer.assets(m).nocs_size
+        return out
 
     def write(self, root: str | Path, split: str, index: int) -> dict:
         """Renders, encodes and writes one frame; returns its summary (with stage times)."""

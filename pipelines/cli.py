@@ -120,6 +120,10 @@ def _predict(args: argparse.Namespace) -> None:
         print(f"failed: {name}: {why}")
     print(s.table())
     print(f"wrote {args.out}")
+    if s.failed and not s.frames:
+        from datagen.errors import UserError
+
+        raise UserError(f"no frame could be processed ({len(s.failed)} failed, reasons above)")
 
 
 def _config_args(p: argparse.ArgumentParser, config_help: str = "pipeline config (YAML)") -> None:

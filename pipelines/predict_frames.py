@@ -110,8 +110,10 @@ def find_frames(path: str | Path, depth: str | None = None) -> tuple[Path, list[
     if path.is_file():
         if depth is None:
             raise UserError(f"{path} is one image: give its depth with --depth FILE")
+        if not Path(depth).is_file():
+            raise UserError(f"depth file not found: {depth}")
         name = path.name[: -len("_color.png")] if path.name.endswith("_color.png") else path.stem
-        return path.parent, [FrameInput(name, path, Path(depth) if Path(depth).is_file() else None)]
+        return path.parent, [FrameInput(name, path, Path(depth))]
     if not path.is_dir():
         raise UserError(f"input not found: {path}")
     if depth is not None:
@@ -173,9 +175,14 @@ def _instances(det: dict, min_score: float) -> list[tuple[int, float, np.ndarray
     out = []
     masks = np.asarray(det["masks"])
     scores = np.asarray(det["scores"], dtype=np.float64).reshape(-1)
-    for k, c in enumerate(np.asarray(det["class_ids"]).reshape(-1)):
+    classes = np.asarray(det["class_ids"]).reshape(-1)
+    rois = np.asarray(det["rois"]).reshape(-1, 4) if np.size(det["rois"]) else np.zeros((0, 4))
+    if masks.ndim != 3 or not len(classes) == len(scores) == len(rois) == masks.shape[2]:
+        raise UserError(f"detections must hold masks (H, W, N) and N class_ids, scores and rois; got masks "
+                        f"{masks.shape}, {len(classes)} class_ids, {len(scores)} scores, {len(rois)} rois")
+    for k, c in enumerate(classes):
         if 1 <= int(c) <= len(CATEGORIES) and scores[k] >= min_score:
-            out.append((int(c), float(scores[k]), np.asarray(det["rois"][k]), masks[:, :, k].astype(bool)))
+            out.append((int(c), float(scores[k]), rois[k], masks[:, :, k].astype(bool)))
     return out
 
 
@@ -249,7 +256,10 @@ def load_run(run: str | Path, device: str, detector: bool):
         dpath = checkpoint_path(run)
         if not dpath.is_file():
             raise UserError(f"run folder {run} has no detector checkpoint ({dpath}); give --masks DIR instead")
-        det, dc, _ = load_detector(dpath)
+        det, dc, _ = load_detector(dpath, expect=cfg.detector)
+        if cfg.detector is not None:  # the run's thresholds (its checkpoint's architecture was just checked)
+            dc = cfg.detector
+        det.roi_heads.detections_per_img = dc.max_detections
         det = det.to(dev)
     return cfg, net, mcfg, priors, det, dc
 
@@ -307,8 +317,10 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
                 continue
             try:
                 _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary)
-            except (UserError, ValueError) as e:
+            except UserError as e:
                 summary.failed.append((f.name, str(e)))
+            except (ValueError, KeyError, IndexError) as e:  # a malformed masks or label file
+                summary.failed.append((f.name, f"{type(e).__name__}: {e}"))
     summary.seconds["network"], summary.seconds["umeyama"] = times.network, times.umeyama
     return summary
 

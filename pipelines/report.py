@@ -156,7 +156,8 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_ima
                   "| category | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
         lines += [_row(c, wd["per_class"][c]) for c in CATEGORIES]
     if det is not None:
-        lines += ["", f"## Detection (COCO AP %, pycocotools, {det['frames']} frames of unseen instances)", ""]
+        seen = "unseen instances" if run["eval_data"].startswith("synthetic") else "the eval split"
+        lines += ["", f"## Detection (COCO AP %, pycocotools, {det['frames']} frames of {seen})", ""]
         lines += _det_rows(det)
     ch = data["chamfer_x1e3"]
     lines += [

@@ -169,7 +169,9 @@ def ensure_detector(cfg: PipelineConfig, run_dir: Path, progress: bool = True) -
     from pipelines.detection.train import checkpoint_path, train_detector
 
     done_path = run_dir / "detector_done.json"
-    chash = config_hash({"detector": to_dict(cfg.detector), "data": to_dict(cfg.data),
+    # what training depends on: not the keys that only filter its detections
+    trained = {k: v for k, v in to_dict(cfg.detector).items() if k not in ("min_score", "max_detections")}
+    chash = config_hash({"detector": trained, "data": to_dict(cfg.data),
                          "sources": [to_dict(s) for s in cfg.train.sources]})
     done = json.loads(done_path.read_text()) if done_path.is_file() else {}
     if done.get("config_hash") == chash and checkpoint_path(run_dir).is_file():
@@ -196,33 +198,44 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
     from pipelines.detection.train import load_detector
     from pipelines.train import resolve_device
 
-    net, dc, state = load_detector(checkpoint, expect=cfg.detector)
+    out = Path(out)
+    net, _, state = load_detector(checkpoint, expect=cfg.detector)  # the architecture must match the config
+    dc = cfg.detector  # thresholds, precision and device are the config's
+    net.roi_heads.detections_per_img = dc.max_detections
     net = net.to(resolve_device(dc.device))
-    s = detect_source(net, dc, source, out, max_frames=max_frames, progress=progress)
-    have_gt = all(Path(f"{f.prefix}_{x}").is_file() for f in s.frames for x in FRAME_FILES)
-    if not have_gt or not s.frames:
-        return None
-    metrics = coco_metrics([frame_instances(f.prefix) for f in s.frames], s.frames)
-    metrics.update(frames=len(s.frames), seconds=round(s.seconds, 1), frames_per_s=round(len(s.frames) / s.seconds, 2),
-                   min_score=dc.min_score, detector=f"Mask R-CNN {dc.backbone}-FPN, {dc.width} x {dc.height}",
-                   train_epochs=len(state.get("history", [])),
-                   train_minutes=round(sum(float(h.get("seconds", 0)) for h in state.get("history", [])) / 60, 2),
-                   train_images=int(sum(h.get("steps", 0) for h in state.get("history", [])) * dc.batch_size))
-    atomic_write_text(out / "coco_metrics.json", json.dumps(metrics, indent=1) + "\n")
+    # a fresh folder swapped in when complete: never a mix of two checkpoints' detections
+    tmp = out.with_name("." + out.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    s = detect_source(net, dc, source, tmp, max_frames=max_frames, progress=progress)
+    have_gt = bool(s.frames) and all(Path(f"{f.prefix}_{x}").is_file() for f in s.frames for x in FRAME_FILES)
+    metrics = coco_metrics([frame_instances(f.prefix) for f in s.frames], s.frames) if have_gt else None
+    if metrics is not None:
+        metrics.update(frames=len(s.frames), seconds=round(s.seconds, 1),
+                       frames_per_s=round(len(s.frames) / s.seconds, 2), min_score=dc.min_score,
+                       detector=f"Mask R-CNN {dc.backbone}-FPN, {dc.width} x {dc.height}",
+                       train_epochs=len(state.get("history", [])),
+                       train_minutes=round(sum(float(h.get("seconds", 0)) for h in state.get("history", [])) / 60, 2),
+                       train_images=int(sum(h.get("steps", 0) for h in state.get("history", [])) * dc.batch_size))
+        atomic_write_text(tmp / "coco_metrics.json", json.dumps(metrics, indent=1) + "\n")
+    ensure_dir(tmp)
+    shutil.rmtree(out, ignore_errors=True)
+    os.replace(tmp, out)
     return metrics
 
 
-def _predict_into(res_dir: Path, **kwargs):
-    """Runs predict into a fresh temporary folder and swaps it for ``res_dir`` only when complete."""
+def _predict_partial(res_dir: Path, **kwargs):
+    """Runs predict into a fresh ``.<name>.partial`` folder beside ``res_dir``; returns (summary, folder)."""
     from pipelines.predict import predict
 
     tmp = res_dir.with_name("." + res_dir.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
     s = predict(results_dir=tmp, **kwargs)
+    return s, ensure_dir(tmp)
+
+
+def _swap_in(tmp: Path, res_dir: Path) -> None:
     shutil.rmtree(res_dir, ignore_errors=True)
-    if tmp.is_dir():
-        os.replace(tmp, res_dir)
-    return s
+    os.replace(tmp, res_dir)
 
 
 def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_how: str, train_facts: dict,
@@ -256,10 +269,10 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     common = dict(net=net, source=source, priors=priors, img_size=mcfg.img_size, n_pts=mcfg.n_pts,
                   max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress)
     stage(f"eval: {n_frames} frames of {source.name}, ground-truth masks")
-    s = _predict_into(run_dir / "results", **common)
+    s, gt_tmp = _predict_partial(run_dir / "results", **common)
     if not s.results:
         raise UserError(f"no evaluation frame could be read from {source.root}")
-    results = load_results(run_dir / "results")
+    results = load_results(gt_tmp)
     metrics = evaluate(results, formulas=("published", "corrected"))
     summary = metrics_json(metrics)
     hist = state.get("history", [])
@@ -280,17 +293,21 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         "skipped_frames": s.skipped_frames, "priors": priors_how, "config": str(run_dir / "config.yaml"),
     }
     extra = {}
-    det_results = None
+    det_results = det_tmp = None
     if det_dir is not None:
         stage(f"eval: {n_frames} frames of {source.name}, detections of {det_dir}")
-        sd = _predict_into(run_dir / "results_detections", detections=det_dir, **common)
-        det_results = load_results(run_dir / "results_detections")
+        sd, det_tmp = _predict_partial(run_dir / "results_detections", detections=det_dir, **common)
+        det_results = load_results(det_tmp)
         dm = evaluate(det_results, formulas=("published", "corrected"))
         extra["with_detections"] = metrics_json(dm) | {"detections": str(det_dir), "instances": sd.instances,
                                                       "pose_failures": sd.pose_failures}
         coco = det_dir / "coco_metrics.json"
         if coco.is_file():
             extra["detection"] = json.loads(coco.read_text())
+    # both passes complete: their results replace the old ones, then the metrics and the report
+    _swap_in(gt_tmp, run_dir / "results")
+    if det_tmp is not None:
+        _swap_in(det_tmp, run_dir / "results_detections")
     data = write_metrics(run_dir, summary | extra, s.chamfer_table(), run)
     plot_curves(metrics["published"], run_dir)
     images = []

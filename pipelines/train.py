@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from datagen.configtools import from_dict, to_dict
 from datagen.errors import UserError
-from datagen.fileio import atomic_write, ensure_dir
+from datagen.fileio import atomic_write, atomic_write_text, ensure_dir
 from model.registry import ModelConfig, build_model
 from pipelines.config import PipelineConfig, SourceConfig
 from pipelines.dataset import FrameSource, TrainDataset, collate, open_source, worker_init
@@ -132,10 +132,15 @@ def append_log(path: Path, row: dict, fields: tuple[str, ...] = LOG_FIELDS) -> N
 def truncate_log(path: Path, start: int, fields: tuple[str, ...] = LOG_FIELDS) -> None:
     """Drops the rows of epochs >= start (an interrupted epoch after the checkpoint a run resumes from)."""
     if path.is_file():
+        import io
+
         rows = [r for r in csv.DictReader(path.open()) if int(r["epoch"]) < start]
-        path.unlink()
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=fields)
+        w.writeheader()
         for r in rows:
-            append_log(path, r, fields)
+            w.writerow({k: r.get(k, "") for k in fields})
+        atomic_write_text(path, buf.getvalue())  # an interruption here keeps the old log whole
 
 
 def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:

@@ -7,13 +7,14 @@ from scratch (GroupNorm in the backbone) or from a torchvision weights file the 
 their class count differs, or an ImageNet ResNet state dict for the backbone).
 
 Precision: bfloat16 runs only inside the network's blocks (``use_autocast``: backbone + FPN, RPN
-head, box head, mask head), whose outputs are cast back to fp32. Anchors, box decoding, the
-predictors and the losses stay fp32: torchvision decodes proposals in the dtype of the regression
+head, box head, mask head and mask predictor), whose outputs are cast back to fp32. Anchors, box
+decoding, the box predictor and the losses stay fp32: torchvision decodes proposals in the dtype of the regression
 output, and bf16 has 2-pixel steps at x = 300, which gives degenerate proposals and a NaN box
 loss within a few dozen steps when the whole forward runs under autocast.
 
 Input size: a frame is scaled by ``input_scale`` (aspect kept) to fit ``width`` x ``height`` before
-the network; torchvision's own resize then changes nothing (min_size / max_size are set to it).
+the network, in training and inference alike; torchvision's transform only normalises and batches
+(its resize is switched off, so a portrait frame is not rescaled a second time).
 """
 
 from __future__ import annotations
@@ -64,9 +65,10 @@ def _backbone(cfg: DetectorConfig, trainable: int) -> nn.Module:
                            cfg.fpn_channels, extra_blocks=LastLevelMaxPool())
 
 
-def build_detector(cfg: DetectorConfig) -> nn.Module:
-    """The Mask R-CNN of ``cfg`` (weights from ``cfg.weights`` when given). Initialisation draws from
-    torch's global generator (torchvision's modules do): seed it first for a reproducible network."""
+def build_detector(cfg: DetectorConfig, load_weights: bool = True) -> nn.Module:
+    """The Mask R-CNN of ``cfg`` (weights from ``cfg.weights`` when given and ``load_weights``: a resumed or
+    loaded checkpoint holds every tensor). Initialisation draws from torch's global generator
+    (torchvision's modules do): seed it first for a reproducible network."""
     from torchvision.models.detection import MaskRCNN
     from torchvision.models.detection.anchor_utils import AnchorGenerator
 
@@ -79,9 +81,26 @@ def build_detector(cfg: DetectorConfig) -> nn.Module:
                    rpn_post_nms_top_n_train=cfg.rpn_post_nms_train, rpn_pre_nms_top_n_train=2 * cfg.rpn_post_nms_train,
                    box_batch_size_per_image=cfg.box_batch_per_image, box_detections_per_img=cfg.max_detections,
                    box_score_thresh=0.05)
-    if cfg.weights:
+    # frames arrive scaled by input_scale (data.scale_image); torchvision's transform then only normalises
+    # and batches: its own resize would rescale a frame of the other orientation
+    net.transform = _NormaliseOnly(side, max(cfg.width, cfg.height), net.transform.image_mean,
+                                   net.transform.image_std)
+    if cfg.weights and load_weights:
         load_weights_file(net, cfg.weights)
     return net
+
+
+def _transform_base():
+    from torchvision.models.detection.transform import GeneralizedRCNNTransform
+
+    return GeneralizedRCNNTransform
+
+
+class _NormaliseOnly(_transform_base()):
+    """torchvision's detection transform without its resize (postprocess then maps sizes 1:1)."""
+
+    def resize(self, image, target=None):
+        return image, target
 
 
 def load_weights_file(net: nn.Module, path: str | Path) -> str:

@@ -2,8 +2,8 @@
 resume, CSV log, progress bar, stop on a non-finite loss), with Mask R-CNN's losses.
 
 Schedule: linear warm-up over ``warmup_iters`` steps from lr / 1000, then lr * gamma ** (epoch //
-lr_step_epochs). Precision: bfloat16 autocast of the backbone and mask head where the hardware has
-it (``precision: auto``; model.use_autocast says why not the rest), weights and optimiser in fp32.
+lr_step_epochs). Precision: bfloat16 autocast inside the network's blocks where the hardware has it
+(``precision: auto``; model.use_autocast says which and why), weights and optimiser in fp32.
 
 Files: ``<run>/checkpoints/detector_last.pt`` (model, optimiser, step, epoch, RNG, history and the
 resolved config; written atomically) and ``<run>/detector_log.csv`` (one row per epoch).
@@ -39,7 +39,7 @@ LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "lo
 LOG_FIELDS = ("epoch", "loss", *LOSSES, "lr", "steps", "seconds", "images_per_s", "skipped")
 CHECKPOINT_NAME = "detector_last.pt"
 # what must match between a checkpoint and the config that loads it (the rest is training schedule)
-ARCH_KEYS = ("backbone", "norm", "width", "height", "fpn_channels", "anchor_sizes")
+ARCH_KEYS = ("backbone", "resolved_norm", "width", "height", "fpn_channels", "anchor_sizes")
 
 
 def checkpoint_path(run_dir: str | Path) -> Path:
@@ -72,10 +72,11 @@ def load_detector(path: str | Path, expect: DetectorConfig | None = None
     if expect is not None:
         for key in ARCH_KEYS:
             if getattr(dc, key) != getattr(expect, key):
-                raise UserError(f"detector checkpoint {path} has detector.{key} = {getattr(dc, key)!r}, the config "
+                name = "norm" if key == "resolved_norm" else key
+                raise UserError(f"detector checkpoint {path} has detector.{name} = {getattr(dc, key)!r}, the config "
                                 f"asks for {getattr(expect, key)!r}; use a new --out folder or the same config")
     # the checkpoint holds every weight: the weights file it started from is not needed (nor read) again
-    net = build_detector(dataclasses.replace(dc, weights="", norm=dc.resolved_norm))
+    net = build_detector(dataclasses.replace(dc, norm=dc.resolved_norm), load_weights=False)
     try:
         net.load_state_dict(state["model"])
     except RuntimeError as e:
@@ -97,11 +98,17 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
     device = resolve_device(dc.device)
     amp = autocast_dtype(dc.precision, device)
     torch.manual_seed(dc.seed)  # torchvision's initialisers draw from the global generator
-    net = use_autocast(build_detector(dc).to(device), amp, device.type)
+    resuming = resume and last.is_file()
+    if resuming:
+        state = load_detector(last, expect=dc)[2]
+        if bool(state["model_config"].get("weights")) != bool(dc.weights):
+            raise UserError(f"detector checkpoint {last} was trained {'from' if dc.weights == '' else 'without'} a "
+                            f"weights file and the config says otherwise (detector.weights); use a new --out folder")
+    # resumed: the checkpoint holds every tensor, the weights file is not read again
+    net = use_autocast(build_detector(dc, load_weights=not resuming).to(device), amp, device.type)
     opt = _optimizer(net, dc)
     start, step, history = 0, 0, []
-    if resume and last.is_file():
-        state = load_detector(last, expect=dc)[2]
+    if resuming:
         net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])

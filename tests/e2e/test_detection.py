@@ -55,7 +55,11 @@ def test_detector_trains_and_writes_detections_the_reader_accepts(trained, tmp_p
         assert det["masks"].shape[:2] == (240, 320) and det["masks"].shape[2] == n and det["masks"].dtype == bool
         assert det["rois"].shape == (n, 4) and det["scores"].shape == (n,)
         assert np.all((det["class_ids"] >= 1) & (det["class_ids"] <= 6))
-        assert np.all(det["scores"] >= cfg.detector.min_score)
+        for k in range(n):  # each mask inside its roi [y1, x1, y2, x2] (rounded outwards)
+            rows, cols = np.nonzero(det["masks"][:, :, k])
+            y1, x1, y2, x2 = det["rois"][k]
+            assert not len(rows) or (rows.min() >= y1 - 1 and rows.max() < y2 + 1 and cols.min() >= x1 - 1
+                                     and cols.max() < x2 + 1)
     assert set(coco) >= {"bbox", "segm", "frames"} and coco["frames"] == len(source.prefixes)
     for kind in ("bbox", "segm"):
         assert 0.0 <= coco[kind]["AP50"] <= 1.0
@@ -241,3 +245,26 @@ def test_detect_cli_writes_the_files_and_prints_coco_ap(trained, tiny_world, tmp
     assert "3 detections files" in text and "COCO mask AP" in text
     assert main(["detect", "--config", str(path), "--checkpoint", str(tmp_path / "none.pt")]) == 2
     assert "checkpoint not found" in capsys.readouterr().err
+
+
+def test_frame_detections_in_spds_layout(tiny_world):
+    """FrameDetections (x1, y1, x2, y2 boxes, (N, H, W) masks) -> SPD's rois [y1, x1, y2, x2], masks (H, W, N),
+    filtered by score: the ground truth's own boxes come back as its rois."""
+    from pipelines.dataset import open_source
+    from pipelines.detection.data import frame_instances, masks_to_boxes
+    from pipelines.detection.infer import FrameDetections
+
+    cfg = load_pipeline_config(write_config(tiny_world))
+    source = open_source(cfg.dataset_root, "val")
+    prefix = source.prefixes[0]
+    inst = frame_instances(str(source.root / prefix))
+    scores = np.linspace(0.9, 0.1, len(inst.ids))
+    det = FrameDetections(prefix, masks_to_boxes(inst.masks).astype(np.float64), inst.class_ids, scores, inst.masks)
+    spd = det.spd(0.5)
+    want = _gt_detections(source, prefix)
+    keep = scores >= 0.5
+    assert 0 < keep.sum() < len(scores)
+    np.testing.assert_array_equal(spd["rois"], want["rois"][keep])
+    np.testing.assert_array_equal(spd["class_ids"], want["class_ids"][keep])
+    np.testing.assert_array_equal(spd["masks"], want["masks"][:, :, keep])
+    assert spd["masks"].shape[:2] == inst.masks.shape[1:]

@@ -194,7 +194,12 @@ def test_labels_match_the_library(tiny_dataset, library):
             meta = metas[mid]
             s0 = meta.mug_s0 if meta.category == "mug" else 1.0  # mugs: SPD's mug frame
             assert np.isclose(lab["scales"][k], meta.scale / s0, rtol=1e-6)
-            assert np.allclose(lab["size"][k], meta.extent, atol=1e-5), "2 max |p| of the centred model"
+            if meta.category == "mug":  # 2 max |p| of the mug-frame points: what SPD pairs with the mug pose
+                pts = meta.mug_s0 * (lib.points(meta).astype(np.float64) + np.asarray(meta.mug_T0))
+                assert np.allclose(lab["size"][k], 2 * np.abs(pts).max(0), atol=1e-5)
+                assert not np.allclose(lab["size"][k], meta.extent, atol=1e-3)
+            else:
+                assert np.allclose(lab["size"][k], meta.extent, atol=1e-5), "2 max |p| of the centred model"
 
 
 def test_handle_visibility_follows_the_handle_pixels(tiny_dataset, tiny_config):
