@@ -249,6 +249,9 @@ def load_run(run: str | Path, device: str, detector: bool):
         from pipelines.run import ensure_priors
 
         priors, _ = ensure_priors(cfg)
+    from pipelines.train import check_priors
+
+    check_priors(state, priors, f"checkpoint {ckpt}")
     if priors.shape != (len(CATEGORIES), mcfg.nv_prior, 3):
         raise UserError(f"{pri}: priors are {priors.shape}, the checkpoint needs {(len(CATEGORIES), mcfg.nv_prior, 3)}")
     det = dc = None

@@ -264,6 +264,9 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         check_detections_folder(det_dir, source, n_frames)  # before anything is written
     ckpt = checkpoint or run_dir / "checkpoints" / "last.pt"
     net, mcfg, state = load_model(ckpt)
+    from pipelines.train import check_priors
+
+    check_priors(state, priors, f"checkpoint {ckpt}")
     device = resolve_device(cfg.train.device)
     net = net.to(device)
     common = dict(net=net, source=source, priors=priors, img_size=mcfg.img_size, n_pts=mcfg.n_pts,

@@ -56,14 +56,32 @@ def train_sources(cfg: PipelineConfig) -> list[FrameSource]:
 # Checkpoints
 
 
+def priors_sha(priors: np.ndarray) -> str:
+    """A short hash of the prior points: a checkpoint is tied to them (the assignment head has one
+    output channel per prior point, so other points, or the same in another order, give garbage)."""
+    import hashlib
+
+    return hashlib.sha256(np.ascontiguousarray(priors, dtype=np.float32).tobytes()).hexdigest()[:16]
+
+
+def check_priors(state: dict, priors: np.ndarray, what: str) -> None:
+    """One clear line when ``priors`` are not the ones the checkpoint was trained with."""
+    want = state.get("priors_sha")
+    if want is not None and want != priors_sha(priors):
+        raise UserError(f"{what} was trained with other priors (sha {want}, these {priors_sha(priors)}): use the "
+                        f"priors of its run (priors.npy in the run folder, or priors.source) or retrain")
+
+
 def save_checkpoint(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer, sched: Any, epoch: int,
-                    cfg: PipelineConfig, history: list[dict]) -> None:
+                    cfg: PipelineConfig, history: list[dict], priors: np.ndarray | None = None) -> None:
     state = {
         "version": CHECKPOINT_VERSION, "epoch": epoch, "config": to_dict(cfg), "model_config": to_dict(cfg.model),
         "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
         "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
         "torch_rng": torch.get_rng_state(), "history": history,
     }
+    if priors is not None:
+        state["priors_sha"] = priors_sha(priors)
     atomic_write(path, lambda p: torch.save(state, p))
 
 
@@ -244,7 +262,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
         if validate is not None and tc.val_frames:
             row.update({f"val_{k}": round(v, 4) for k, v in validate(net, epoch).items()})
         history.append(row)
-        save_checkpoint(last, net, opt, sched, epoch, cfg, history)
+        save_checkpoint(last, net, opt, sched, epoch, cfg, history, priors)
         append_log(log_path, row)
         if progress:
             val = " ".join(f"{k}={row[k]}" for k in row if k.startswith("val_"))

@@ -307,3 +307,18 @@ def test_camera25_layout_reads_like_the_rendered_frames(tiny_world, tmp_path):
                 np.testing.assert_allclose(sx[key], sy[key], atol=1e-6)
             np.testing.assert_allclose(sx["sRT"], sy["sRT"], atol=1e-6)
     assert any(int(s["cat_id"]) == 5 for k in range(len(a)) for s in a[k]["samples"]), "no mug in the frames"
+
+
+def test_a_checkpoint_scored_with_other_priors_is_one_clear_error(tiny_world):
+    """The assignment head has one channel per prior point: other priors would give a silent wrong result."""
+    from pipelines.run import evaluate_run
+
+    cfg = load_pipeline_config(write_config(tiny_world, detector=None, model={"img_size": 32, "n_pts": 64},
+                                            train={"epochs": 1, "iters_per_epoch": 1, "batch_size": 2,
+                                                   "val_frames": 0}))
+    priors, _ = ensure_priors(cfg)
+    run = tiny_world / "priors_run"
+    train(cfg, run, priors, progress=False)
+    assert read_checkpoint(run / "checkpoints" / "last.pt")["priors_sha"]
+    with pytest.raises(UserError, match="trained with other priors"):
+        evaluate_run(cfg, run, priors[:, ::-1].copy(), "", {}, progress=False)
