@@ -24,6 +24,7 @@ from pathlib import Path
 
 import torch
 from torch import nn
+from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
 from datagen.categories import CATEGORIES
 from datagen.errors import UserError
@@ -90,13 +91,7 @@ def build_detector(cfg: DetectorConfig, load_weights: bool = True) -> nn.Module:
     return net
 
 
-def _transform_base():
-    from torchvision.models.detection.transform import GeneralizedRCNNTransform
-
-    return GeneralizedRCNNTransform
-
-
-class _NormaliseOnly(_transform_base()):
+class _NormaliseOnly(GeneralizedRCNNTransform):
     """torchvision's detection transform without its resize (postprocess then maps sizes 1:1)."""
 
     def resize(self, image, target=None):
