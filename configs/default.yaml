@@ -22,7 +22,7 @@ train:
 # The detection stage (the paper scores poses on Mask R-CNN detections): torchvision's Mask R-CNN, a CPU-sized
 # ResNet-18-FPN with 128 FPN channels at 320 x 240 (frames halved), anchors halved to match, fewer RoIs than
 # torchvision's defaults, from scratch for a 5-minute budget (about 250 steps of batch 4 with bf16 autocast).
-# AdamW: from scratch and this short, it learnt faster than SGD's 0.02 recipe.
+# AdamW 3e-4: the setting measured from scratch here (mask AP50 19.7 % after 150 steps; SGD not tried on CPU).
 detector:
   backbone: resnet18
   width: 320

@@ -27,6 +27,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -224,8 +225,17 @@ def _object_models(root: Path) -> dict:
     return models
 
 
-def load_run(run: str | Path, device: str, detector: bool):
-    """(config, pose net, priors, detector net or None, detector config) of a train-eval run folder."""
+class RunModels(NamedTuple):
+    cfg: Any  # PipelineConfig
+    net: Any  # the pose network, eval mode
+    mcfg: Any  # its ModelConfig
+    priors: np.ndarray  # (6, nv_prior, 3), the run's own
+    detector: Any  # Mask R-CNN, or None with --masks
+    dc: Any  # its DetectorConfig (the run config's thresholds), or None
+
+
+def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
+    """The networks, configs and priors of a train-eval run folder."""
     from pipelines.config import load_pipeline_config
     from pipelines.detection.train import checkpoint_path, load_detector
     from pipelines.train import load_model, resolve_device
@@ -264,7 +274,7 @@ def load_run(run: str | Path, device: str, detector: bool):
             dc = cfg.detector
         det.roi_heads.detections_per_img = dc.max_detections
         det = det.to(dev)
-    return cfg, net, mcfg, priors, det, dc
+    return RunModels(cfg, net, mcfg, priors, det, dc)
 
 
 def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsics: str | None = None,

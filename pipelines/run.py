@@ -217,9 +217,7 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
                        train_minutes=round(sum(float(h.get("seconds", 0)) for h in state.get("history", [])) / 60, 2),
                        train_images=int(sum(h.get("steps", 0) for h in state.get("history", [])) * dc.batch_size))
         atomic_write_text(tmp / "coco_metrics.json", json.dumps(metrics, indent=1) + "\n")
-    ensure_dir(tmp)
-    shutil.rmtree(out, ignore_errors=True)
-    os.replace(tmp, out)
+    _swap_in(ensure_dir(tmp), out)
     return metrics
 
 

@@ -62,6 +62,18 @@ def load_detector(path: str | Path, expect: DetectorConfig | None = None
                   ) -> tuple[torch.nn.Module, DetectorConfig, dict]:
     """The detector of a checkpoint, in eval mode, with its config and state; UserError when the file is
     not a detector checkpoint, has another class count, or another architecture than ``expect``."""
+    state, dc = read_detector_checkpoint(path, expect)
+    # the checkpoint holds every weight: the weights file it started from is not needed (nor read) again
+    net = build_detector(dataclasses.replace(dc, norm=dc.resolved_norm), load_weights=False)
+    try:
+        net.load_state_dict(state["model"])
+    except RuntimeError as e:
+        raise UserError(f"detector checkpoint {path} does not fit its own config ({str(e).splitlines()[0]})") from None
+    return net.eval(), dc, state
+
+
+def read_detector_checkpoint(path: str | Path, expect: DetectorConfig | None = None) -> tuple[dict, DetectorConfig]:
+    """A detector checkpoint's state and config, checked (kind, class count, architecture vs ``expect``)."""
     state = read_checkpoint(path)
     if state.get("kind") != "detector":
         raise UserError(f"{path} is not a detector checkpoint (it holds a {state.get('kind', 'pose')} network)")
@@ -75,13 +87,7 @@ def load_detector(path: str | Path, expect: DetectorConfig | None = None
                 name = "norm" if key == "resolved_norm" else key
                 raise UserError(f"detector checkpoint {path} has detector.{name} = {getattr(dc, key)!r}, the config "
                                 f"asks for {getattr(expect, key)!r}; use a new --out folder or the same config")
-    # the checkpoint holds every weight: the weights file it started from is not needed (nor read) again
-    net = build_detector(dataclasses.replace(dc, norm=dc.resolved_norm), load_weights=False)
-    try:
-        net.load_state_dict(state["model"])
-    except RuntimeError as e:
-        raise UserError(f"detector checkpoint {path} does not fit its own config ({str(e).splitlines()[0]})") from None
-    return net.eval(), dc, state
+    return state, dc
 
 
 def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True, progress: bool = True) -> TrainResult:
@@ -100,7 +106,7 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
     torch.manual_seed(dc.seed)  # torchvision's initialisers draw from the global generator
     resuming = resume and last.is_file()
     if resuming:
-        state = load_detector(last, expect=dc)[2]
+        state = read_detector_checkpoint(last, expect=dc)[0]
         if bool(state["model_config"].get("weights")) != bool(dc.weights):
             raise UserError(f"detector checkpoint {last} was trained {'from' if dc.weights == '' else 'without'} a "
                             f"weights file and the config says otherwise (detector.weights); use a new --out folder")
