@@ -3,6 +3,8 @@
     datagen meshes --category all --split train --count 20 --out data/meshes
     datagen priors --per-category 50 --out data/priors.npy
     datagen render --config configs/tiny.yaml --shard 0 --num-shards 1 --out data/tiny
+    datagen render --config configs/bench.yaml --shard auto --out data/bench   # in a Slurm array task
+    datagen verify --config configs/tiny.yaml --out data/tiny
 
 Importing this module never parses arguments; handlers import their stage lazily.
 """
@@ -47,11 +49,30 @@ def _priors(args: argparse.Namespace) -> None:
     make_priors(per_category=args.per_category, out=args.out, seed=args.seed, iterations=args.iterations)
 
 
+def _shard(text: str) -> str | int:
+    return "auto" if text == "auto" else _non_negative(text)
+
+
 def _render(args: argparse.Namespace) -> None:
+    from datagen.sharding import resolve_shard
     from datagen.shards import render_shard
 
-    render_shard(config=args.config, shard=args.shard, num_shards=args.num_shards, out=args.out,
+    shard = resolve_shard(args.shard, args.num_shards)
+    if shard.source != "command line":
+        print(f"shard {shard.index} of {shard.count} ({shard.source})", file=sys.stderr, flush=True)
+    render_shard(config=args.config, shard=shard.index, num_shards=shard.count, out=args.out,
                  frames=args.frames, workers=args.workers, seed=args.seed, split=args.split)
+
+
+def _verify(args: argparse.Namespace) -> int:
+    from datagen.shards import resolve_config
+    from datagen.verify import verify_dataset
+
+    cfg = resolve_config(args.config, args.frames, args.seed, args.split)
+    report = verify_dataset(cfg, args.out, splits=[args.split] if args.split else None, num_shards=args.num_shards,
+                            remove_incomplete=args.remove_incomplete)
+    print(report.text())
+    return 0 if report.ok else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,14 +98,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("render", help="render one shard of the dataset a config describes", formatter_class=fmt)
     p.add_argument("--config", required=True, help="dataset config (YAML)")
-    p.add_argument("--shard", type=_non_negative, default=0, help="shard index I in [0, N)")
-    p.add_argument("--num-shards", type=_positive, default=1, help="number of shards N")
+    p.add_argument("--shard", type=_shard, default=0, help="shard index I in [0, N), or 'auto': from a Slurm array "
+                   "(SLURM_ARRAY_TASK_ID) or a Kubernetes Indexed Job (JOB_COMPLETION_INDEX)")
+    p.add_argument("--num-shards", type=_positive, default=None, help="number of shards N (default: 1, or "
+                   "SLURM_ARRAY_TASK_COUNT with --shard auto)")
     p.add_argument("--out", required=True, help="dataset root folder")
     p.add_argument("--frames", type=_positive, default=None, help="override the config's frame count")
     p.add_argument("--workers", type=_positive, default=1, help="rendering processes on this machine")
     p.add_argument("--seed", type=_non_negative, default=None, help="override the config's seed")
     p.add_argument("--split", default=None, help="render only this split (default: every split in the config)")
     p.set_defaults(func=_render)
+
+    p = sub.add_parser("verify", help="after all shards: missing or incomplete frames by shard, totals, checksum; "
+                       "exit status 1 when incomplete", formatter_class=fmt)
+    p.add_argument("--config", required=True, help="dataset config (YAML) the dataset was rendered from")
+    p.add_argument("--out", required=True, help="dataset root folder")
+    p.add_argument("--num-shards", type=_positive, default=None, help="shards it was rendered in (default: from "
+                   "its manifests)")
+    p.add_argument("--frames", type=_positive, default=None, help="the --frames the render was given, if any")
+    p.add_argument("--seed", type=_non_negative, default=None, help="the --seed the render was given, if any")
+    p.add_argument("--split", default=None, help="check only this split")
+    p.add_argument("--remove-incomplete", action="store_true", help="delete the files of incomplete frames, so that "
+                   "re-running their shards renders them again")
+    p.set_defaults(func=_verify)
     return parser
 
 

@@ -13,17 +13,18 @@ class UserError(Exception):
 def run_cli(parser, argv: list[str] | None = None) -> int:
     """Parses ``argv`` with ``parser`` and calls the chosen subcommand's ``func``; returns the exit status.
 
-    A ``UserError`` prints ``error: <message>`` on stderr and gives 2; Ctrl-C gives 130.
+    The status is what ``func`` returns (None: 0). A ``UserError`` prints ``error: <message>`` on
+    stderr and gives 2; Ctrl-C gives 130.
     """
     import sys
 
     args = parser.parse_args(argv)
     try:
-        args.func(args)
+        rc = args.func(args)
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    return 0
+    return int(rc or 0)

@@ -3,10 +3,9 @@
 ``render_shard(config, shard, num_shards, out, ...)`` renders shard I of N of every split the
 config names (or of one split) into the dataset root ``out``, in the layout of nocs_io.py.
 
-Ownership. Frames are grouped in scene folders of 10 (``i // 10``); folder k belongs to shard
-``k % N``. Each shard writes only its frames, so any number of shards can run at once (a job
-array) into one folder. A frame is a pure function of (config, seed, split, index) (scene.py),
-so the union of the shards is byte-identical whatever N is.
+Ownership (datagen/sharding.py): whole scene folders of 10 frames, round robin over the N shards.
+Each shard writes only its frames, so any number of shards can run at once (a job array) into one
+folder; the union of the shards is byte-identical whatever N is. ``datagen verify`` checks it.
 
 Files shared by the shards (``intrinsics.json``, ``dataset.json``, ``datagen_config.yaml``,
 ``<split>_list.txt``, ``obj_models/<split>.pkl``, ``obj_models/mug_meta.pkl``) depend only on the
@@ -52,22 +51,10 @@ from datagen.fileio import atomic_pickle, atomic_write_text, ensure_dir
 from datagen.labels import make_labels
 from datagen.library import MeshLibrary
 from datagen.scene import STREAM_NOISE, Intrinsics, Layout, frame_rng, layout_index, sample_layout, sample_view
+from datagen.sharding import owned_frames
 
 log = logging.getLogger(__name__)
 FORMAT = nocs_io.FORMAT
-
-
-# ---------------------------------------------------------------------------------------------
-# Ownership
-
-
-def owned_frames(n_frames: int, shard: int, num_shards: int) -> list[int]:
-    """The frame indices of shard ``shard`` of ``num_shards``: whole scene folders, round robin."""
-    if num_shards < 1 or not 0 <= shard < num_shards or n_frames < 0:
-        raise ValueError(f"need n_frames >= 0 and 0 <= shard < num_shards, "
-                         f"got {n_frames}, {shard}, {num_shards}")
-    f = nocs_io.FRAMES_PER_FOLDER
-    return [i for i in range(n_frames) if (i // f) % num_shards == shard]
 
 
 def frame_extras(cfg: DatasetConfig) -> tuple[str, ...]:

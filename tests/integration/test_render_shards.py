@@ -14,7 +14,8 @@ import yaml
 
 from datagen import nocs_io
 from datagen.configtools import to_dict
-from datagen.shards import owned_frames, render_shard
+from datagen.sharding import owned_frames
+from datagen.shards import render_shard
 
 
 def test_ownership_partitions_the_frames_by_folder():
