@@ -1,5 +1,8 @@
 """`pipeline`: model summary, training, detection, evaluation and the end-to-end job.
 
+``train`` and ``train-detector`` also run data-parallel under torchrun (pipelines/distributed.py):
+``torchrun --nproc-per-node K -m pipelines.cli train --config FILE --out DIR``.
+
 Each subcommand's handler imports its module lazily so that `pipeline --help` stays fast and
 importing this module never parses arguments.
 """
@@ -40,17 +43,29 @@ def _train(args: argparse.Namespace) -> None:
     from pathlib import Path
 
     from datagen.configtools import save_config
+    from pipelines import distributed as ddp
     from pipelines.config import load_pipeline_config
     from pipelines.run import ensure_meshes, ensure_priors, make_validator
-    from pipelines.train import train
+    from pipelines.train import resolve_device, train
 
     cfg = load_pipeline_config(args.config, args.set)
     run_dir = Path(args.out or Path("runs") / cfg.name)
-    ensure_meshes(cfg)
-    priors, _ = ensure_priors(cfg)
-    save_config(cfg, run_dir / "config.yaml")
-    res = train(cfg, run_dir, priors, resume=args.resume, validate=make_validator(cfg, priors))
-    print(f"trained {res.epochs} epochs; checkpoint {res.checkpoint}")
+    d = ddp.init_from_env(resolve_device(cfg.train.device))  # under torchrun: rank 0 makes and writes the files
+    try:
+        if d.is_main:
+            ensure_meshes(cfg)
+            priors, _ = ensure_priors(cfg)
+            save_config(cfg, run_dir / "config.yaml")
+        ddp.barrier(d)
+        if not d.is_main:
+            priors, _ = ensure_priors(cfg)  # the file rank 0 built
+        validate = make_validator(cfg, priors) if d.is_main else None
+        res = train(cfg, run_dir, priors, resume=args.resume, validate=validate)
+        if d.is_main:
+            print(f"trained {res.epochs} epochs; checkpoint {res.checkpoint}"
+                  + (f" ({d.world} processes)" if d.active else ""))
+    finally:
+        ddp.shutdown(d)
 
 
 def _eval(args: argparse.Namespace) -> None:
@@ -74,14 +89,26 @@ def _train_detector(args: argparse.Namespace) -> None:
     from pathlib import Path
 
     from datagen.configtools import save_config
+    from datagen.errors import UserError
+    from pipelines import distributed as ddp
     from pipelines.config import load_pipeline_config
     from pipelines.detection.train import train_detector
+    from pipelines.train import resolve_device
 
     cfg = load_pipeline_config(args.config, args.set)
+    if cfg.detector is None:
+        raise UserError(f"{args.config} has no detector: section")
     run_dir = Path(args.out or Path("runs") / cfg.name)
-    save_config(cfg, run_dir / "config.yaml")
-    res = train_detector(cfg, run_dir, resume=args.resume)
-    print(f"trained the detector {res.epochs} epochs; checkpoint {res.checkpoint}")
+    d = ddp.init_from_env(resolve_device(cfg.detector.device))
+    try:
+        if d.is_main:
+            save_config(cfg, run_dir / "config.yaml")
+        res = train_detector(cfg, run_dir, resume=args.resume)
+        if d.is_main:
+            print(f"trained the detector {res.epochs} epochs; checkpoint {res.checkpoint}"
+                  + (f" ({d.world} processes)" if d.active else ""))
+    finally:
+        ddp.shutdown(d)
 
 
 def _detect(args: argparse.Namespace) -> None:

@@ -6,8 +6,11 @@ stopped and ``load_model`` rebuilds the network from the file alone. They are wr
 temporary name and renamed, so an interrupted write never replaces the last good one. A
 non-finite loss stops the run with a clear message and leaves that checkpoint untouched.
 
-Logs: ``<run>/train_log.csv`` (one row per epoch: losses, lr, time, skipped frames, quick
-validation 5°5cm / 10°5cm on a fixed subset of the eval split).
+Logs: ``<run>/train_log.csv`` (one row per epoch: losses, lr, time, skipped frames, processes,
+quick validation 5°5cm / 10°5cm on a fixed subset of the eval split).
+
+Under torchrun the same loop runs data-parallel (pipelines/distributed.py says what a batch means
+and what rank 0 alone does); ``train.batch_size`` is the global batch.
 """
 
 from __future__ import annotations
@@ -25,12 +28,13 @@ from datagen.configtools import from_dict, to_dict
 from datagen.errors import UserError
 from datagen.fileio import atomic_write, atomic_write_text, ensure_dir
 from model.registry import ModelConfig, build_model
+from pipelines import distributed as ddp
 from pipelines.config import PipelineConfig, SourceConfig
 from pipelines.dataset import FrameSource, TrainDataset, collate, open_source, worker_init
 
 CHECKPOINT_VERSION = 1
 LOG_FIELDS = ("epoch", "loss", "cd", "cor", "deform", "spar", "lr", "steps", "seconds", "samples_per_s",
-              "skipped", "val_5deg5cm", "val_10deg5cm", "val_3D50")
+              "skipped", "processes", "val_5deg5cm", "val_10deg5cm", "val_3D50")
 
 
 class TrainResult(NamedTuple):
@@ -182,18 +186,24 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
           validate=None, progress: bool = True) -> TrainResult:
     """Trains ``cfg.model``; returns the last checkpoint, the epochs done and whether the budget stopped it.
 
-    ``validate(net, epoch) -> dict`` (optional) scores the quick validation subset.
+    ``validate(net, epoch) -> dict`` (optional) scores the quick validation subset (rank 0 only).
     """
-    run_dir = ensure_dir(run_dir)
-    ckpt_dir = ensure_dir(run_dir / "checkpoints")
-    last = ckpt_dir / "last.pt"
+    run_dir = Path(run_dir)
+    last = run_dir / "checkpoints" / "last.pt"
     log_path = run_dir / "train_log.csv"
     tc = cfg.train
     if tc.threads:
         torch.set_num_threads(tc.threads)
-    torch.manual_seed(tc.seed)  # dropout (PSP) draws from torch's global generator
-    torch.set_flush_denormal(True)  # sharp softmaxes underflow into subnormals, which are slow on CPU
     device = resolve_device(tc.device)
+    d = ddp.init_from_env(device)
+    device = ddp.device_for(d, device)
+    ddp.per_rank_batch(tc.batch_size, d, "train.batch_size")
+    main = d.is_main
+    progress = progress and main
+    if main:
+        ensure_dir(run_dir / "checkpoints")
+    torch.manual_seed(tc.seed + d.rank)  # dropout (PSP) draws from torch's global generator: other masks per rank
+    torch.set_flush_denormal(True)  # sharp softmaxes underflow into subnormals, which are slow on CPU
     net = build_model(cfg.model, seed=tc.seed).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=tc.lr_step_epochs, gamma=tc.lr_gamma)
@@ -206,13 +216,21 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
         _load_weights(net, state["model"], last)
         opt.load_state_dict(state["optimizer"])  # moves the moments to the parameters' device
         sched.load_state_dict(state["scheduler"])
-        torch.set_rng_state(state["torch_rng"])
+        if main:
+            torch.set_rng_state(state["torch_rng"])
+            truncate_log(log_path, start=state["epoch"] + 1)
+        else:
+            torch.manual_seed(tc.seed * 1_000_003 + 1009 * (state["epoch"] + 1) + d.rank)
         start, history = state["epoch"] + 1, list(state["history"])
-        truncate_log(log_path, start)
-    elif log_path.is_file():
+    elif log_path.is_file() and main:
         log_path.unlink()
+    ddp.barrier(d)  # no rank reads a file rank 0 is about to replace
     if start >= tc.epochs:
         return TrainResult(last, start, False)
+    model = net
+    if d.active:
+        model = torch.nn.parallel.DistributedDataParallel(
+            net, device_ids=[device.index] if device.type == "cuda" else None)
 
     sources = train_sources(cfg)
     n_items = sum(len(s.prefixes) for s in sources)
@@ -225,51 +243,59 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     t_run = time.perf_counter()
     if tc.time_budget_min and spent_min >= tc.time_budget_min:
         return TrainResult(last, start, True)
+    names = ("loss", "cd", "cor", "deform", "spar")
     for epoch in range(start, tc.epochs):
         ds.set_epoch(epoch)
         gen = torch.Generator().manual_seed(tc.seed * 100_003 + epoch)
         loader = torch.utils.data.DataLoader(
-            ds, batch_size=tc.batch_size, sampler=torch.utils.data.RandomSampler(ds, generator=gen),
-            num_workers=tc.workers, collate_fn=collate, worker_init_fn=worker_init, drop_last=False,
-            persistent_workers=False, pin_memory=device.type == "cuda")
-        net.train()
-        sums = {k: 0.0 for k in ("loss", "cd", "cor", "deform", "spar")}
+            ds, batch_sampler=ddp.GlobalBatchSampler(len(ds), tc.batch_size, gen, d), num_workers=tc.workers,
+            collate_fn=collate, worker_init_fn=worker_init, persistent_workers=False,
+            pin_memory=device.type == "cuda")
+        model.train()
+        sums = dict.fromkeys(names, 0.0)
         steps = samples = skipped = 0
         t0 = time.perf_counter()
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{tc.epochs}", unit="step", disable=not progress, leave=False)
         for batch in bar:
             skipped += batch["n_skipped"]
-            if "rgb" not in batch:
+            # a batch none of whose frames loaded, on any rank: every rank skips the step
+            if ddp.any_rank(["rgb" not in batch], d, device)[0]:
                 continue
-            terms = _forward_losses(net, batch, tc.loss, device)
-            if not torch.isfinite(terms.total):
+            terms = _forward_losses(model, batch, tc.loss, device)
+            opt.zero_grad(set_to_none=True)
+            terms.total.backward()
+            if ddp.any_rank([not bool(torch.isfinite(terms.total))], d, device)[0]:
                 raise UserError(f"non-finite loss at epoch {epoch + 1}, step {steps + 1} "
                                 f"(cd {terms.cd.item():.3g}, cor {terms.cor.item():.3g}); training stopped, "
                                 f"the last good checkpoint is {last if last.is_file() else 'none (first epoch)'}")
-            opt.zero_grad(set_to_none=True)
-            terms.total.backward()
             opt.step()
             steps += 1
             samples += batch["rgb"].shape[0]
-            for k, v in zip(("loss", "cd", "cor", "deform", "spar"), terms):
+            for k, v in zip(names, terms):
                 sums[k] += float(v.detach())
             bar.set_postfix(loss=f"{sums['loss'] / steps:.4f}")
         sched.step()
         secs = time.perf_counter() - t0
-        row = {"epoch": epoch, **{k: round(v / max(steps, 1), 6) for k, v in sums.items()},
+        *loss_sums, samples, skipped = ddp.all_sum([*sums.values(), samples, skipped], d, device)
+        row = {"epoch": epoch, **{k: round(v / max(steps * d.world, 1), 6) for k, v in zip(names, loss_sums)},
                "lr": opt.param_groups[0]["lr"], "steps": steps, "seconds": round(secs, 2),
-               "samples_per_s": round(samples / max(secs, 1e-9), 2), "skipped": skipped}
-        if validate is not None and tc.val_frames:
+               "samples_per_s": round(samples / max(secs, 1e-9), 2), "skipped": int(skipped),
+               "processes": d.world}
+        if validate is not None and tc.val_frames and main:
             row.update({f"val_{k}": round(v, 4) for k, v in validate(net, epoch).items()})
         history.append(row)
-        save_checkpoint(last, net, opt, sched, epoch, cfg, history, priors)
-        append_log(log_path, row)
+        if main:
+            save_checkpoint(last, net, opt, sched, epoch, cfg, history, priors)
+            append_log(log_path, row)
         if progress:
             val = " ".join(f"{k}={row[k]}" for k in row if k.startswith("val_"))
             print(f"epoch {epoch + 1}/{tc.epochs}: loss {row['loss']:.4f} ({steps} steps, {secs:.0f} s, "
-                  f"{row['samples_per_s']} samples/s, {skipped} frames skipped) {val}", flush=True)
+                  f"{row['samples_per_s']} samples/s, {int(skipped)} frames skipped) {val}", flush=True)
         used_min = spent_min + (time.perf_counter() - t_run) / 60
-        if tc.time_budget_min and used_min >= tc.time_budget_min and epoch + 1 < tc.epochs:
-            print(f"time budget of {tc.time_budget_min} min reached after epoch {epoch + 1}; stopping", flush=True)
+        over = bool(tc.time_budget_min) and used_min >= tc.time_budget_min and epoch + 1 < tc.epochs
+        if ddp.any_rank([over and main], d, device)[0]:  # rank 0's clock decides for all
+            if progress:
+                print(f"time budget of {tc.time_budget_min} min reached after epoch {epoch + 1}; stopping",
+                      flush=True)
             return TrainResult(last, epoch + 1, True)
     return TrainResult(last, len(history), False)

@@ -5,6 +5,10 @@ Schedule: linear warm-up over ``warmup_iters`` steps from lr / 1000, then lr * g
 lr_step_epochs). Precision: bfloat16 autocast inside the network's blocks where the hardware has it
 (``precision: auto``; model.use_autocast says which and why), weights and optimiser in fp32.
 
+Under torchrun it runs data-parallel as the pose network does (pipelines/distributed.py):
+``detector.batch_size`` is the global batch, rank 0 alone writes; the gradient is the mean of the
+ranks' (Mask R-CNN's losses are means over each batch's sampled anchors and RoIs).
+
 Files: ``<run>/checkpoints/detector_last.pt`` (model, optimiser, step, epoch, RNG, history and the
 resolved config; written atomically) and ``<run>/detector_log.csv`` (one row per epoch).
 """
@@ -21,6 +25,7 @@ from tqdm import tqdm
 from datagen.configtools import from_dict, to_dict
 from datagen.errors import UserError
 from datagen.fileio import atomic_write, ensure_dir
+from pipelines import distributed as ddp
 from pipelines.config import DetectorConfig, PipelineConfig
 from pipelines.dataset import worker_init
 from pipelines.detection.data import DetectionDataset, check_frames, collate
@@ -36,7 +41,7 @@ from pipelines.train import (
 )
 
 LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
-LOG_FIELDS = ("epoch", "loss", *LOSSES, "lr", "steps", "seconds", "images_per_s", "skipped")
+LOG_FIELDS = ("epoch", "loss", *LOSSES, "lr", "steps", "seconds", "images_per_s", "skipped", "processes")
 CHECKPOINT_NAME = "detector_last.pt"
 # what must match between a checkpoint and the config that loads it (the rest is training schedule)
 ARCH_KEYS = ("backbone", "resolved_norm", "width", "height", "fpn_channels", "anchor_sizes")
@@ -95,15 +100,21 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
     dc = cfg.detector
     if dc is None:
         raise UserError("the config has no detector: section")
-    run_dir = ensure_dir(run_dir)
-    ensure_dir(run_dir / "checkpoints")
+    run_dir = Path(run_dir)
     last = checkpoint_path(run_dir)
     log_path = run_dir / "detector_log.csv"
     if dc.threads:
         torch.set_num_threads(dc.threads)
     device = resolve_device(dc.device)
+    d = ddp.init_from_env(device)
+    device = ddp.device_for(d, device)
+    ddp.per_rank_batch(dc.batch_size, d, "detector.batch_size")
+    main = d.is_main
+    progress = progress and main
+    if main:
+        ensure_dir(run_dir / "checkpoints")
     amp = autocast_dtype(dc.precision, device)
-    torch.manual_seed(dc.seed)  # torchvision's initialisers draw from the global generator
+    torch.manual_seed(dc.seed)  # torchvision's initialisers draw from the global generator (DDP: rank 0's win)
     resuming = resume and last.is_file()
     if resuming:
         state = read_detector_checkpoint(last, expect=dc)[0]
@@ -119,11 +130,17 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
         opt.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])
         start, step, history = state["epoch"] + 1, int(state["step"]), list(state["history"])
-        truncate_log(log_path, start, LOG_FIELDS)
-    elif log_path.is_file():
+        if main:
+            truncate_log(log_path, start, LOG_FIELDS)
+    elif log_path.is_file() and main:
         log_path.unlink()
+    ddp.barrier(d)
     if start >= dc.epochs:
         return TrainResult(last, start, False)
+    model = net
+    if d.active:  # some heads get no gradient in a step without positives: find the unused parameters
+        model = torch.nn.parallel.DistributedDataParallel(
+            net, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
 
     sources = train_sources(cfg)
     for s in {id(s): s for s in sources}.values():  # a weighted source is listed several times
@@ -139,9 +156,9 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
         ds.set_epoch(epoch)
         gen = torch.Generator().manual_seed(dc.seed * 100_003 + epoch)
         loader = torch.utils.data.DataLoader(
-            ds, batch_size=dc.batch_size, sampler=torch.utils.data.RandomSampler(ds, generator=gen),
-            num_workers=dc.workers, collate_fn=collate, worker_init_fn=worker_init, persistent_workers=False)
-        net.train()
+            ds, batch_sampler=ddp.GlobalBatchSampler(len(ds), dc.batch_size, gen, d), num_workers=dc.workers,
+            collate_fn=collate, worker_init_fn=worker_init, persistent_workers=False)
+        model.train()
         sums = dict.fromkeys(("loss", *LOSSES), 0.0)
         steps = images = skipped = 0
         t0 = time.perf_counter()
@@ -149,22 +166,22 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
                    leave=False)
         for imgs, targets, n_bad in bar:
             skipped += n_bad
-            if not imgs:
+            if ddp.any_rank([not imgs], d, device)[0]:  # every rank skips a step some rank has no image for
                 continue
             lr = _lr(dc, step, epoch)
             for g in opt.param_groups:
                 g["lr"] = lr
             imgs = [i.to(device, non_blocking=True) for i in imgs]
             targets = [{k: v.to(device, non_blocking=True) for k, v in t.items()} for t in targets]
-            parts = net(imgs, targets)
+            parts = model(imgs, targets)
             loss = sum(parts.values())
-            if not torch.isfinite(loss):
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if ddp.any_rank([not bool(torch.isfinite(loss))], d, device)[0]:
                 raise UserError(f"detector: non-finite loss at epoch {epoch + 1}, step {steps + 1} ("
                                 + ", ".join(f"{k} {v.item():.3g}" for k, v in parts.items())
                                 + f"); training stopped, the last good checkpoint is "
                                 f"{last if last.is_file() else 'none (first epoch)'}")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
             opt.step()
             step += 1
             steps += 1
@@ -174,22 +191,27 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
                 sums[k] += float(parts[k].detach()) if k in parts else 0.0
             bar.set_postfix(loss=f"{sums['loss'] / steps:.3f}")
         secs = time.perf_counter() - t0
-        row = {"epoch": epoch, **{k: round(v / max(steps, 1), 5) for k, v in sums.items()},
+        *loss_sums, images, skipped = ddp.all_sum([*sums.values(), images, skipped], d, device)
+        row = {"epoch": epoch, **{k: round(v / max(steps * d.world, 1), 5) for k, v in zip(sums, loss_sums)},
                "lr": round(_lr(dc, step, epoch), 8), "steps": steps, "seconds": round(secs, 2),
-               "images_per_s": round(images / max(secs, 1e-9), 3), "skipped": skipped}
+               "images_per_s": round(images / max(secs, 1e-9), 3), "skipped": int(skipped), "processes": d.world}
         history.append(row)
-        state = {"version": 1, "kind": "detector", "epoch": epoch, "step": step, "num_classes": NUM_CLASSES,
-                 "config": to_dict(cfg), "model_config": to_dict(dc),
-                 "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
-                 "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "history": history}
-        atomic_write(last, lambda p, state=state: torch.save(state, p))
-        append_log(log_path, row, LOG_FIELDS)
+        if main:
+            state = {"version": 1, "kind": "detector", "epoch": epoch, "step": step, "num_classes": NUM_CLASSES,
+                     "config": to_dict(cfg), "model_config": to_dict(dc),
+                     "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+                     "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "history": history}
+            atomic_write(last, lambda p, state=state: torch.save(state, p))
+            append_log(log_path, row, LOG_FIELDS)
         if progress:
             print(f"detector epoch {epoch + 1}/{dc.epochs}: loss {row['loss']:.4f} (mask {row['loss_mask']:.3f}, "
-                  f"{steps} steps, {secs:.0f} s, {row['images_per_s']} images/s, {skipped} frames skipped)", flush=True)
-        used_min = spent_min + (time.perf_counter() - t_run) / 60
-        if dc.time_budget_min and used_min >= dc.time_budget_min and epoch + 1 < dc.epochs:
-            print(f"detector: time budget of {dc.time_budget_min} min reached after epoch {epoch + 1}; stopping",
+                  f"{steps} steps, {secs:.0f} s, {row['images_per_s']} images/s, {int(skipped)} frames skipped)",
                   flush=True)
+        used_min = spent_min + (time.perf_counter() - t_run) / 60
+        over = bool(dc.time_budget_min) and used_min >= dc.time_budget_min and epoch + 1 < dc.epochs
+        if ddp.any_rank([over and main], d, device)[0]:
+            if progress:
+                print(f"detector: time budget of {dc.time_budget_min} min reached after epoch {epoch + 1}; stopping",
+                      flush=True)
             return TrainResult(last, epoch + 1, True)
     return TrainResult(last, len(history), False)
