@@ -272,7 +272,12 @@ def read_mask(path: str | Path) -> np.ndarray:
 
 def read_coord(path: str | Path) -> np.ndarray:
     """(H, W, 3) float32 NOCS in [-0.5, 0.5] (meaningless off-instance)."""
-    return decode_coord(_imread(Path(path), cv2.IMREAD_COLOR))
+    return decode_coord(read_coord_bgr(path))
+
+
+def read_coord_bgr(path: str | Path) -> np.ndarray:
+    """The coord image as stored, (H, W, 3) uint8 BGR (``decode_coord`` gives NOCS)."""
+    return _imread(Path(path), cv2.IMREAD_COLOR)
 
 
 @dataclass(frozen=True)

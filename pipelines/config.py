@@ -79,6 +79,10 @@ class TrainConfig:
     val_frames: int = 20  # frames of the eval split scored after each epoch (0: none)
     time_budget_min: float = 0.0  # stop after the epoch that crosses this budget (0: no budget)
     sources: tuple[SourceConfig, ...] = ()
+    # decode and crop every training instance once (pipelines/instance_cache.py; the same samples, less CPU);
+    # it takes about img_size^2 * 3 bytes plus 9 bytes per valid pixel per instance on disk
+    instance_cache: bool = False
+    cache_dir: str = "cache"  # where instance caches live (keyed by content; relative to the working directory)
 
     def __post_init__(self) -> None:
         for key in ("epochs", "batch_size", "lr_step_epochs"):

@@ -13,8 +13,10 @@ Sample recipe (shared/spec/data.md). One instance per image (random in training)
 of side (max(h, w) // 40 + 1) * 40 (at most 440) centred on its box and shifted inside the image;
 ``choose`` = crop pixels with mask == id and depth > 0, a random subset of n_pts or wrap-padded;
 points back-projected there (OpenCV camera frame, metres); nocs = decoded coord there; the crop is
-resized to img_size and ``choose`` remapped; ImageNet normalisation. Training adds colour jitter,
-one global shift U(-0.01, 0.01)^3 m to the points and the translation, and per-point jitter.
+resized to img_size and ``choose`` remapped; ImageNet normalisation. Training adds colour jitter
+(of the resized crop, as SPD's loader does), one global shift U(-0.01, 0.01)^3 m to the points and
+the translation, and per-point jitter. ``crop_instance`` decodes an instance once and
+``crop_sample`` / ``instance_sample`` draw samples from it (what the instance cache reuses).
 Labels are read as stored: cam_T_obj = [sR | t], p_cam = s R p + t, where for mugs p and the
 label are in SPD's mug frame (SPD's preprocessing writes mug labels that way, and so does datagen:
 datagen/labels.py). Only the mugs' NOCS coordinates move, nocs <- s0 (nocs + T0) with the model's
@@ -42,7 +44,7 @@ import torch
 from datagen.categories import CATEGORIES
 from datagen.errors import UserError
 from datagen.labels import to_mug_frame
-from datagen.nocs_io import FORMAT, read_color, read_coord, read_depth, read_label, read_mask
+from datagen.nocs_io import FORMAT, decode_coord, read_color, read_coord_bgr, read_depth, read_label, read_mask
 
 CAMERA_K = (577.5, 577.5, 319.5, 239.5)
 REAL_K = (591.0125, 590.16775, 322.525, 244.11084)
@@ -137,6 +139,17 @@ def square_crop(bbox: np.ndarray, height: int, width: int, max_side: int = 440) 
     return rmin, rmin + side, cmin, cmin + side
 
 
+def _subset(n_valid: int, n_pts: int, rng: np.random.Generator | None) -> np.ndarray:
+    """Positions into a list of n_valid pixels: a sorted random subset of n_pts, or all wrap-padded."""
+    if n_valid == 0:
+        raise ValueError("no valid pixel to choose from")
+    if n_valid > n_pts:
+        sel = rng.choice(n_valid, n_pts, replace=False) if rng is not None else \
+            np.linspace(0, n_valid - 1, n_pts).round().astype(np.int64)
+        return np.sort(sel)
+    return np.pad(np.arange(n_valid), (0, n_pts - n_valid), mode="wrap")
+
+
 def sample_choose(valid: np.ndarray, n_pts: int, rng: np.random.Generator | None) -> np.ndarray:
     """Flat crop indices of ``valid`` pixels: a random subset of n_pts, or wrap-padded if fewer.
 
@@ -145,15 +158,7 @@ def sample_choose(valid: np.ndarray, n_pts: int, rng: np.random.Generator | None
     first n_pts pixels would be a strip along the top of a large object.
     """
     choose = np.flatnonzero(valid)
-    if len(choose) == 0:
-        raise ValueError("no valid pixel to choose from")
-    if len(choose) > n_pts:
-        sel = rng.choice(len(choose), n_pts, replace=False) if rng is not None else \
-            np.linspace(0, len(choose) - 1, n_pts).round().astype(np.int64)
-        choose = choose[np.sort(sel)]
-    elif len(choose) < n_pts:
-        choose = np.pad(choose, (0, n_pts - len(choose)), mode="wrap")
-    return choose
+    return choose[_subset(len(choose), n_pts, rng)]
 
 
 def remap_choose(choose: np.ndarray, crop_side: int, img_size: int) -> np.ndarray:
@@ -201,6 +206,7 @@ class Frame:
     mask: np.ndarray  # (H, W) uint8
     coord: np.ndarray  # (H, W, 3) float32 NOCS in [-0.5, 0.5]
     label: dict
+    coord_bgr: np.ndarray | None = None  # (H, W, 3) uint8 as read (what the instance cache stores)
 
 
 def read_frame(prefix: str) -> Frame:
@@ -208,8 +214,60 @@ def read_frame(prefix: str) -> Frame:
     for key in ("instance_ids", "class_ids", "bboxes", "scales", "rotations", "translations", "model_list"):
         if key not in label:
             raise UserError(f"{prefix}_label.pkl has no key '{key}'")
+    coord_bgr = read_coord_bgr(prefix + "_coord.png")
     return Frame(read_color(prefix + "_color.png"), read_depth(prefix + "_depth.png"),
-                 read_mask(prefix + "_mask.png"), read_coord(prefix + "_coord.png"), label)
+                 read_mask(prefix + "_mask.png"), decode_coord(coord_bgr), label, coord_bgr)
+
+
+@dataclass
+class Crop:
+    """One instance's crop, decoded once: what every sample of it is drawn from."""
+
+    window: np.ndarray  # (4,) int64 rmin, rmax, cmin, cmax (a square of side rmax - rmin)
+    rgb: np.ndarray  # (S, S, 3) uint8, the window resized to img_size (colour jitter comes after)
+    pixels: np.ndarray  # (P,) int64 crop indices (row-major in the window) of mask & depth > 0, ascending
+    depth: np.ndarray  # (P,) uint16 mm at those pixels
+
+
+def crop_instance(rgb: np.ndarray, depth: np.ndarray, inst_mask: np.ndarray, bbox: np.ndarray,
+                  img_size: int) -> Crop | None:
+    """SPD's crop of an instance given its mask (H, W) bool and box; None below 64 valid pixels."""
+    H, W = depth.shape
+    if inst_mask.shape != (H, W):
+        raise ValueError(f"mask must be {(H, W)}, got {inst_mask.shape}")
+    rmin, rmax, cmin, cmax = square_crop(np.asarray(bbox), H, W)
+    crop_depth = depth[rmin:rmax, cmin:cmax]
+    valid = inst_mask[rmin:rmax, cmin:cmax] & (crop_depth > 0)
+    pixels = np.flatnonzero(valid)
+    if len(pixels) < MIN_PIXELS:
+        return None
+    crop = cv2.resize(rgb[rmin:rmax, cmin:cmax], (img_size, img_size), interpolation=cv2.INTER_LINEAR)
+    return Crop(np.array([rmin, rmax, cmin, cmax], dtype=np.int64), crop, pixels.astype(np.int64),
+                crop_depth.ravel()[pixels])
+
+
+def crop_sample(crop: Crop, K: tuple[float, float, float, float], n_pts: int, rng: np.random.Generator | None,
+                augment: bool) -> dict[str, np.ndarray]:
+    """The network inputs drawn from a crop: rgb (3, S, S) normalised, points (N, 3) metres, choose (N,)
+    into the resized crop, raw_choose (N,) into the window, sel (N,) positions into ``crop.pixels``, window.
+
+    As SPD: a random subset of n_pts valid pixels (wrap-padded if fewer), then colour jitter of the
+    resized crop (training).
+    """
+    sel = _subset(len(crop.pixels), n_pts, rng)
+    choose = crop.pixels[sel]
+    rmin, rmax, cmin, _ = (int(v) for v in crop.window)
+    side = rmax - rmin
+    img_size = crop.rgb.shape[0]
+    fx, fy, cx, cy = K
+    rows, cols = choose // side + rmin, choose % side + cmin
+    z = crop.depth[sel].astype(np.float32) / 1000.0
+    points = np.stack([(cols - cx) * z / fx, (rows - cy) * z / fy, z], axis=1).astype(np.float32)  # (N, 3)
+    img = color_jitter(crop.rgb, rng) if augment else crop.rgb
+    img = ((img.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)  # (3, S, S)
+    return {"rgb": np.ascontiguousarray(img, dtype=np.float32), "points": points,
+            "choose": remap_choose(choose, side, img_size), "raw_choose": choose.astype(np.int64),
+            "sel": sel, "window": crop.window.copy()}
 
 
 def crop_inputs(rgb: np.ndarray, depth: np.ndarray, inst_mask: np.ndarray, bbox: np.ndarray,
@@ -218,59 +276,65 @@ def crop_inputs(rgb: np.ndarray, depth: np.ndarray, inst_mask: np.ndarray, bbox:
     """The network inputs of one instance given its mask (H, W) bool and box; None below 64 pixels.
 
     Returns rgb (3, S, S) normalised, points (N, 3) metres, choose (N,) into the resized crop,
-    raw_choose (N,) into the crop, and the crop window.
+    raw_choose (N,) into the crop, and the crop window (``crop_instance`` then ``crop_sample``).
     """
-    H, W = depth.shape
-    if inst_mask.shape != (H, W):
-        raise ValueError(f"mask must be {(H, W)}, got {inst_mask.shape}")
-    rmin, rmax, cmin, cmax = square_crop(np.asarray(bbox), H, W)
-    side = rmax - rmin
-    crop_depth = depth[rmin:rmax, cmin:cmax]
-    valid = inst_mask[rmin:rmax, cmin:cmax] & (crop_depth > 0)
-    if valid.sum() < MIN_PIXELS:
+    crop = crop_instance(rgb, depth, inst_mask, bbox, img_size)
+    if crop is None:
         return None
-    choose = sample_choose(valid.ravel(), n_pts, rng)
-    fx, fy, cx, cy = K
-    rows, cols = choose // side + rmin, choose % side + cmin
-    z = crop_depth.ravel()[choose].astype(np.float32) / 1000.0
-    points = np.stack([(cols - cx) * z / fx, (rows - cy) * z / fy, z], axis=1).astype(np.float32)  # (N, 3)
-    crop = rgb[rmin:rmax, cmin:cmax]
-    if augment:
-        crop = color_jitter(crop, rng)
-    crop = cv2.resize(crop, (img_size, img_size), interpolation=cv2.INTER_LINEAR)
-    crop = ((crop.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)  # (3, S, S)
-    return {"rgb": np.ascontiguousarray(crop, dtype=np.float32), "points": points,
-            "choose": remap_choose(choose, side, img_size), "raw_choose": choose.astype(np.int64),
-            "window": np.array([rmin, rmax, cmin, cmax], dtype=np.int64)}
+    smp = crop_sample(crop, K, n_pts, rng, augment)
+    smp.pop("sel")
+    return smp
 
 
-def build_sample(frame: Frame, idx: int, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
-                 rng: np.random.Generator | None, augment: bool) -> dict[str, np.ndarray] | None:
-    """The SPD sample of instance ``idx`` of ``frame``; None when it has < 64 valid pixels.
+@dataclass
+class Instance:
+    """A labelled instance of a frame, decoded once (the instance cache stores these)."""
 
-    With ``augment`` False and ``rng`` None the sample is deterministic (evaluation).
+    crop: Crop
+    coord: np.ndarray  # (P, 3) at crop.pixels: uint8 BGR as the coord PNG holds it (decoded per sample), or
+    # float32 NOCS for a frame that was not read from a PNG
+    cat: int  # 0-indexed category
+    model: str  # model id in the source's object models
+    scale: float
+    rotation: np.ndarray  # (3, 3)
+    translation: np.ndarray  # (3,)
+
+
+def decode_instance(frame: Frame, idx: int, img_size: int, coord_bgr: np.ndarray | None = None) -> Instance | None:
+    """Instance ``idx`` of ``frame`` (label order), or None when it has fewer than 64 valid pixels.
+
+    coord_bgr: the raw coord image (H, W, 3) uint8 BGR when the caller has it; else frame.coord is kept.
     """
     lab = frame.label
     inst_id = int(lab["instance_ids"][idx])
-    smp = crop_inputs(frame.rgb, frame.depth, frame.mask == inst_id, lab["bboxes"][idx], source.K, img_size, n_pts,
-                      rng, augment)
-    if smp is None:
+    crop = crop_instance(frame.rgb, frame.depth, frame.mask == inst_id, lab["bboxes"][idx], img_size)
+    if crop is None:
         return None
-    rmin, rmax, cmin, cmax = smp.pop("window")
-    nocs = frame.coord[rmin:rmax, cmin:cmax].reshape(-1, 3)[smp["raw_choose"]].astype(np.float32)  # (N, 3)
+    rmin, rmax, cmin, cmax = (int(v) for v in crop.window)
+    coord = (frame.coord if coord_bgr is None else coord_bgr)[rmin:rmax, cmin:cmax]
+    return Instance(crop, coord.reshape(-1, 3)[crop.pixels], int(lab["class_ids"][idx]) - 1,
+                    str(lab["model_list"][idx]), float(np.asarray(lab["scales"][idx]).reshape(-1)[0]),
+                    np.asarray(lab["rotations"][idx], dtype=np.float64),
+                    np.asarray(lab["translations"][idx], dtype=np.float64))
+
+
+def instance_sample(inst: Instance, source: FrameSource, priors: np.ndarray, n_pts: int,
+                    rng: np.random.Generator | None, augment: bool) -> dict[str, np.ndarray]:
+    """SPD's training / evaluation sample drawn from a decoded instance (see the module docstring)."""
+    smp = crop_sample(inst.crop, source.K, n_pts, rng, augment)
+    smp.pop("window")
+    sel = smp.pop("sel")
+    coord = inst.coord[sel]
+    nocs = (decode_coord(coord[:, None, :])[:, 0, :] if coord.dtype == np.uint8 else coord).astype(np.float32)
     points = smp["points"]
-    cat = int(lab["class_ids"][idx]) - 1
-    model_name = str(lab["model_list"][idx])
-    if model_name not in source.models:
-        raise UserError(f"model '{model_name}' of a label is not in the object models of {source.name}")
-    model = np.asarray(source.models[model_name], dtype=np.float32)
-    s = float(np.asarray(lab["scales"][idx]).reshape(-1)[0])
-    R = np.asarray(lab["rotations"][idx], dtype=np.float64)
-    t = np.asarray(lab["translations"][idx], dtype=np.float64)
+    cat, s, R, t = inst.cat, inst.scale, inst.rotation, inst.translation
+    if inst.model not in source.models:
+        raise UserError(f"model '{inst.model}' of a label is not in the object models of {source.name}")
+    model = np.asarray(source.models[inst.model], dtype=np.float32)
     if cat == MUG_ID:  # the label is in the mug frame already; the coord map is not
-        if model_name not in source.mug_meta:
-            raise UserError(f"mug model '{model_name}' is not in the mug meta of {source.name}")
-        T0, s0 = source.mug_meta[model_name]
+        if inst.model not in source.mug_meta:
+            raise UserError(f"mug model '{inst.model}' is not in the mug meta of {source.name}")
+        T0, s0 = source.mug_meta[inst.model]
         nocs = to_mug_frame(nocs, T0, s0)
     if augment:
         shift = rng.uniform(-0.01, 0.01, 3)
@@ -290,6 +354,16 @@ def build_sample(frame: Frame, idx: int, source: FrameSource, priors: np.ndarray
         "translation": t.astype(np.float32), "sRT": sRT.astype(np.float32),
     })
     return smp
+
+
+def build_sample(frame: Frame, idx: int, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
+                 rng: np.random.Generator | None, augment: bool) -> dict[str, np.ndarray] | None:
+    """The SPD sample of instance ``idx`` of ``frame``; None when it has < 64 valid pixels.
+
+    With ``augment`` False and ``rng`` None the sample is deterministic (evaluation).
+    """
+    inst = decode_instance(frame, idx, img_size, frame.coord_bgr)
+    return None if inst is None else instance_sample(inst, source, priors, n_pts, rng, augment)
 
 
 def read_detections(path: str | Path) -> dict[str, np.ndarray]:
@@ -313,10 +387,14 @@ def detections_path(folder: str | Path, prefix: str) -> Path:
 
 
 class TrainDataset(torch.utils.data.Dataset):
-    """Training samples from one or more sources: one random instance of each listed frame."""
+    """Training samples from one or more sources: one random instance of each listed frame.
+
+    cache: an ``instance_cache.InstanceCache`` of the same sources and img_size; samples are then
+    drawn from it instead of the files, and are the same samples.
+    """
 
     def __init__(self, sources: list[FrameSource], priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
-                 augment: bool = True, seed: int = 0, length: int | None = None):
+                 augment: bool = True, seed: int = 0, length: int | None = None, cache=None):
         if priors.shape[0] != len(CATEGORIES) or priors.ndim != 3 or priors.shape[2] != 3:
             raise ValueError(f"priors must be (6, Nc, 3), got {priors.shape}")
         if img_size % 32:
@@ -327,6 +405,17 @@ class TrainDataset(torch.utils.data.Dataset):
         self.priors, self.img_size, self.n_pts, self.augment = priors, img_size, n_pts, augment
         self.seed, self.epoch = seed, 0
         self.length = length or len(self.items)
+        self.cache = cache
+        if cache is not None:
+            if cache.info["img_size"] != img_size:
+                raise ValueError(f"the instance cache holds {cache.info['img_size']} px crops, not {img_size}")
+            # item -> the cache's frame row (a weighted source's copies share their rows)
+            from pipelines.instance_cache import frames_of
+
+            row = {(s.name, str(s.root), p): k for k, (s, p) in enumerate(frames_of(sources))}
+            if len(cache.frames) != len(row):
+                raise ValueError(f"the instance cache has {len(cache.frames)} frames, the sources {len(row)}")
+            self.rows = [row[(s.name, str(s.root), p)] for s, p in self.items]
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -336,9 +425,19 @@ class TrainDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, index: int) -> dict | None:
         rng = np.random.default_rng((self.seed, self.epoch, index))
-        source, prefix = self.items[index % len(self.items)] if self.length == len(self.items) else \
-            self.items[int(rng.integers(len(self.items)))]
+        item = index % len(self.items) if self.length == len(self.items) else int(rng.integers(len(self.items)))
+        source, prefix = self.items[item]
         try:
+            if self.cache is not None:
+                got = self.cache.frame(self.rows[item])
+                if got is None:
+                    return None
+                stored, n = got
+                for idx in rng.permutation(n):  # the first instance with enough valid pixels, as below
+                    if int(idx) in stored:
+                        inst = self.cache.instance(stored[int(idx)])
+                        return instance_sample(inst, source, self.priors, self.n_pts, rng, self.augment)
+                return None
             frame = read_frame(str(source.root / prefix))
             order = rng.permutation(len(frame.label["instance_ids"]))
             for idx in order:  # the first instance with enough valid pixels

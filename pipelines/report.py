@@ -95,6 +95,35 @@ def _det_rows(det: dict) -> list[str]:
     return lines
 
 
+def _failures(errors: dict) -> tuple[int, int]:
+    return sum(e["scale_failures"] for e in errors.values()), sum(e["pairs"] for e in errors.values())
+
+
+def _error_rows(data: dict[str, Any]) -> list[str]:
+    """The error split (pipelines/error_split.py): medians per category and the scale failures."""
+    blocks = [("ground-truth masks", data.get("errors"))]
+    if data.get("with_detections") is not None:
+        blocks.insert(0, ("detections", data["with_detections"].get("errors")))
+    lines = ["", "## Where the poses go wrong (medians per category; pairs by 2D box IoU >= 0.5)", "",
+             "| category | masks | pairs | rotation error ° | translation error cm | size, predicted / true | "
+             "scale failures |", "|---|---|---|---|---|---|---|"]
+    for name, errors in blocks:
+        if not errors:
+            continue
+        for c in CATEGORIES:
+            e = errors[c]
+            f = (lambda x, d: "-" if x is None or x != x else f"{x:.{d}f}")  # noqa: E731  (nan: no pairs)
+            lines.append(f"| {c} | {name} | {e['pairs']} | {f(e['rotation_deg'], 1)} | {f(e['translation_cm'], 1)} | "
+                         f"{f(e['size_ratio'], 2)} | {e['scale_failures']} |")
+    lines += ["", "A scale failure is a pose whose box is more than twice, or less than half, the size of its "
+              "object (box diagonals)."]
+    for name, errors in blocks:
+        if errors:
+            n, m = _failures(errors)
+            lines.append(f"- {name}: {n} scale failures in {m} poses.")
+    return lines
+
+
 def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_images: list[str] = ()) -> Path:
     run = data["run"]
     wd = data.get("with_detections")
@@ -159,6 +188,7 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_ima
         seen = "unseen instances" if run["eval_data"].startswith("synthetic") else "the eval split"
         lines += ["", f"## Detection (COCO AP %, pycocotools, {det['frames']} frames of {seen})", ""]
         lines += _det_rows(det)
+    lines += _error_rows(data)
     ch = data["chamfer_x1e3"]
     lines += [
         "",

@@ -247,6 +247,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     from datagen.nocs_io import read_color
     from model.registry import count_parameters
     from pipelines.drawing import draw_detections, draw_results
+    from pipelines.error_split import as_json, error_split
     from pipelines.evaluate import load_results, metrics_json
     from pipelines.metrics import evaluate
     from pipelines.report import plot_curves, write_metrics, write_report_md
@@ -275,7 +276,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         raise UserError(f"no evaluation frame could be read from {source.root}")
     results = load_results(gt_tmp)
     metrics = evaluate(results, formulas=("published", "corrected"))
-    summary = metrics_json(metrics)
+    summary = metrics_json(metrics) | {"errors": as_json(error_split(results))}
     hist = state.get("history", [])
     run = {
         "name": cfg.name, "model": f"{mcfg.rgb} + {mcfg.point} ({mcfg.variant})",
@@ -301,7 +302,8 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         det_results = load_results(det_tmp)
         dm = evaluate(det_results, formulas=("published", "corrected"))
         extra["with_detections"] = metrics_json(dm) | {"detections": str(det_dir), "instances": sd.instances,
-                                                      "pose_failures": sd.pose_failures}
+                                                      "pose_failures": sd.pose_failures,
+                                                      "errors": as_json(error_split(det_results))}
         coco = det_dir / "coco_metrics.json"
         if coco.is_file():
             extra["detection"] = json.loads(coco.read_text())

@@ -235,8 +235,17 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     sources = train_sources(cfg)
     n_items = sum(len(s.prefixes) for s in sources)
     length = tc.iters_per_epoch * tc.batch_size if tc.iters_per_epoch else n_items
+    cache = None
+    if tc.instance_cache:  # rank 0 builds it, the others open it
+        from pipelines.instance_cache import ensure_cache
+
+        if main:
+            cache = ensure_cache(sources, cfg.model.img_size, tc.cache_dir, tc.workers, progress)
+        ddp.barrier(d)
+        if not main:
+            cache = ensure_cache(sources, cfg.model.img_size, tc.cache_dir, build_it=False)
     ds = TrainDataset(sources, priors, cfg.model.img_size, cfg.model.n_pts, augment=True, seed=tc.seed,
-                      length=length)
+                      length=length, cache=cache)
     # The budget covers earlier invocations too (their epochs' step time, from the checkpoint), so
     # a resumed run stops where an uninterrupted one would, give or take their validation time.
     spent_min = sum(float(h.get("seconds", 0.0)) for h in history) / 60

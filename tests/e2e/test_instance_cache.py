@@ -1,0 +1,82 @@
+"""The instance cache gives the same training samples as the files, bit for bit, is keyed by what it holds,
+survives an interrupted build, and trains the same weights."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import torch
+
+from pipelines.config import load_pipeline_config
+from pipelines.dataset import TrainDataset
+from pipelines.instance_cache import cache_key, ensure_cache
+from pipelines.run import ensure_priors
+from pipelines.train import read_checkpoint, train, train_sources
+from tests.e2e.conftest import write_config
+
+
+def _setup(tiny_world, **train_section):
+    cfg = load_pipeline_config(write_config(tiny_world, model={"img_size": 32, "n_pts": 64},
+                                            train={"epochs": 1, "iters_per_epoch": 2, "batch_size": 4,
+                                                   "val_frames": 0, "workers": 0, **train_section}))
+    priors, _ = ensure_priors(cfg)
+    return cfg, priors
+
+
+def test_cached_samples_equal_the_samples_from_the_files(tiny_world, tmp_path):
+    cfg, priors = _setup(tiny_world)
+    sources = train_sources(cfg)
+    cache = ensure_cache(sources, 32, tmp_path / "cache", progress=False)
+    assert cache.info["frames"] == 12 and cache.info["instances"] > 12
+    for length in (None, 40):  # one pass over the frames, and random frames
+        plain = TrainDataset(sources, priors, 32, 64, seed=3, length=length)
+        cached = TrainDataset(sources, priors, 32, 64, seed=3, length=length, cache=cache)
+        for epoch in (0, 1):
+            plain.set_epoch(epoch)
+            cached.set_epoch(epoch)
+            for i in range(len(plain)):
+                a, b = plain[i], cached[i]
+                assert (a is None) == (b is None)
+                if a is not None:
+                    assert a.keys() == b.keys()
+                    for k in a:
+                        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_the_key_follows_the_frames_and_the_crop_size(tiny_world, tmp_path):
+    cfg, _ = _setup(tiny_world)
+    sources = train_sources(cfg)
+    key = cache_key(sources, 32)
+    assert cache_key(sources, 64) != key and cache_key(sources, 32) == key
+    label = sources[0].root / f"{sources[0].prefixes[0]}_label.pkl"
+    st = label.stat()
+    os.utime(label, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    try:
+        assert cache_key(sources, 32) != key  # a re-written frame: another cache
+    finally:
+        os.utime(label, ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
+def test_an_interrupted_build_is_not_taken_for_a_cache(tiny_world, tmp_path):
+    cfg, _ = _setup(tiny_world)
+    sources = train_sources(cfg)
+    folder = tmp_path / "cache" / f"instances-{cache_key(sources, 32)}"
+    dead = tmp_path / "cache" / f".{folder.name}.999999999.tmp"  # a build whose process is gone
+    dead.mkdir(parents=True)
+    (dead / "frames.npy").write_bytes(b"half")
+    cache = ensure_cache(sources, 32, tmp_path / "cache", progress=False)
+    assert cache.folder == folder and (folder / "info.json").is_file() and not dead.exists()
+    assert not list((tmp_path / "cache").glob(".*.tmp"))
+
+
+def test_training_on_the_cache_gives_the_same_weights(tiny_world, tmp_path):
+    cfg, priors = _setup(tiny_world)
+    cached_cfg, _ = _setup(tiny_world, instance_cache=True, cache_dir=str(tmp_path / "cache"))
+    train(cfg, tmp_path / "plain", priors, progress=False)
+    train(cached_cfg, tmp_path / "cached", priors, progress=False)
+    assert list((tmp_path / "cache").glob("instances-*/info.json"))
+    a = read_checkpoint(tmp_path / "plain" / "checkpoints" / "last.pt")["model"]
+    b = read_checkpoint(tmp_path / "cached" / "checkpoints" / "last.pt")["model"]
+    for k in a:
+        torch.testing.assert_close(b[k], a[k], rtol=0, atol=1e-6, msg=k)  # as resume: float-level only
