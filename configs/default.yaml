@@ -16,7 +16,10 @@ train:
   lr: 1.0e-3                  # the paper's 1e-4 is for 100 epochs; 10 x for a 10-minute run (2x faster early)
   lr_step_epochs: 4
   lr_gamma: 0.5
-  workers: 1
+  # every training instance decoded once (16 s for the 600 frames, 440 MB in cache/), samples built in the
+  # training process: the same samples at 22-24 instead of 14-16 samples/s (BENCHMARKS.md, input path)
+  instance_cache: true
+  workers: 0
   val_frames: 20
   time_budget_min: 8            # with the detector's 5 minutes, the demo stays under 20 minutes from nothing
 # The detection stage (the paper scores poses on Mask R-CNN detections): torchvision's Mask R-CNN, a CPU-sized

@@ -70,6 +70,11 @@ class TrainConfig:
     lr: float = 1e-4
     lr_step_epochs: int = 20  # the paper: halve every 20 epochs
     lr_gamma: float = 0.5
+    # step: lr * lr_gamma ** (epoch // lr_step_epochs) (the paper's); cosine: from lr down to lr * final_lr_ratio
+    # over the time budget (by the clock) or, without one, over epochs * iters_per_epoch steps
+    schedule: Literal["step", "cosine"] = "step"
+    warmup_iters: int = 0  # linear warm-up from lr / 100 over the first steps (either schedule)
+    final_lr_ratio: float = 0.01
     weight_decay: float = 1e-6
     loss: LossWeights = field(default_factory=LossWeights)
     workers: int = 2
@@ -88,8 +93,11 @@ class TrainConfig:
         for key in ("epochs", "batch_size", "lr_step_epochs"):
             if getattr(self, key) < 1:
                 raise ValueError(f"train.{key} must be at least 1, got {getattr(self, key)}")
-        if self.iters_per_epoch < 0 or self.workers < 0 or self.val_frames < 0:
-            raise ValueError("train.iters_per_epoch, train.workers and train.val_frames must be >= 0")
+        if self.iters_per_epoch < 0 or self.workers < 0 or self.val_frames < 0 or self.warmup_iters < 0:
+            raise ValueError("train.iters_per_epoch, train.workers, train.val_frames and train.warmup_iters must be "
+                             ">= 0")
+        if not 0 < self.final_lr_ratio <= 1:
+            raise ValueError(f"train.final_lr_ratio must be in (0, 1], got {self.final_lr_ratio}")
         if not (self.lr > 0 and 0 < self.lr_gamma <= 1 and self.weight_decay >= 0):
             raise ValueError("train.lr must be > 0, train.lr_gamma in (0, 1], train.weight_decay >= 0")
 

@@ -136,6 +136,15 @@ def all_sum(values: list[float], d: Dist, device: torch.device) -> list[float]:
     return t.tolist()
 
 
+def max_over_ranks(values: list[float], d: Dist, device: torch.device) -> list[float]:
+    """Elementwise maximum over ranks of a few numbers (the values themselves with one process)."""
+    if not d.active:
+        return list(values)
+    t = torch.tensor(values, dtype=torch.float64, device=device)
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return t.tolist()
+
+
 def any_rank(flags: list[bool], d: Dist, device: torch.device) -> list[bool]:
     """Elementwise: is the flag set on any rank."""
     if not d.active:

@@ -1,4 +1,11 @@
-"""The training loop: Adam with a step schedule, a checkpoint every epoch, resume, logs, validation.
+"""The training loop: Adam with a step or cosine schedule, a checkpoint every epoch, resume, logs, validation.
+
+Schedule (``lr_at``): ``step`` is the paper's, lr * gamma ** (epoch // lr_step_epochs); ``cosine``
+falls from lr to lr * final_lr_ratio along the run's progress, which is the time spent over the
+time budget when there is one (so a short run ends annealed, whatever the machine's speed; then
+the lr of a step depends on the clock and a resumed run is not bit-identical) and the step count
+over epochs * steps per epoch otherwise. Either may start with a linear warm-up over
+``warmup_iters`` steps from lr / 100. Under torchrun rank 0's clock decides for every rank.
 
 Checkpoints (``<run>/checkpoints/last.pt``) hold the model, optimiser and scheduler states, the
 RNG states, the epoch and the resolved config, so that ``--resume`` continues where a run
@@ -182,6 +189,19 @@ def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
     return torch.bfloat16 if native else None
 
 
+def lr_at(tc, epoch: int, step: int, progress: float) -> float:
+    """The learning rate of global step ``step`` (0-based) in ``epoch``; progress in [0, 1] (cosine)."""
+    import math
+
+    if tc.schedule == "cosine":
+        f = tc.final_lr_ratio + (1 - tc.final_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
+    else:
+        f = tc.lr_gamma ** (epoch // tc.lr_step_epochs)
+    if tc.warmup_iters and step < tc.warmup_iters:
+        f *= 0.01 + 0.99 * step / tc.warmup_iters
+    return tc.lr * f
+
+
 def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: bool = False,
           validate=None, progress: bool = True) -> TrainResult:
     """Trains ``cfg.model``; returns the last checkpoint, the epochs done and whether the budget stopped it.
@@ -253,6 +273,8 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     if tc.time_budget_min and spent_min >= tc.time_budget_min:
         return TrainResult(last, start, True)
     names = ("loss", "cd", "cor", "deform", "spar")
+    gstep = int(sum(int(h.get("steps", 0)) for h in history))
+    steps_per_epoch = -(-length // tc.batch_size)
     for epoch in range(start, tc.epochs):
         ds.set_epoch(epoch)
         gen = torch.Generator().manual_seed(tc.seed * 100_003 + epoch)
@@ -267,9 +289,17 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{tc.epochs}", unit="step", disable=not progress, leave=False)
         for batch in bar:
             skipped += batch["n_skipped"]
-            # a batch none of whose frames loaded, on any rank: every rank skips the step
-            if ddp.any_rank(["rgb" not in batch], d, device)[0]:
+            if tc.time_budget_min:
+                progress_now = (spent_min + (time.perf_counter() - t_run) / 60) / tc.time_budget_min
+            else:
+                progress_now = gstep / max(tc.epochs * steps_per_epoch, 1)
+            # a batch none of whose frames loaded, on any rank: every rank skips the step; rank 0's clock rules
+            skip, progress_now = ddp.max_over_ranks([float("rgb" not in batch), progress_now if main else 0.0],
+                                                    d, device)
+            if skip:
                 continue
+            for g in opt.param_groups:
+                g["lr"] = lr_at(tc, epoch, gstep, progress_now)
             terms = _forward_losses(model, batch, tc.loss, device)
             opt.zero_grad(set_to_none=True)
             terms.total.backward()
@@ -279,15 +309,17 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
                                 f"the last good checkpoint is {last if last.is_file() else 'none (first epoch)'}")
             opt.step()
             steps += 1
+            gstep += 1
             samples += batch["rgb"].shape[0]
             for k, v in zip(names, terms):
                 sums[k] += float(v.detach())
             bar.set_postfix(loss=f"{sums['loss'] / steps:.4f}")
-        sched.step()
+        lr_last = opt.param_groups[0]["lr"]
+        sched.step()  # kept for the checkpoint's format; lr_at sets every step's rate
         secs = time.perf_counter() - t0
         *loss_sums, samples, skipped = ddp.all_sum([*sums.values(), samples, skipped], d, device)
         row = {"epoch": epoch, **{k: round(v / max(steps * d.world, 1), 6) for k, v in zip(names, loss_sums)},
-               "lr": opt.param_groups[0]["lr"], "steps": steps, "seconds": round(secs, 2),
+               "lr": lr_last, "steps": steps, "seconds": round(secs, 2),
                "samples_per_s": round(samples / max(secs, 1e-9), 2), "skipped": int(skipped),
                "processes": d.world}
         if validate is not None and tc.val_frames and main:

@@ -322,3 +322,29 @@ def test_a_checkpoint_scored_with_other_priors_is_one_clear_error(tiny_world):
     assert read_checkpoint(run / "checkpoints" / "last.pt")["priors_sha"]
     with pytest.raises(UserError, match="trained with other priors"):
         evaluate_run(cfg, run, priors[:, ::-1].copy(), "", {}, progress=False)
+
+
+def test_learning_rate_schedules():
+    from pipelines.config import TrainConfig
+    from pipelines.train import lr_at
+
+    step = TrainConfig(lr=1e-3, lr_step_epochs=4, lr_gamma=0.5)
+    assert [lr_at(step, e, 0, 0.0) for e in (0, 3, 4, 9)] == [1e-3, 1e-3, 5e-4, 2.5e-4]
+    cos = TrainConfig(lr=1e-3, schedule="cosine", final_lr_ratio=0.01, warmup_iters=10)
+    assert lr_at(cos, 0, 0, 0.0) == pytest.approx(1e-5)  # warm-up from lr / 100
+    assert lr_at(cos, 0, 5, 0.0) == pytest.approx(1e-3 * (0.01 + 0.99 * 0.5))
+    assert lr_at(cos, 3, 100, 0.0) == pytest.approx(1e-3)
+    assert lr_at(cos, 3, 100, 0.5) == pytest.approx(1e-3 * (0.01 + 0.99 * 0.5))
+    assert lr_at(cos, 3, 100, 1.0) == lr_at(cos, 3, 100, 7.0) == pytest.approx(1e-5)  # past the budget: the floor
+    with pytest.raises(ValueError, match="final_lr_ratio"):
+        TrainConfig(final_lr_ratio=0.0)
+
+
+def test_cosine_schedule_over_steps_reaches_its_floor(tiny_world):
+    import csv
+
+    cfg = quick_config(tiny_world, epochs=3, iters_per_epoch=2, schedule="cosine", lr=1e-3, final_lr_ratio=0.1)
+    priors, _ = ensure_priors(cfg)
+    train(cfg, tiny_world / "cosine", priors, progress=False)
+    lrs = [float(r["lr"]) for r in csv.DictReader((tiny_world / "cosine" / "train_log.csv").open())]
+    assert len(lrs) == 3 and lrs[0] > lrs[1] > lrs[2] >= 1e-4  # the last step of each epoch, falling
