@@ -7,7 +7,7 @@
 # Edit: the image (this repository with `make setup` done, e.g. built from python:3.11 with
 # `apt-get install libosmesa6`), the volume that holds the dataset, and keep --num-shards equal to
 # completions (the pod's environment holds only its index, JOB_COMPLETION_INDEX). A failed pod is
-# retried (backoffLimitPerIndex); a re-run of the Job skips complete frames.
+# retried (backoffLimitPerIndex, Kubernetes >= 1.29); a re-run of the Job skips complete frames.
 apiVersion: batch/v1
 kind: Job
 metadata:
