@@ -149,8 +149,13 @@ def run_train_eval(config: str | Path, out: str | Path | None = None, workers: i
         stage(f"train: {cfg.model.rgb} + {cfg.model.point} ({cfg.model.variant}), {cfg.train.epochs} epochs")
         t0 = time.perf_counter()
         res = train(cfg, run_dir, priors, resume=True, validate=make_validator(cfg, priors), progress=progress)
+        minutes = done.get("minutes", 0.0) + (time.perf_counter() - t0) / 60
+        # a checkpoint trained elsewhere (torchrun): this call found it finished; its epochs' time is the record
+        from pipelines.train import read_checkpoint
+
+        epochs_min = sum(float(h.get("seconds", 0)) for h in read_checkpoint(res.checkpoint)["history"]) / 60
         done = {"config_hash": chash, "epochs": res.epochs, "stopped_by_budget": res.stopped_by_budget,
-                "minutes": done.get("minutes", 0.0) + (time.perf_counter() - t0) / 60}
+                "minutes": max(minutes, epochs_min)}
         atomic_write_text(done_path, json.dumps(done, indent=1) + "\n")
 
     if cfg.detector is not None:

@@ -348,3 +348,19 @@ def test_cosine_schedule_over_steps_reaches_its_floor(tiny_world):
     train(cfg, tiny_world / "cosine", priors, progress=False)
     lrs = [float(r["lr"]) for r in csv.DictReader((tiny_world / "cosine" / "train_log.csv").open())]
     assert len(lrs) == 3 and lrs[0] > lrs[1] > lrs[2] >= 1e-4  # the last step of each epoch, falling
+
+
+def test_train_eval_after_training_elsewhere_reports_the_checkpoints_minutes(tiny_world):
+    """As after a torchrun training: train-eval finds the checkpoint finished and reports its epochs' time."""
+    from pipelines.run import run_train_eval
+
+    cfg_path = write_config(tiny_world, model={"img_size": 32, "n_pts": 64}, detector=None,
+                            train={"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0})
+    cfg = load_pipeline_config(cfg_path)
+    priors, _ = ensure_priors(cfg)
+    run = tiny_world / "trained_elsewhere"
+    train(cfg, run, priors, progress=False)
+    seconds = read_checkpoint(run / "checkpoints" / "last.pt")["history"][0]["seconds"]
+    run_train_eval(cfg_path, out=run, progress=False)
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["run"]["train_minutes"] >= seconds / 60 > 0
