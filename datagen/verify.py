@@ -214,7 +214,7 @@ def verify_dataset(cfg: DatasetConfig, root: str | Path, splits: list[str] | Non
         raise UserError(f"--num-shards must be >= 1, got {num_shards}")
     from datagen.shards import frame_extras
 
-    suffixes = [p.name.split("_", 1)[1] for p in nocs_io.frame_files("x", frame_extras(cfg))]
+    suffixes = [*nocs_io.BASE_FILES, *frame_extras(cfg), nocs_io.LABEL_FILE]  # nocs_io.frame_files' order
     shared_problems, shared = _check_shared(cfg, root, splits)
     digests: dict[str, str] = {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in shared}
     reports = []

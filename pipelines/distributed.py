@@ -96,6 +96,23 @@ def device_for(d: Dist, device: torch.device) -> torch.device:
     return torch.device("cuda", d.local_rank) if device.type == "cuda" and d.active else device
 
 
+def start(device: torch.device, batch_size: int, key: str) -> tuple[Dist, torch.device]:
+    """A training loop's start: this process's place in the job, its device, the global batch checked."""
+    d = init_from_env(device)
+    per_rank_batch(batch_size, d, key)
+    return d, device_for(d, device)
+
+
+def wrap(net: torch.nn.Module, d: Dist, device: torch.device,
+         find_unused_parameters: bool = False) -> torch.nn.Module:
+    """``net`` in DistributedDataParallel under torchrun, else ``net`` itself."""
+    if not d.active:
+        return net
+    return torch.nn.parallel.DistributedDataParallel(
+        net, device_ids=[device.index] if device.type == "cuda" else None,
+        find_unused_parameters=find_unused_parameters)
+
+
 def per_rank_batch(batch_size: int, d: Dist, key: str) -> int:
     if batch_size % d.world:
         raise UserError(f"{key} ({batch_size}) is the global batch and must be a multiple of the number of "
@@ -127,31 +144,27 @@ class GlobalBatchSampler(torch.utils.data.Sampler):
             yield chunk[self.d.rank * self.per:(self.d.rank + 1) * self.per] if self.d.active else chunk
 
 
-def all_sum(values: list[float], d: Dist, device: torch.device) -> list[float]:
-    """The sums over ranks of a few numbers (the values themselves with one process)."""
+def _reduce(values: list[float], d: Dist, device: torch.device, op) -> list[float]:
     if not d.active:
         return list(values)
     t = torch.tensor(values, dtype=torch.float64, device=device)
-    dist.all_reduce(t)
+    dist.all_reduce(t, op=op)
     return t.tolist()
+
+
+def all_sum(values: list[float], d: Dist, device: torch.device) -> list[float]:
+    """The sums over ranks of a few numbers (the values themselves with one process)."""
+    return _reduce(values, d, device, dist.ReduceOp.SUM)
 
 
 def max_over_ranks(values: list[float], d: Dist, device: torch.device) -> list[float]:
     """Elementwise maximum over ranks of a few numbers (the values themselves with one process)."""
-    if not d.active:
-        return list(values)
-    t = torch.tensor(values, dtype=torch.float64, device=device)
-    dist.all_reduce(t, op=dist.ReduceOp.MAX)
-    return t.tolist()
+    return _reduce(values, d, device, dist.ReduceOp.MAX)
 
 
 def any_rank(flags: list[bool], d: Dist, device: torch.device) -> list[bool]:
     """Elementwise: is the flag set on any rank."""
-    if not d.active:
-        return list(flags)
-    t = torch.tensor([float(f) for f in flags], device=device)
-    dist.all_reduce(t, op=dist.ReduceOp.MAX)
-    return [bool(v) for v in t.tolist()]
+    return [v > 0 for v in max_over_ranks([float(f) for f in flags], d, device)]
 
 
 def barrier(d: Dist) -> None:

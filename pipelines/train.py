@@ -23,6 +23,7 @@ and what rank 0 alone does); ``train.batch_size`` is the global batch.
 from __future__ import annotations
 
 import csv
+import math
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -191,8 +192,6 @@ def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
 
 def lr_at(tc, epoch: int, step: int, progress: float) -> float:
     """The learning rate of global step ``step`` (0-based) in ``epoch``; progress in [0, 1] (cosine)."""
-    import math
-
     if tc.schedule == "cosine":
         f = tc.final_lr_ratio + (1 - tc.final_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
     else:
@@ -214,10 +213,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     tc = cfg.train
     if tc.threads:
         torch.set_num_threads(tc.threads)
-    device = resolve_device(tc.device)
-    d = ddp.init_from_env(device)
-    device = ddp.device_for(d, device)
-    ddp.per_rank_batch(tc.batch_size, d, "train.batch_size")
+    d, device = ddp.start(resolve_device(tc.device), tc.batch_size, "train.batch_size")
     main = d.is_main
     progress = progress and main
     if main:
@@ -247,10 +243,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     ddp.barrier(d)  # no rank reads a file rank 0 is about to replace
     if start >= tc.epochs:
         return TrainResult(last, start, False)
-    model = net
-    if d.active:
-        model = torch.nn.parallel.DistributedDataParallel(
-            net, device_ids=[device.index] if device.type == "cuda" else None)
+    model = ddp.wrap(net, d, device)
 
     sources = train_sources(cfg)
     n_items = sum(len(s.prefixes) for s in sources)

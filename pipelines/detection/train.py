@@ -105,10 +105,7 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
     log_path = run_dir / "detector_log.csv"
     if dc.threads:
         torch.set_num_threads(dc.threads)
-    device = resolve_device(dc.device)
-    d = ddp.init_from_env(device)
-    device = ddp.device_for(d, device)
-    ddp.per_rank_batch(dc.batch_size, d, "detector.batch_size")
+    d, device = ddp.start(resolve_device(dc.device), dc.batch_size, "detector.batch_size")
     main = d.is_main
     progress = progress and main
     if main:
@@ -137,10 +134,8 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
     ddp.barrier(d)
     if start >= dc.epochs:
         return TrainResult(last, start, False)
-    model = net
-    if d.active:  # some heads get no gradient in a step without positives: find the unused parameters
-        model = torch.nn.parallel.DistributedDataParallel(
-            net, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
+    # some heads get no gradient in a step without positives: DDP must look for the unused parameters
+    model = ddp.wrap(net, d, device, find_unused_parameters=True)
 
     sources = train_sources(cfg)
     for s in {id(s): s for s in sources}.values():  # a weighted source is listed several times
