@@ -13,6 +13,10 @@ prior (B, Nc, 3); ground-truth model points (B, M, 3); ground-truth NOCS of the 
   (SPD's smooth L1 with beta 0.1); summed over xyz, averaged over points and batch.
 - ``deformation_loss``: mean over prior points of ||D_i||_2 (not squared).
 - ``entropy_loss``: mean over points of -sum_j a_ij log a_ij with a = softmax(A), via log_softmax.
+- ``assignment_cross_entropy`` (not in SPD or 6D-ViT; weight ``ce``, 0 by default): cross-entropy of
+  each row of softmax(A) against the index of the reconstructed model's point (prior + D, no
+  gradient) nearest that point's ground-truth NOCS: a direct signal to each assignment row even
+  while the rows are nearly uniform, where the correspondence loss moves the mean of a diffuse row.
 
 ``LossWeights`` defaults to the paper's lambda = (cd 5.0, cor 1.0, deform 1.0, spar 1e-4); SPD's
 code uses deform 0.01 (``LossWeights.spd()`` or ``deform: 0.01`` in a config).
@@ -35,9 +39,10 @@ class LossWeights:
     cor: float = 1.0
     deform: float = 1.0
     spar: float = 1e-4
+    ce: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("cd", "cor", "deform", "spar"):
+        for name in ("cd", "cor", "deform", "spar", "ce"):
             if getattr(self, name) < 0:
                 raise ValueError(f"LossWeights.{name} must be non-negative, got {getattr(self, name)}")
 
@@ -55,6 +60,7 @@ class LossTerms(NamedTuple):
     cor: torch.Tensor
     deform: torch.Tensor
     spar: torch.Tensor
+    ce: torch.Tensor
 
 
 def _check_cloud(x: torch.Tensor, name: str) -> None:
@@ -117,9 +123,23 @@ def entropy_loss(assign: torch.Tensor) -> torch.Tensor:
     return -(log_p.exp() * log_p).sum(-1).mean()
 
 
+def assignment_cross_entropy(log_p: torch.Tensor, model: torch.Tensor, nocs_gt: torch.Tensor) -> torch.Tensor:
+    """log softmax(A) (B, N, Nc), model (B, Nc, 3), nocs_gt (B, N, 3) -> mean over points of -log p[target].
+
+    target = the index of the model point nearest each ground-truth NOCS point (found without autograd).
+    """
+    if log_p.dim() != 3 or model.shape != (log_p.shape[0], log_p.shape[2], 3) or \
+            nocs_gt.shape != (log_p.shape[0], log_p.shape[1], 3):
+        raise ValueError(f"assignment_cross_entropy: expected log_p (B, N, Nc), model (B, Nc, 3), nocs_gt (B, N, 3), "
+                         f"got {tuple(log_p.shape)}, {tuple(model.shape)}, {tuple(nocs_gt.shape)}")
+    with torch.no_grad():
+        target = torch.cdist(nocs_gt.float(), model.float()).argmin(-1)  # (B, N)
+    return -log_p.gather(2, target[..., None]).mean()
+
+
 def total_loss(out: NetOutput, prior: torch.Tensor, model_gt: torch.Tensor, nocs_gt: torch.Tensor,
                weights: LossWeights = LossWeights()) -> LossTerms:
-    """Weighted sum of the four losses for the network output ``out``; returns it with its terms.
+    """Weighted sum of the losses for the network output ``out``; returns it with its terms.
 
     prior (B, Nc, 3), model_gt (B, M, 3) the ground-truth model points, nocs_gt (B, N, 3).
     """
@@ -137,5 +157,6 @@ def total_loss(out: NetOutput, prior: torch.Tensor, model_gt: torch.Tensor, nocs
     cor = correspondence_loss(nocs, nocs_gt)
     de = deformation_loss(deform)
     spar = -(p * log_p).sum(-1).mean()
-    total = weights.cd * cd + weights.cor * cor + weights.deform * de + weights.spar * spar
-    return LossTerms(total, cd, cor, de, spar)
+    ce = assignment_cross_entropy(log_p, model, nocs_gt)
+    total = weights.cd * cd + weights.cor * cor + weights.deform * de + weights.spar * spar + weights.ce * ce
+    return LossTerms(total, cd, cor, de, spar, ce)

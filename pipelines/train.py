@@ -41,7 +41,7 @@ from pipelines.config import PipelineConfig, SourceConfig
 from pipelines.dataset import FrameSource, TrainDataset, collate, open_source, worker_init
 
 CHECKPOINT_VERSION = 1
-LOG_FIELDS = ("epoch", "loss", "cd", "cor", "deform", "spar", "lr", "steps", "seconds", "samples_per_s",
+LOG_FIELDS = ("epoch", "loss", "cd", "cor", "deform", "spar", "ce", "lr", "steps", "seconds", "samples_per_s",
               "skipped", "processes", "val_5deg5cm", "val_10deg5cm", "val_3D50")
 
 
@@ -265,7 +265,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     t_run = time.perf_counter()
     if tc.time_budget_min and spent_min >= tc.time_budget_min:
         return TrainResult(last, start, True)
-    names = ("loss", "cd", "cor", "deform", "spar")
+    names = ("loss", "cd", "cor", "deform", "spar", "ce")
     gstep = int(sum(int(h.get("steps", 0)) for h in history))
     steps_per_epoch = -(-length // tc.batch_size)
     for epoch in range(start, tc.epochs):
