@@ -181,6 +181,9 @@ class EvalConfig:
     batch_size: int = 16
     seed: int = 0  # RANSAC
     box_images: int = 6  # frames drawn with GT (green) and predicted (red) boxes in the report
+    # check each Umeyama scale against the depth image and correct gross errors (pipelines/scale_check.py);
+    # not in SPD or 6D-ViT, whose pose is Umeyama + RANSAC alone
+    scale_check: bool = False
 
     def __post_init__(self) -> None:
         if self.masks == "detections" and not self.detections:

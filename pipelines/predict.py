@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -32,6 +33,7 @@ from pipelines.dataset import (
 from pipelines.evaluate import write_results
 from pipelines.metrics import chamfer_distance
 from pipelines.pose import model_size, recover_pose
+from pipelines.scale_check import check_scale
 
 
 @dataclass
@@ -63,6 +65,13 @@ def gt_pose(label: dict, i: int, source: FrameSource) -> tuple[np.ndarray, np.nd
     return sRT, model_size(np.asarray(source.models[name]))
 
 
+class DepthCheck(NamedTuple):
+    """What ``pipelines.scale_check`` needs of a frame: depth (H, W) uint16 mm and K = (fx, fy, cx, cy)."""
+
+    depth: np.ndarray
+    K: tuple[float, float, float, float]
+
+
 @dataclass
 class StageTimes:
     """Seconds spent in the pose network and in Umeyama + RANSAC (``estimate_poses`` adds to it)."""
@@ -73,10 +82,12 @@ class StageTimes:
 
 @torch.inference_mode()
 def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
-                   times: StageTimes | None = None) -> list[tuple]:
+                   times: StageTimes | None = None, depth_check: DepthCheck | None = None) -> list[tuple]:
     """(pose estimate, reconstructed model (Nc, 3)) of each network-input sample, in batches.
 
     A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
+    With ``depth_check`` (the samples' frame's depth and intrinsics) each Umeyama scale is checked
+    against the depth (``pipelines.scale_check``).
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -93,7 +104,10 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
         nocs = (torch.softmax(out.assign, dim=-1) @ recon).float().cpu().numpy()  # (B, N, 3)
         t1 = time.perf_counter()
         for j, smp in enumerate(chunk):
-            out_list.append((recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng), model[j]))
+            est = recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)
+            if depth_check is not None:
+                est = check_scale(est, nocs[j], smp["points"], smp["raw_choose"], model[j], *depth_check)
+            out_list.append((est, model[j]))
         if times is not None:
             times.network += t1 - t
             times.umeyama += time.perf_counter() - t1
@@ -103,12 +117,14 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
 @torch.inference_mode()
 def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
             max_frames: int | None = None, batch_size: int = 16, seed: int = 0, results_dir: str | Path | None = None,
-            progress: bool = True, detections: str | Path | None = None) -> PredictionSummary:
+            progress: bool = True, detections: str | Path | None = None, scale_check: bool = False
+            ) -> PredictionSummary:
     """Runs the network over the frames of ``source``; writes one results pickle per frame if asked.
 
     Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
     results in SPD's layout), from the detected masks, classes and scores (the paper's setting;
-    no reconstruction Chamfer then, as detections have no GT model).
+    no reconstruction Chamfer then, as detections have no GT model). ``scale_check`` checks each
+    Umeyama scale against the frame's depth (``pipelines.scale_check``; not in the paper).
     """
     t0 = time.perf_counter()
     net.eval()
@@ -131,7 +147,8 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         n_gt = len(lab["instance_ids"])
         gts = [gt_pose(lab, i, source) for i in range(n_gt)]
         pred_RTs, pred_scales = [], []
-        for smp, (est, model) in zip(samples, estimate_poses(net, samples, batch_size, rng)):
+        check = DepthCheck(item["data"].depth, source.K) if scale_check else None
+        for smp, (est, model) in zip(samples, estimate_poses(net, samples, batch_size, rng, depth_check=check)):
             summary.pose_failures += int(not est.ok)
             pred_RTs.append(est.sRT)
             pred_scales.append(est.size)

@@ -9,7 +9,8 @@ unit) says otherwise. Intrinsics: ``--intrinsics FILE.json`` or the four flags, 
 Instances: the run's detector (score >= ``min_score``), or given masks (``--masks``: a folder in the
 detections layout of ``pipeline detect``, ``results_<last three prefix parts>.pkl``). Each goes
 through the run's pose network (the SPD crop recipe, no augmentation) and Umeyama + RANSAC, exactly
-as ``pipeline eval`` does.
+as ``pipeline eval`` does, with the scale checked against the depth where the run's config has
+``eval.scale_check``.
 
 Output under ``out``, per frame (prefix relative to the input's root): ``<prefix>_poses.json``
 (objects: category, score, cam_T_obj 4 x 4 = [sR | t] in the OpenCV camera frame, metres; scale s;
@@ -40,7 +41,7 @@ from datagen.nocs_io import decode_depth
 from pipelines.dataset import crop_inputs, detections_path, read_detections
 from pipelines.drawing import CATEGORY_COLORS, box_corners, draw_pose, project
 from pipelines.evaluate import write_results
-from pipelines.predict import StageTimes, estimate_poses
+from pipelines.predict import DepthCheck, StageTimes, estimate_poses
 
 
 @dataclass(frozen=True)
@@ -329,7 +330,8 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
                 summary.failed.append((f.name, str(det)))
                 continue
             try:
-                _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary)
+                _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
+                           cfg.eval.scale_check)
             except UserError as e:
                 summary.failed.append((f.name, str(e)))
             except (ValueError, KeyError, IndexError) as e:  # a malformed masks or label file
@@ -338,7 +340,8 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
     return summary
 
 
-def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary) -> None:
+def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
+               scale_check: bool) -> None:
     insts = _instances(det, thr)
     if any(m.shape != dep.shape for _, _, _, m in insts):
         raise UserError(f"{f.name}: its masks are not {dep.shape[1]} x {dep.shape[0]}")
@@ -350,7 +353,8 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
         smp.update({"cat_id": np.int64(c - 1), "prior": priors[c - 1].astype(np.float32)})
         samples.append(smp)
         kept.append((c, score, roi, m))
-    ests = estimate_poses(net, samples, 16, rng, times)
+    check = DepthCheck(dep, intr.K) if scale_check else None
+    ests = estimate_poses(net, samples, 16, rng, times, depth_check=check)
     t = time.perf_counter()
     objects, img = [], rgb
     for (c, score, _roi, m), (est, _) in zip(kept, ests):

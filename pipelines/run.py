@@ -112,7 +112,8 @@ def make_validator(cfg: PipelineConfig, priors: np.ndarray):
 
     def validate(net, epoch: int) -> dict:
         s = predict(net, source, priors, cfg.model.img_size, cfg.model.n_pts, max_frames=cfg.train.val_frames,
-                    batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=False)
+                    batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=False,
+                    scale_check=cfg.eval.scale_check)
         net.train()
         if not s.results:
             return {}
@@ -274,8 +275,10 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     device = resolve_device(cfg.train.device)
     net = net.to(device)
     common = dict(net=net, source=source, priors=priors, img_size=mcfg.img_size, n_pts=mcfg.n_pts,
-                  max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress)
-    stage(f"eval: {n_frames} frames of {source.name}, ground-truth masks")
+                  max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress,
+                  scale_check=cfg.eval.scale_check)
+    check = ", scales checked against depth" if cfg.eval.scale_check else ""
+    stage(f"eval: {n_frames} frames of {source.name}, ground-truth masks{check}")
     s, gt_tmp = _predict_partial(run_dir / "results", **common)
     if not s.results:
         raise UserError(f"no evaluation frame could be read from {source.root}")

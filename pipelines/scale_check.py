@@ -1,0 +1,117 @@
+"""Depth-consistent scale: Umeyama's scale checked against the depth image, and corrected.
+
+Not part of SPD or 6D-ViT, which recover the pose by Umeyama + RANSAC alone; ``eval.scale_check``
+turns it on (the CPU configs do, the paper config does not).
+
+Why. Where the network cannot yet tell an object's orientation, its NOCS estimate of the observed
+points collapses towards the middle of the model (the smooth-L1 optimum under ambiguity), and
+Umeyama's scale, observed spread over NOCS spread, comes out two to four times too large: boxes
+many times their object's size. The depth image refutes such a pose: the camera sees past where
+the oversized model would be.
+
+What. The rotation R is kept. For scale factors k on a log grid, the model is placed with scale
+k s and Umeyama's translation at that scale, t_k = mean(observed) - k s R mean(NOCS), so the
+placed model is X_k = mean(observed) + k s R (model - mean(NOCS)). Each k costs
+
+    cost(k) = violated(k) + COVERAGE_WEIGHT * unexplained(k)
+
+- violated: the fraction of the placed model's points that project into the image onto a pixel
+  with depth, of those, whose observed depth lies more than ``margin`` behind them (free space
+  seen through the model; an occluder in front of the model is no violation). It grows with k.
+- unexplained: the fraction of observed points farther than UNEXPLAINED_FRACTION * k s (a tenth
+  of the placed object's diagonal) from every placed model point. It grows as k shrinks.
+
+The k of least cost wins (ties to the smaller |log k|, so a consistent pose keeps k = 1).
+``margin`` is absolute: a pose with a somewhat wrong rotation sticks out of the observed surface
+by part of the object's depth, and 5 cm (about a third of a mug or camera) tolerates that, so the
+check corrects gross scale errors, not rotations.
+
+Conventions: OpenCV camera frame, metres; depth (H, W) uint16 millimetres (0 = no depth); K =
+(fx, fy, cx, cy); model and NOCS in NOCS units.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipelines.pose import PoseEstimate, similarity_matrix
+
+MARGIN_M = 0.05
+COVERAGE_WEIGHT = 0.5
+UNEXPLAINED_FRACTION = 0.1
+K_GRID = np.exp(np.linspace(np.log(0.25), np.log(1.3), 41))  # includes k = 1 (index 34)
+
+
+def _check(name: str, a: np.ndarray, shape: str, ndim: int = 2) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != ndim or (ndim == 2 and a.shape[1] != 3) or not len(a):
+        raise ValueError(f"scale check: expected {name} {shape}, got shape {a.shape}")
+    return a
+
+
+def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarray, depth: np.ndarray,
+                K: tuple[float, float, float, float], ks: np.ndarray, scale: float,
+                margin: float = MARGIN_M) -> np.ndarray:
+    """cost(k) for each k of ``ks`` (see the module docstring), vectorised over k: (len(ks),).
+
+    placed_unit: (Nc, 3) = s R (model - mean(NOCS)), the placed model's offsets at k = 1 (metres);
+    center: (3,) the observed points' mean; observed: (N, 3) observed points (metres).
+    """
+    placed_unit = _check("placed_unit", placed_unit, "(Nc, 3)")
+    observed = _check("observed", observed, "(N, 3)")
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise ValueError(f"scale check: expected depth (H, W), got shape {depth.shape}")
+    ks = np.asarray(ks, dtype=np.float64).reshape(-1)
+    fx, fy, cx, cy = K
+    h, w = depth.shape
+    X = center + ks[:, None, None] * placed_unit[None]  # (K, Nc, 3)
+    z = X[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(X[..., 0] * fx / z + cx)
+        v = np.round(X[..., 1] * fy / z + cy)
+    inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)  # (K, Nc)
+    d_obs = np.zeros(z.shape)
+    d_obs[inside] = depth[v[inside].astype(np.int64), u[inside].astype(np.int64)] / 1000.0
+    seen = inside & (d_obs > 0)
+    violated = ((d_obs > z + margin) & seen).sum(1) / np.maximum(seen.sum(1), 1)  # (K,)
+    q = observed - center  # (N, 3)
+    unexplained = np.empty(len(ks))
+    for i, k in enumerate(ks):  # (N, Nc) distances per k keeps memory at N * Nc
+        d2 = ((q[:, None, :] - k * placed_unit[None, :, :]) ** 2).sum(-1).min(1)  # (N,)
+        unexplained[i] = (d2 > (UNEXPLAINED_FRACTION * k * scale) ** 2).mean()
+    return violated + COVERAGE_WEIGHT * unexplained
+
+
+def check_scale(est: PoseEstimate, nocs: np.ndarray, points: np.ndarray, choose: np.ndarray, model: np.ndarray,
+                depth: np.ndarray, K: tuple[float, float, float, float], margin: float = MARGIN_M,
+                ks: np.ndarray = K_GRID) -> PoseEstimate:
+    """``est`` (from ``pose.recover_pose`` on the same nocs, points and choose) with its scale and
+    translation re-chosen against ``depth`` (H, W) uint16 mm; the rotation and size are kept.
+
+    nocs, points (N, 3) and choose (N,) as for ``recover_pose`` (repeated indices count once);
+    model (Nc, 3) the reconstructed model. A failed estimate (``ok`` False) is returned as it is.
+    """
+    nocs = _check("nocs", nocs, "(N, 3)")
+    points = _check("points", points, "(N, 3)")
+    model = _check("model", model, "(Nc, 3)")
+    choose = np.asarray(choose)
+    if nocs.shape != points.shape or choose.shape != (len(nocs),):
+        raise ValueError(f"scale check: nocs (N, 3), points (N, 3) and choose (N,) must agree, got {nocs.shape}, "
+                         f"{points.shape} and {choose.shape}")
+    if not est.ok:
+        return est
+    _, keep = np.unique(choose, return_index=True)
+    keep = keep[np.isfinite(nocs[keep]).all(axis=1) & np.isfinite(points[keep]).all(axis=1)]
+    if not len(keep):
+        return est
+    sR = est.sRT[:3, :3]
+    s = float(np.cbrt(np.linalg.det(sR)))
+    R = sR / s
+    center, mu_nocs = points[keep].mean(0), nocs[keep].mean(0)
+    placed_unit = s * (model - mu_nocs) @ R.T  # (Nc, 3)
+    cost = scale_costs(placed_unit, center, points[keep], depth, K, ks, s, margin)
+    order = np.lexsort((np.abs(np.log(ks)), cost))  # least cost, then nearest k = 1
+    k = float(ks[order[0]])
+    t = center - k * s * R @ mu_nocs
+    return PoseEstimate(similarity_matrix(k * s, R, t), k * s, est.size, True)
