@@ -13,11 +13,13 @@ What. The rotation R is kept. For scale factors k on a log grid, the model is pl
 k s and Umeyama's translation at that scale, t_k = mean(observed) - k s R mean(NOCS), so the
 placed model is X_k = mean(observed) + k s R (model - mean(NOCS)). Each k costs
 
-    cost(k) = violated(k) + COVERAGE_WEIGHT * unexplained(k)
+    cost(k) = max(violated(k) - VIOLATION_TOLERANCE, 0) + COVERAGE_WEIGHT * unexplained(k)
 
-- violated: the fraction of the placed model's points that project into the image onto a pixel
-  with depth, of those, whose observed depth lies more than ``margin`` behind them (free space
-  seen through the model; an occluder in front of the model is no violation). It grows with k.
+- violated: of the placed model's points that project into the image onto a pixel with depth,
+  the fraction whose observed depth lies more than ``margin`` behind them (free space seen
+  through the model; an occluder in front of the model is no violation). It grows with k. A true
+  pose has up to a few per cent, points of the silhouette's rim that round onto background
+  pixels: the tolerance (5 %) keeps them from pulling a right scale down.
 - unexplained: the fraction of observed points farther than UNEXPLAINED_FRACTION * k s (a tenth
   of the placed object's diagonal) from every placed model point. It grows as k shrinks.
 
@@ -37,9 +39,10 @@ import numpy as np
 from pipelines.pose import PoseEstimate, similarity_matrix
 
 MARGIN_M = 0.05
+VIOLATION_TOLERANCE = 0.05
 COVERAGE_WEIGHT = 0.5
 UNEXPLAINED_FRACTION = 0.1
-K_GRID = np.exp(np.linspace(np.log(0.25), np.log(1.3), 41))  # includes k = 1 (index 34)
+K_GRID = np.exp(0.04 * np.arange(-35, 7))  # 0.247 ... 1.27 in steps of 4 %, k = 1 included
 
 
 def _check(name: str, a: np.ndarray, shape: str, ndim: int = 2) -> np.ndarray:
@@ -75,6 +78,7 @@ def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarra
     d_obs[inside] = depth[v[inside].astype(np.int64), u[inside].astype(np.int64)] / 1000.0
     seen = inside & (d_obs > 0)
     violated = ((d_obs > z + margin) & seen).sum(1) / np.maximum(seen.sum(1), 1)  # (K,)
+    violated = np.maximum(violated - VIOLATION_TOLERANCE, 0.0)
     q = observed - center  # (N, 3)
     unexplained = np.empty(len(ks))
     for i, k in enumerate(ks):  # (N, Nc) distances per k keeps memory at N * Nc
