@@ -45,7 +45,11 @@ detector:
   box_batch_per_image: 128
   time_budget_min: 5
   min_score: 0.5
-eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6}
+# scale_check: Umeyama's scale checked against the depth image (pipelines/scale_check.py; not in the paper).
+# An 8-minute network cannot yet tell camera, laptop and mug orientations apart, its NOCS estimate of them
+# collapses towards the model's middle and Umeyama's scale comes out 2.5-3.7 x: the check cut those scale
+# failures from 290 to 67 of 575 poses and raised 3D50 from 34 to 48 on one checkpoint (BENCHMARKS.md).
+eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true}
 data:
   meshes: data/meshes          # datagen meshes --out data/meshes (train and val instances)
   seed: 0

@@ -1,0 +1,95 @@
+"""The depth scale check: its vectorised cost against a loop over the formula, and its contract."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipelines.pose import PoseEstimate, similarity_matrix
+from pipelines.scale_check import COVERAGE_WEIGHT, UNEXPLAINED_FRACTION, VIOLATION_TOLERANCE, check_scale, scale_costs
+
+K = (500.0, 500.0, 32.0, 24.0)
+SCENE_K = (500.0, 500.0, 160.0, 120.0)
+
+
+def _reference_costs(placed_unit, center, observed, depth, ks, scale, margin):
+    """The module docstring's cost, one k, one point at a time."""
+    fx, fy, cx, cy = K
+    out = []
+    for k in ks:
+        seen = violated = 0
+        for p in placed_unit:
+            x, y, z = center + k * p
+            if z <= 0:
+                continue
+            u, v = round(x * fx / z + cx), round(y * fy / z + cy)
+            if not (0 <= u < depth.shape[1] and 0 <= v < depth.shape[0]) or depth[v, u] == 0:
+                continue
+            seen += 1
+            violated += depth[v, u] / 1000.0 > z + margin
+        far = 0
+        for q in observed:
+            d = min(np.linalg.norm(q - center - k * p) for p in placed_unit)
+            far += d > UNEXPLAINED_FRACTION * k * scale
+        out.append(max(violated / max(seen, 1) - VIOLATION_TOLERANCE, 0) + COVERAGE_WEIGHT * far / len(observed))
+    return np.array(out)
+
+
+def test_costs_match_the_loop_reference() -> None:
+    rng = np.random.default_rng(3)
+    depth = rng.integers(600, 900, (48, 64)).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.2] = 0  # holes
+    placed_unit = rng.normal(0, 0.05, (60, 3))
+    center = np.array([0.01, -0.02, 0.7])
+    observed = center + rng.normal(0, 0.04, (40, 3))
+    ks = np.array([0.3, 0.8, 1.0, 1.2, 3.0])
+    got = scale_costs(placed_unit, center, observed, depth, K, ks, 0.2, margin=0.05)
+    np.testing.assert_allclose(got, _reference_costs(placed_unit, center, observed, depth, ks, 0.2, 0.05),
+                               rtol=0, atol=1e-12)
+
+
+def _flat_scene(s_true: float):
+    """A cube of diagonal s_true on a wall 10 cm behind it; the camera sees the cube's front face."""
+    h, w = 240, 320
+    depth = np.full((h, w), 900, np.uint16)  # the wall at 0.9 m
+    side = s_true / np.sqrt(3)
+    t = np.array([0.0, 0.0, 0.8])
+    g = np.linspace(-0.5, 0.5, 9) / np.sqrt(3)  # the NOCS cube of unit diagonal
+    model = np.array([[x, y, z] for x in g for y in g for z in g if max(abs(x), abs(y), abs(z)) >= g[-1] - 1e-9])
+    fx, fy, cx, cy = SCENE_K
+    front = model[np.isclose(model[:, 2], g[0])]  # the face towards the camera (smaller z)
+    pts = t + s_true * front
+    zf = t[2] - side / 2
+    r0, r1 = (np.array([-side / 2, side / 2]) * fy / zf + cy).round().astype(int)
+    c0, c1 = (np.array([-side / 2, side / 2]) * fx / zf + cx).round().astype(int)
+    depth[r0:r1 + 1, c0:c1 + 1] = round(zf * 1000)
+    return depth, model, front, pts, t
+
+
+def test_a_collapsed_estimate_is_pulled_back_and_a_true_one_kept() -> None:
+    s_true = 0.2
+    depth, model, front, pts, t = _flat_scene(s_true)
+    choose = np.arange(len(pts))
+    true = PoseEstimate(similarity_matrix(s_true, np.eye(3), t), s_true, np.ones(3), True)
+    kept = check_scale(true, front, pts, choose, model, depth, SCENE_K)
+    assert kept.scale == pytest.approx(s_true)
+    np.testing.assert_allclose(kept.sRT, true.sRT, atol=1e-12)
+    # NOCS collapsed to 40 %: Umeyama's scale is 2.5 x and its centre is the observed face's
+    nocs = 0.4 * front
+    big = PoseEstimate(similarity_matrix(2.5 * s_true, np.eye(3), pts.mean(0) - 2.5 * s_true * nocs.mean(0)),
+                       2.5 * s_true, np.ones(3), True)
+    fixed = check_scale(big, nocs, pts, choose, model, depth, SCENE_K)
+    assert 0.75 * s_true < fixed.scale < 1.33 * s_true
+    np.testing.assert_allclose(fixed.sRT[:3, :3] / fixed.scale, np.eye(3), atol=1e-12)
+
+
+def test_failed_estimates_pass_through_and_bad_shapes_raise() -> None:
+    depth, model, front, pts, t = _flat_scene(0.2)
+    failed = PoseEstimate(np.eye(4), 1.0, np.ones(3), False)
+    assert check_scale(failed, front, pts, np.arange(len(pts)), model, depth, K) is failed
+    with pytest.raises(ValueError, match=r"must agree"):
+        check_scale(failed, front, pts[:-1], np.arange(len(pts)), model, depth, K)
+    with pytest.raises(ValueError, match=r"depth \(H, W\)"):
+        scale_costs(model, t, pts, depth[None], K, np.ones(1), 0.2)
+    with pytest.raises(ValueError, match=r"model \(Nc, 3\)"):
+        check_scale(failed, front, pts, np.arange(len(pts)), model[:, :2], depth, K)
