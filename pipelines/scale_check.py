@@ -36,6 +36,7 @@ Conventions: OpenCV camera frame, metres; depth (H, W) uint16 millimetres (0 = n
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from pipelines.pose import PoseEstimate, similarity_matrix
@@ -43,6 +44,7 @@ from pipelines.pose import PoseEstimate, similarity_matrix
 MARGIN_M = 0.05
 VIOLATION_TOLERANCE = 0.05
 MIN_GAIN = 0.05
+RIM_PX = 2
 COVERAGE_WEIGHT = 0.5
 UNEXPLAINED_FRACTION = 0.1
 K_GRID = np.exp(0.04 * np.arange(-35, 7))  # 0.247 ... 1.27 in steps of 4 %, k = 1 included
@@ -53,6 +55,14 @@ def _check(name: str, a: np.ndarray, shape: str, ndim: int = 2) -> np.ndarray:
     if a.ndim != ndim or (ndim == 2 and a.shape[1] != 3) or not len(a):
         raise ValueError(f"scale check: expected {name} {shape}, got shape {a.shape}")
     return a
+
+
+def nearest_depth(depth: np.ndarray, radius: int) -> np.ndarray:
+    """(H, W) metres: the smallest valid depth within ``radius`` pixels (a square), 0 where none is."""
+    d = np.where(depth > 0, depth.astype(np.float32) / 1000.0, np.float32(np.inf))
+    if radius > 0:
+        d = cv2.erode(d, np.ones((2 * radius + 1, 2 * radius + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    return np.where(np.isfinite(d), d, 0.0)
 
 
 def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarray, depth: np.ndarray,
@@ -78,7 +88,8 @@ def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarra
         v = np.round(X[..., 1] * fy / z + cy)
     inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)  # (K, Nc)
     d_obs = np.zeros(z.shape)
-    d_obs[inside] = depth[v[inside].astype(np.int64), u[inside].astype(np.int64)] / 1000.0
+    near = nearest_depth(depth, RIM_PX)
+    d_obs[inside] = near[v[inside].astype(np.int64), u[inside].astype(np.int64)]
     seen = inside & (d_obs > 0)
     violated = ((d_obs > z + margin) & seen).sum(1) / np.maximum(seen.sum(1), 1)  # (K,)
     violated = np.maximum(violated - VIOLATION_TOLERANCE, 0.0)
