@@ -17,15 +17,14 @@ placed model is X_k = mean(observed) + k s R (model - mean(NOCS)). Each k costs
 
 - violated: of the placed model's points that project into the image onto a pixel with depth,
   the fraction whose observed depth lies more than ``margin`` behind them (free space seen
-  through the model; an occluder in front of the model is no violation). It grows with k. A true
-  pose has up to a few per cent, points of the silhouette's rim that round onto background
-  pixels: the tolerance (5 %) keeps them from pulling a right scale down.
+  through the model; an occluder in front of the model is no violation). It grows with k. The
+  observed depth of a pixel is the nearest valid depth within RIM_PX pixels, so that points of
+  the silhouette's rim and of thin parts (a bottle's neck) that round onto background pixels do
+  not count; the tolerance (5 %) absorbs what is left of them on a true pose.
 - unexplained: the fraction of observed points farther than UNEXPLAINED_FRACTION * k s (a tenth
   of the placed object's diagonal) from every placed model point. It grows as k shrinks.
 
-The k of least cost wins (ties to the smaller |log k|), but only if it costs at least MIN_GAIN
-less than k = 1: a consistent pose keeps its scale and translation, and only gross
-disagreements with the depth are corrected.
+The k of least cost wins (ties to the smaller |log k|, so a consistent pose keeps k = 1).
 ``margin`` is absolute: a pose with a somewhat wrong rotation sticks out of the observed surface
 by part of the object's depth, and 5 cm (about a third of a mug or camera) tolerates that, so the
 check corrects gross scale errors, not rotations.
@@ -43,7 +42,6 @@ from pipelines.pose import PoseEstimate, similarity_matrix
 
 MARGIN_M = 0.05
 VIOLATION_TOLERANCE = 0.05
-MIN_GAIN = 0.05
 RIM_PX = 2
 COVERAGE_WEIGHT = 0.5
 UNEXPLAINED_FRACTION = 0.1
@@ -103,7 +101,7 @@ def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarra
 
 def check_scale(est: PoseEstimate, nocs: np.ndarray, points: np.ndarray, choose: np.ndarray, model: np.ndarray,
                 depth: np.ndarray, K: tuple[float, float, float, float], margin: float = MARGIN_M,
-                ks: np.ndarray = K_GRID, min_gain: float = MIN_GAIN) -> PoseEstimate:
+                ks: np.ndarray = K_GRID) -> PoseEstimate:
     """``est`` (from ``pose.recover_pose`` on the same nocs, points and choose) with its scale and
     translation re-chosen against ``depth`` (H, W) uint16 mm; the rotation and size are kept.
 
@@ -130,9 +128,6 @@ def check_scale(est: PoseEstimate, nocs: np.ndarray, points: np.ndarray, choose:
     placed_unit = s * (model - mu_nocs) @ R.T  # (Nc, 3)
     cost = scale_costs(placed_unit, center, points[keep], depth, K, ks, s, margin)
     order = np.lexsort((np.abs(np.log(ks)), cost))  # least cost, then nearest k = 1
-    one = int(np.argmin(np.abs(np.log(ks))))
-    if cost[order[0]] > cost[one] - min_gain:
-        return est
     k = float(ks[order[0]])
     t = center - k * s * R @ mu_nocs
     return PoseEstimate(similarity_matrix(k * s, R, t), k * s, est.size, True)

@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from pipelines.pose import PoseEstimate, similarity_matrix
-from pipelines.scale_check import COVERAGE_WEIGHT, UNEXPLAINED_FRACTION, VIOLATION_TOLERANCE, check_scale, scale_costs
+from pipelines.scale_check import (
+    COVERAGE_WEIGHT,
+    RIM_PX,
+    UNEXPLAINED_FRACTION,
+    VIOLATION_TOLERANCE,
+    check_scale,
+    scale_costs,
+)
 
 K = (500.0, 500.0, 32.0, 24.0)
 SCENE_K = (500.0, 500.0, 160.0, 120.0)
@@ -23,10 +30,14 @@ def _reference_costs(placed_unit, center, observed, depth, ks, scale, margin):
             if z <= 0:
                 continue
             u, v = round(x * fx / z + cx), round(y * fy / z + cy)
-            if not (0 <= u < depth.shape[1] and 0 <= v < depth.shape[0]) or depth[v, u] == 0:
+            if not (0 <= u < depth.shape[1] and 0 <= v < depth.shape[0]):
+                continue
+            # the nearest valid depth within RIM_PX pixels (the window clipped at the image's edges)
+            window = depth[max(v - RIM_PX, 0):v + RIM_PX + 1, max(u - RIM_PX, 0):u + RIM_PX + 1]
+            if not (window > 0).any():
                 continue
             seen += 1
-            violated += depth[v, u] / 1000.0 > z + margin
+            violated += window[window > 0].min() / 1000.0 > z + margin
         far = 0
         for q in observed:
             d = min(np.linalg.norm(q - center - k * p) for p in placed_unit)
