@@ -18,7 +18,7 @@ placed model is X_k = mean(observed) + k s R (model - mean(NOCS)). Each k costs
 - violated: of the placed model's points that project into the image onto a pixel with depth,
   the fraction whose observed depth lies more than ``margin`` behind them (free space seen
   through the model; an occluder in front of the model is no violation). It grows with k. The
-  observed depth of a pixel is the nearest valid depth within RIM_PX pixels, so that points of
+  observed depth of a pixel is the smallest valid depth within RIM_PX pixels, so that points of
   the silhouette's rim and of thin parts (a bottle's neck) that round onto background pixels do
   not count; the tolerance (5 %) absorbs what is left of them on a true pose.
 - unexplained: the fraction of observed points farther than UNEXPLAINED_FRACTION * k s (a tenth
@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from pipelines.pose import PoseEstimate, similarity_matrix
 
@@ -48,9 +49,9 @@ UNEXPLAINED_FRACTION = 0.1
 K_GRID = np.exp(0.04 * np.arange(-35, 7))  # 0.247 ... 1.27 in steps of 4 %, k = 1 included
 
 
-def _check(name: str, a: np.ndarray, shape: str, ndim: int = 2) -> np.ndarray:
+def _check(name: str, a: np.ndarray, shape: str) -> np.ndarray:
     a = np.asarray(a, dtype=np.float64)
-    if a.ndim != ndim or (ndim == 2 and a.shape[1] != 3) or not len(a):
+    if a.ndim != 2 or a.shape[1] != 3 or not len(a):
         raise ValueError(f"scale check: expected {name} {shape}, got shape {a.shape}")
     return a
 
@@ -77,6 +78,8 @@ def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarra
     if depth.ndim != 2:
         raise ValueError(f"scale check: expected depth (H, W), got shape {depth.shape}")
     ks = np.asarray(ks, dtype=np.float64).reshape(-1)
+    if not len(ks) or not (ks > 0).all():
+        raise ValueError(f"scale check: expected positive scale factors ks, got {ks}")
     fx, fy, cx, cy = K
     h, w = depth.shape
     X = center + ks[:, None, None] * placed_unit[None]  # (K, Nc, 3)
@@ -91,11 +94,10 @@ def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarra
     seen = inside & (d_obs > 0)
     violated = ((d_obs > z + margin) & seen).sum(1) / np.maximum(seen.sum(1), 1)  # (K,)
     violated = np.maximum(violated - VIOLATION_TOLERANCE, 0.0)
-    q = observed - center  # (N, 3)
-    unexplained = np.empty(len(ks))
-    for i, k in enumerate(ks):  # (N, Nc) distances per k keeps memory at N * Nc
-        d2 = ((q[:, None, :] - k * placed_unit[None, :, :]) ** 2).sum(-1).min(1)  # (N,)
-        unexplained[i] = (d2 > (UNEXPLAINED_FRACTION * k * scale) ** 2).mean()
+    # |q - k p| > f k s  <=>  |q / k - p| > f s: one tree of the k = 1 model answers every k
+    q = (observed - center)[None, :, :] / ks[:, None, None]  # (K, N, 3)
+    d, _ = cKDTree(placed_unit).query(q.reshape(-1, 3))
+    unexplained = (d.reshape(len(ks), -1) > UNEXPLAINED_FRACTION * scale).mean(1)  # (K,)
     return violated + COVERAGE_WEIGHT * unexplained
 
 

@@ -84,6 +84,34 @@ def test_poses_equal_those_of_eval_for_the_same_checkpoint_and_masks(run_folder,
     assert "frames/s" in s.table()
 
 
+def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_input, tmp_path):
+    """eval.scale_check in the run's config: pipeline predict checks the scales as eval does."""
+    import dataclasses
+
+    from datagen.configtools import save_config
+    from pipelines.predict import predict
+    from pipelines.predict_frames import predict_frames
+    from pipelines.train import load_model
+
+    cfg, run, priors = run_folder
+    source, inp, masks = plain_input
+    checked = tmp_path / "run"
+    shutil.copytree(run, checked)
+    save_config(dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, scale_check=True)), checked / "config.yaml")
+    s = predict_frames(checked, inp, tmp_path / "out", masks=str(masks), progress=False)
+    assert s.frames == len(source.prefixes) and not s.failed
+    net, mcfg, _ = load_model(run / "checkpoints" / "last.pt")
+    ref = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False, scale_check=True)
+    plain = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False)
+    # a one-step network's NOCS are collapsed: the check changes some of its scales
+    assert any(not np.allclose(a["pred_RTs"], b["pred_RTs"]) for a, b in zip(ref.results, plain.results))
+    for prefix, r in zip(source.prefixes, ref.results):
+        doc = json.loads((tmp_path / "out" / f"{prefix}_poses.json").read_text())
+        assert len(doc["objects"]) == len(r["pred_RTs"])
+        for o, sRT in zip(doc["objects"], r["pred_RTs"]):
+            np.testing.assert_allclose(o["cam_T_obj"], sRT, atol=2e-6)
+
+
 def test_the_runs_detector_and_a_frame_without_detections(run_folder, plain_input, tmp_path):
     from pipelines.predict_frames import predict_frames
 

@@ -146,3 +146,21 @@ def test_losses_reject_bad_shapes() -> None:
         correspondence_loss(torch.zeros(2, 5, 3), torch.zeros(2, 4, 3))
     with pytest.raises(ValueError, match=r"\(B, N, Nc\)"):
         entropy_loss(torch.zeros(5, 3))
+
+
+def test_assignment_cross_entropy_matches_loops() -> None:
+    from model.losses import assignment_cross_entropy
+
+    logits, model, nocs_gt = _rand(2, 7, 5, seed=3), _rand(2, 5, 3, seed=4), _rand(2, 7, 3, seed=5)
+    log_p = torch.log_softmax(logits, -1)
+    total = 0.0
+    for b in range(2):
+        for i in range(7):
+            d = [sum((float(nocs_gt[b, i, c]) - float(model[b, j, c])) ** 2 for c in range(3)) for j in range(5)]
+            total -= float(log_p[b, i, d.index(min(d))])
+    assert assignment_cross_entropy(log_p, model, nocs_gt).item() == pytest.approx(total / 14, rel=1e-9)
+    with pytest.raises(ValueError, match=r"model \(B, Nc, 3\)"):
+        assignment_cross_entropy(log_p, model[:, :4], nocs_gt)
+    out = NetOutput(logits, torch.zeros(2, 5, 3, dtype=torch.float64))
+    terms = total_loss(out, model, model, nocs_gt, LossWeights(cd=0, cor=0, deform=0, spar=0, ce=2.0))
+    torch.testing.assert_close(terms.total, 2 * terms.ce)

@@ -1,0 +1,90 @@
+"""What the assignment matrix does per category: entropy, NOCS spread, NOCS error and Umeyama's scale.
+
+    .venv/bin/python bench/nocs_diagnosis.py --run runs/default                # its eval split
+    .venv/bin/python bench/nocs_diagnosis.py --run runs/default --split train --frames 40
+
+For every ground-truth instance of the frames (ground-truth masks, the eval recipe), with A =
+softmax(assignment logits) (N, Nc) and the reconstruction M = prior + D (Nc, 3):
+- entropy: the mean over points of -sum_j A_ij log A_ij (log Nc for a uniform row);
+- max A: the mean over points of the row's largest weight;
+- spread: the RMS distance of the NOCS estimate A M to its centroid over that of the ground-truth
+  NOCS (1 = as spread as the truth; below 1, collapsed towards the middle);
+- NOCS error: the mean L2 distance of the NOCS estimate to the ground truth (NOCS units);
+- scale: Umeyama + RANSAC's scale over the true scale (medians).
+Prints one markdown row per category.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from datagen.categories import CATEGORIES  # noqa: E402
+from pipelines.config import load_pipeline_config  # noqa: E402
+from pipelines.dataset import EvalDataset, open_source  # noqa: E402
+from pipelines.pose import recover_pose  # noqa: E402
+from pipelines.train import load_model  # noqa: E402
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(((x - x.mean(0)) ** 2).sum(1).mean()))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", required=True, help="run folder (config.yaml, priors.npy, checkpoints/last.pt)")
+    ap.add_argument("--split", default=None, help="frames of this split (default: the config's eval split)")
+    ap.add_argument("--frames", type=int, default=0, help="at most this many frames, spread over the split (0: all)")
+    args = ap.parse_args()
+    run = Path(args.run)
+    cfg = load_pipeline_config(run / "config.yaml")
+    net, mcfg, _ = load_model(run / "checkpoints" / "last.pt")
+    net.eval()
+    priors = np.load(run / "priors.npy")
+    source = open_source(cfg.dataset_root, args.split or cfg.eval.split)
+    ds = EvalDataset(source, priors, mcfg.img_size, mcfg.n_pts, args.frames or None)
+    rng = np.random.default_rng(0)
+    stats: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    with torch.inference_mode():
+        for k in range(len(ds)):
+            item = ds[k]
+            if item is None or not item["samples"]:
+                continue
+            samples = item["samples"]
+            b = {key: torch.from_numpy(np.stack([s[key] for s in samples]))
+                 for key in ("rgb", "points", "choose", "cat_id", "prior")}
+            out = net(b["rgb"], b["points"], b["choose"], b["cat_id"], b["prior"])
+            p = torch.softmax(out.assign.float(), -1)  # (B, N, Nc)
+            entropy = (-(p * torch.log(p.clamp_min(1e-12))).sum(-1).mean(-1)).numpy()  # (B,)
+            max_p = p.max(-1).values.mean(-1).numpy()  # (B,)
+            recon = (b["prior"] + out.deform).float()  # (B, Nc, 3)
+            nocs = (p @ recon).numpy()  # (B, N, 3)
+            recon = recon.numpy()
+            for j, s in enumerate(samples):
+                st = stats[CATEGORIES[int(s["cat_id"])]]
+                st["entropy"].append(float(entropy[j]))
+                st["max_p"].append(float(max_p[j]))
+                st["spread"].append(_rms(nocs[j]) / max(_rms(s["nocs"]), 1e-9))
+                st["error"].append(float(np.linalg.norm(nocs[j] - s["nocs"], axis=1).mean()))
+                est = recover_pose(nocs[j], s["points"], s["raw_choose"], recon[j], rng)
+                st["scale"].append(est.scale / float(s["scale"]))
+    print(f"{run}, {source.name} {args.split or cfg.eval.split}, {len(ds)} frames; uniform rows have entropy "
+          f"log {priors.shape[1]} = {np.log(priors.shape[1]):.2f}\n")
+    print("| category | instances | entropy | max A | spread | NOCS error | Umeyama scale / true |")
+    print("|---|---|---|---|---|---|---|")
+    for c in CATEGORIES:
+        st = stats.get(c)
+        if not st:
+            continue
+        print(f"| {c} | {len(st['entropy'])} | {np.mean(st['entropy']):.2f} | {np.mean(st['max_p']):.3f} | "
+              f"{np.median(st['spread']):.2f} | {np.median(st['error']):.3f} | {np.median(st['scale']):.2f} |")
+
+
+if __name__ == "__main__":
+    main()
