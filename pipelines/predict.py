@@ -32,7 +32,7 @@ from pipelines.dataset import (
 )
 from pipelines.evaluate import write_results
 from pipelines.metrics import chamfer_distance
-from pipelines.pose import model_size, recover_pose
+from pipelines.pose import PoseEstimate, model_size, recover_pose
 from pipelines.scale_check import check_scale
 
 
@@ -44,6 +44,7 @@ class PredictionSummary:
     skipped_frames: int = 0
     instances: int = 0
     pose_failures: int = 0
+    scales_corrected: int = 0  # poses whose Umeyama scale the depth check changed
     seconds: float = 0.0
 
     def chamfer_table(self) -> dict[str, float | None]:
@@ -65,6 +66,14 @@ def gt_pose(label: dict, i: int, source: FrameSource) -> tuple[np.ndarray, np.nd
     return sRT, model_size(np.asarray(source.models[name]))
 
 
+class PoseOutput(NamedTuple):
+    """One instance's pose, its reconstructed model (Nc, 3), and whether the depth check changed its scale."""
+
+    estimate: PoseEstimate
+    model: np.ndarray
+    scale_corrected: bool
+
+
 class DepthCheck(NamedTuple):
     """What ``pipelines.scale_check`` needs of a frame: depth (H, W) uint16 mm and K = (fx, fy, cx, cy)."""
 
@@ -82,8 +91,8 @@ class StageTimes:
 
 @torch.inference_mode()
 def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
-                   times: StageTimes | None = None, depth_check: DepthCheck | None = None) -> list[tuple]:
-    """(pose estimate, reconstructed model (Nc, 3)) of each network-input sample, in batches.
+                   times: StageTimes | None = None, depth_check: DepthCheck | None = None) -> list[PoseOutput]:
+    """The pose of each network-input sample, in batches.
 
     A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
     With ``depth_check`` (the samples' frame's depth and intrinsics) each Umeyama scale is checked
@@ -105,9 +114,9 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
         t1 = time.perf_counter()
         for j, smp in enumerate(chunk):
             est = recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)
-            if depth_check is not None:
-                est = check_scale(est, nocs[j], smp["points"], smp["raw_choose"], model[j], *depth_check)
-            out_list.append((est, model[j]))
+            checked = est if depth_check is None else check_scale(est, nocs[j], smp["points"], smp["raw_choose"],
+                                                                   model[j], *depth_check)
+            out_list.append(PoseOutput(checked, model[j], checked.scale != est.scale))
         if times is not None:
             times.network += t1 - t
             times.umeyama += time.perf_counter() - t1
@@ -148,8 +157,10 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         gts = [gt_pose(lab, i, source) for i in range(n_gt)]
         pred_RTs, pred_scales = [], []
         check = DepthCheck(item["data"].depth, source.K) if scale_check else None
-        for smp, (est, model) in zip(samples, estimate_poses(net, samples, batch_size, rng, depth_check=check)):
+        for smp, (est, model, corrected) in zip(samples, estimate_poses(net, samples, batch_size, rng,
+                                                                        depth_check=check)):
             summary.pose_failures += int(not est.ok)
+            summary.scales_corrected += int(corrected)
             pred_RTs.append(est.sRT)
             pred_scales.append(est.size)
             if "model" in smp:

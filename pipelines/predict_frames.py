@@ -357,7 +357,7 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
     ests = estimate_poses(net, samples, 16, rng, times, depth_check=check)
     t = time.perf_counter()
     objects, img = [], rgb
-    for (c, score, _roi, m), (est, _) in zip(kept, ests):
+    for (c, score, _roi, m), (est, _, _) in zip(kept, ests):
         sRT, size = est.sRT, est.size
         corners = box_corners(sRT, size)
         s = float(np.cbrt(abs(np.linalg.det(sRT[:3, :3]))))
@@ -380,8 +380,8 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
               "pred_class_ids": np.asarray([k[0] for k in kept], np.int64),
               "pred_bboxes": np.asarray([k[2] for k in kept], np.int64).reshape(-1, 4),
               "pred_scores": np.asarray([k[1] for k in kept], np.float64),
-              "pred_RTs": np.stack([e.sRT for e, _ in ests]) if ests else np.zeros((0, 4, 4)),
-              "pred_scales": np.stack([e.size for e, _ in ests]) if ests else np.zeros((0, 3))}
+              "pred_RTs": np.stack([o.estimate.sRT for o in ests]) if ests else np.zeros((0, 4, 4)),
+              "pred_scales": np.stack([o.estimate.size for o in ests]) if ests else np.zeros((0, 3))}
     write_results(out / "results" / f"{f.name.replace('/', '_')}.pkl", result)
     summary.seconds["write"] += time.perf_counter() - t
     summary.frames += 1

@@ -139,6 +139,11 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_ima
         + (" (stopped by the time budget)" if run.get("stopped_by_budget") else "") + ".",
         f"- Evaluation data: {run['eval_data']}; {data['images']} images, {run['eval_instances']} instances "
         f"with ground-truth masks; {run['pose_failures']} RANSAC failures (identity pose).",
+        "- Pose recovery: Umeyama + RANSAC" + (
+            f", each scale checked against the depth image (pipelines/scale_check.py, not in the paper): "
+            f"{run['scales_corrected']} of {run['eval_instances']} corrected with ground-truth masks"
+            + (f", {wd['scales_corrected']} of {wd['instances']} on detections" if wd is not None else "")
+            if run.get("scale_check") else " (the paper's)") + ".",
         f"- Priors: {run['priors']}.",
     ]
     if det is not None:

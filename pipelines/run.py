@@ -300,6 +300,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         "device": torch.cuda.get_device_name(device) if device.type == "cuda"
         else f"CPU ({platform.machine()}, {torch.get_num_threads()} threads)",
         "eval_instances": s.instances, "pose_failures": s.pose_failures, "eval_seconds": round(s.seconds, 1),
+        "scale_check": cfg.eval.scale_check, "scales_corrected": s.scales_corrected,
         "skipped_frames": s.skipped_frames, "priors": priors_how, "config": str(run_dir / "config.yaml"),
     }
     extra = {}
@@ -311,6 +312,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         dm = evaluate(det_results, formulas=("published", "corrected"))
         extra["with_detections"] = metrics_json(dm) | {"detections": str(det_dir), "instances": sd.instances,
                                                       "pose_failures": sd.pose_failures,
+                                                      "scales_corrected": sd.scales_corrected,
                                                       "errors": as_json(error_split(det_results))}
         coco = det_dir / "coco_metrics.json"
         if coco.is_file():

@@ -23,6 +23,22 @@ def write_config(folder: Path, **overrides) -> Path:
     return path
 
 
+def ground_truth_items(folder: Path, img_size: int = 64, n_pts: int = 256):
+    """(source, item) for every frame of both splits of the tiny world in ``folder``: ``EvalDataset``
+    items, ground-truth samples included."""
+    from pipelines.config import load_pipeline_config
+    from pipelines.dataset import EvalDataset, open_source
+    from pipelines.run import ensure_priors
+
+    cfg = load_pipeline_config(write_config(folder))
+    priors, _ = ensure_priors(cfg)
+    for split in ("train", "val"):
+        source = open_source(cfg.dataset_root, split)
+        ds = EvalDataset(source, priors, img_size, n_pts)
+        for k in range(len(ds)):
+            yield source, ds[k]
+
+
 @pytest.fixture(scope="session")
 def tiny_world(tmp_path_factory) -> Path:
     """Meshes, priors and frames of the tiny config, made once per test session."""

@@ -5,34 +5,26 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipelines.config import load_pipeline_config
-from pipelines.run import ensure_priors
-from tests.e2e.conftest import write_config
+from tests.e2e.conftest import ground_truth_items
 
 
 def _ratios(tiny_world, shrink: float) -> tuple[np.ndarray, np.ndarray]:
     """Umeyama's scale over the true one, before and after the check, with the GT NOCS scaled by ``shrink``."""
-    from pipelines.dataset import EvalDataset, open_source, read_frame
+    from pipelines.dataset import read_frame
     from pipelines.pose import recover_pose
     from pipelines.scale_check import check_scale
 
-    cfg = load_pipeline_config(write_config(tiny_world))
-    priors, _ = ensure_priors(cfg)
     before, after = [], []
-    for split in ("train", "val"):
-        source = open_source(cfg.dataset_root, split)
-        ds = EvalDataset(source, priors, 64, 256)
-        rng = np.random.default_rng(0)
-        for k in range(len(ds)):
-            item = ds[k]
-            depth = read_frame(item["prefix"]).depth
-            for s in item["samples"]:
-                nocs = s["nocs"] * shrink  # a collapsed estimate: every point pulled towards the centre
-                est = recover_pose(nocs, s["points"], s["raw_choose"], s["model"], rng)
-                fixed = check_scale(est, nocs, s["points"], s["raw_choose"], s["model"], depth, source.K)
-                before.append(est.scale / float(s["scale"]))
-                after.append(fixed.scale / float(s["scale"]))
-                np.testing.assert_allclose(fixed.sRT[:3, :3] / fixed.scale, est.sRT[:3, :3] / est.scale, atol=1e-9)
+    rng = np.random.default_rng(0)
+    for source, item in ground_truth_items(tiny_world):
+        depth = read_frame(item["prefix"]).depth
+        for s in item["samples"]:
+            nocs = s["nocs"] * shrink  # a collapsed estimate: every point pulled towards the centre
+            est = recover_pose(nocs, s["points"], s["raw_choose"], s["model"], rng)
+            fixed = check_scale(est, nocs, s["points"], s["raw_choose"], s["model"], depth, source.K)
+            before.append(est.scale / float(s["scale"]))
+            after.append(fixed.scale / float(s["scale"]))
+            np.testing.assert_allclose(fixed.sRT[:3, :3] / fixed.scale, est.sRT[:3, :3] / est.scale, atol=1e-9)
     return np.array(before), np.array(after)
 
 

@@ -15,7 +15,7 @@ from datagen.errors import UserError
 from pipelines.config import load_pipeline_config
 from pipelines.run import ensure_priors
 from pipelines.train import load_model, read_checkpoint, train
-from tests.e2e.conftest import TINY, write_config
+from tests.e2e.conftest import TINY, ground_truth_items, write_config
 
 REPORT_FILES = ("config.yaml", "metrics.json", "report.md", "ap_iou.png", "ap_rotation.png", "ap_translation.png",
                 "train_log.csv", "checkpoints/last.pt", "boxes_0.png", "boxes_1.png")
@@ -38,6 +38,7 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
     assert len(list((run / "results").glob("*.pkl"))) == metrics["images"]
     report = (run / "report.md").read_text()
     assert "CAMERA25 (paper)" in report and "corrected" in report
+    assert "- Pose recovery: Umeyama + RANSAC (the paper's)." in report and metrics["run"]["scale_check"] is False
     # the detection stage (the tiny config has a detector): detections of every eval frame, poses on them,
     # COCO AP, both pose tables and pictures of the detected masks
     n_val = TINY["data"]["splits"]["val"]["frames"]
@@ -47,13 +48,20 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
     assert {"bbox", "segm"} <= set(metrics["detection"]) and 0 <= metrics["detection"]["segm"]["AP50"] <= 1
     assert "detections (the paper's protocol)" in report and "ground-truth masks" in report and "COCO AP" in report
     assert (run / "detections_0.png").is_file() and (run / "checkpoints" / "detector_last.pt").is_file()
-    # a second run skips training (the checkpoint is complete) and rewrites the report
+    # a second run skips training (the checkpoint is complete) and evaluates again, here with the scale check
     before = (run / "checkpoints" / "last.pt").stat().st_mtime_ns
     proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "run", "train-eval", "--config", str(cfg_path),
-                           "--out", str(run)], capture_output=True, text=True, timeout=600)
+                           "--out", str(run), "--set", "eval.scale_check=true"], capture_output=True, text=True,
+                          timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "train: complete, skipped" in proc.stdout and "detector: complete, skipped" in proc.stdout
     assert (run / "checkpoints" / "last.pt").stat().st_mtime_ns == before
+    metrics = json.loads((run / "metrics.json").read_text())
+    run_facts, wd = metrics["run"], metrics["with_detections"]
+    assert run_facts["scale_check"] is True and 0 <= run_facts["scales_corrected"] <= run_facts["eval_instances"]
+    assert (f"each scale checked against the depth image (pipelines/scale_check.py, not in the paper): "
+            f"{run_facts['scales_corrected']} of {run_facts['eval_instances']} corrected with ground-truth masks, "
+            f"{wd['scales_corrected']} of {wd['instances']} on detections.") in (run / "report.md").read_text()
 
 
 def quick_config(folder, **train):
@@ -198,31 +206,24 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
 
 def test_ground_truth_nocs_round_trip_scores_perfectly(tiny_world):
     """render -> decode coord and depth -> back-project -> Umeyama pose -> NOCS metrics: AP 1 everywhere."""
-    from pipelines.dataset import EvalDataset, open_source
     from pipelines.metrics import evaluate
     from pipelines.pose import recover_pose
     from pipelines.predict import gt_pose
 
-    cfg = load_pipeline_config(write_config(tiny_world))
-    priors, _ = ensure_priors(cfg)
     results = []
-    for split in ("train", "val"):
-        source = open_source(cfg.dataset_root, split)
-        ds = EvalDataset(source, priors, 64, 256)
-        rng = np.random.default_rng(0)
-        for k in range(len(ds)):
-            item = ds[k]
-            lab, kept = item["label"], item["kept"]
-            gts = [gt_pose(lab, i, source) for i in range(len(lab["instance_ids"]))]
-            est = [recover_pose(s["nocs"], s["points"], s["raw_choose"], s["model"], rng) for s in item["samples"]]
-            keep = [i for i in range(len(gts)) if i in kept]  # GTs under 64 pixels have no prediction
-            results.append({
-                "gt_class_ids": np.asarray(lab["class_ids"])[keep], "gt_bboxes": np.asarray(lab["bboxes"])[keep],
-                "gt_RTs": np.stack([gts[i][0] for i in keep]), "gt_scales": np.stack([gts[i][1] for i in keep]),
-                "gt_handle_visibility": np.asarray(lab["handle_visibility"])[keep],
-                "pred_class_ids": np.asarray(lab["class_ids"])[kept], "pred_bboxes": np.asarray(lab["bboxes"])[kept],
-                "pred_scores": np.ones(len(kept)), "pred_RTs": np.stack([e.sRT for e in est]),
-                "pred_scales": np.stack([e.size for e in est])})
+    rng = np.random.default_rng(0)
+    for source, item in ground_truth_items(tiny_world):
+        lab, kept = item["label"], item["kept"]
+        gts = [gt_pose(lab, i, source) for i in range(len(lab["instance_ids"]))]
+        est = [recover_pose(s["nocs"], s["points"], s["raw_choose"], s["model"], rng) for s in item["samples"]]
+        keep = [i for i in range(len(gts)) if i in kept]  # GTs under 64 pixels have no prediction
+        results.append({
+            "gt_class_ids": np.asarray(lab["class_ids"])[keep], "gt_bboxes": np.asarray(lab["bboxes"])[keep],
+            "gt_RTs": np.stack([gts[i][0] for i in keep]), "gt_scales": np.stack([gts[i][1] for i in keep]),
+            "gt_handle_visibility": np.asarray(lab["handle_visibility"])[keep],
+            "pred_class_ids": np.asarray(lab["class_ids"])[kept], "pred_bboxes": np.asarray(lab["bboxes"])[kept],
+            "pred_scores": np.ones(len(kept)), "pred_RTs": np.stack([e.sRT for e in est]),
+            "pred_scales": np.stack([e.size for e in est])})
     metrics = evaluate(results)
     for formula, m in metrics.items():
         for c, cat in enumerate(m.classes):

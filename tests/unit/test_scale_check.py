@@ -102,5 +102,7 @@ def test_failed_estimates_pass_through_and_bad_shapes_raise() -> None:
         check_scale(failed, front, pts[:-1], np.arange(len(pts)), model, depth, K)
     with pytest.raises(ValueError, match=r"depth \(H, W\)"):
         scale_costs(model, t, pts, depth[None], K, np.ones(1), 0.2)
+    with pytest.raises(ValueError, match="positive scale factors"):
+        scale_costs(model, t, pts, depth, K, np.array([0.0, 1.0]), 0.2)
     with pytest.raises(ValueError, match=r"model \(Nc, 3\)"):
         check_scale(failed, front, pts, np.arange(len(pts)), model[:, :2], depth, K)
