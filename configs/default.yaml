@@ -47,8 +47,9 @@ detector:
   min_score: 0.5
 # scale_check: Umeyama's scale checked against the depth image (pipelines/scale_check.py; not in the paper).
 # An 8-minute network cannot yet tell camera, laptop and mug orientations apart, its NOCS estimate of them
-# collapses towards the model's middle and Umeyama's scale comes out 2.5-3.7 x: the check cut those scale
-# failures from 290 to 67 of 575 poses and raised 3D50 from 34 to 48 on one checkpoint (BENCHMARKS.md).
+# collapses towards the model's middle and Umeyama's scale comes out about 3 x. On the demo's three seeds the
+# check cut the scale failures from 269-280 to 66-77 of 575 poses and raised 3D50 from 30.8-33.6 to 47.2-48.8
+# (BENCHMARKS.md, "Accuracy per CPU-hour").
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true}
 data:
   meshes: data/meshes          # datagen meshes --out data/meshes (train and val instances)
