@@ -197,6 +197,13 @@ def model_size(model: np.ndarray) -> np.ndarray:
     return 2.0 * np.abs(model).max(axis=0)
 
 
+def unique_valid_rows(nocs: np.ndarray, points: np.ndarray, choose: np.ndarray) -> np.ndarray:
+    """Indices of the rows that fit on: the first of each pixel index of ``choose`` (wrap-padding repeats
+    some), of those the rows whose NOCS and point are finite."""
+    _, keep = np.unique(choose, return_index=True)
+    return keep[np.isfinite(nocs[keep]).all(axis=1) & np.isfinite(points[keep]).all(axis=1)]
+
+
 def recover_pose(nocs: np.ndarray, points: np.ndarray, choose: np.ndarray, model: np.ndarray,
                  rng: np.random.Generator) -> PoseEstimate:
     """One instance's pose from its predicted NOCS and observed points.
@@ -215,8 +222,7 @@ def recover_pose(nocs: np.ndarray, points: np.ndarray, choose: np.ndarray, model
         raise ValueError(f"nocs (N, 3), points (N, 3) and choose (N,) must agree, got {nocs.shape}, "
                          f"{points.shape} and {choose.shape}")
     size = model_size(model)
-    _, keep = np.unique(choose, return_index=True)
-    keep = keep[np.isfinite(nocs[keep]).all(axis=1) & np.isfinite(points[keep]).all(axis=1)]
+    keep = unique_valid_rows(nocs, points, choose)
     if len(keep) < MIN_POINTS:
         return PoseEstimate(np.eye(4), 1.0, size, False)
     res = ransac_umeyama(nocs[keep], points[keep], rng)

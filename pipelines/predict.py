@@ -33,7 +33,7 @@ from pipelines.dataset import (
 from pipelines.evaluate import write_results
 from pipelines.metrics import chamfer_distance
 from pipelines.pose import PoseEstimate, model_size, recover_pose
-from pipelines.scale_check import check_scale
+from pipelines.scale_check import FrameDepth, check_scale
 
 
 @dataclass
@@ -74,13 +74,6 @@ class PoseOutput(NamedTuple):
     scale_corrected: bool
 
 
-class DepthCheck(NamedTuple):
-    """What ``pipelines.scale_check`` needs of a frame: depth (H, W) uint16 mm and K = (fx, fy, cx, cy)."""
-
-    depth: np.ndarray
-    K: tuple[float, float, float, float]
-
-
 @dataclass
 class StageTimes:
     """Seconds spent in the pose network and in Umeyama + RANSAC (``estimate_poses`` adds to it)."""
@@ -91,7 +84,7 @@ class StageTimes:
 
 @torch.inference_mode()
 def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
-                   times: StageTimes | None = None, depth_check: DepthCheck | None = None) -> list[PoseOutput]:
+                   times: StageTimes | None = None, depth_check: FrameDepth | None = None) -> list[PoseOutput]:
     """The pose of each network-input sample, in batches.
 
     A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
@@ -115,7 +108,7 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
         for j, smp in enumerate(chunk):
             est = recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)
             checked = est if depth_check is None else check_scale(est, nocs[j], smp["points"], smp["raw_choose"],
-                                                                   model[j], *depth_check)
+                                                                   model[j], depth_check)
             out_list.append(PoseOutput(checked, model[j], checked.scale != est.scale))
         if times is not None:
             times.network += t1 - t
@@ -156,7 +149,7 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         n_gt = len(lab["instance_ids"])
         gts = [gt_pose(lab, i, source) for i in range(n_gt)]
         pred_RTs, pred_scales = [], []
-        check = DepthCheck(item["data"].depth, source.K) if scale_check else None
+        check = FrameDepth.from_mm(item["data"].depth, source.K) if scale_check else None
         for smp, (est, model, corrected) in zip(samples, estimate_poses(net, samples, batch_size, rng,
                                                                         depth_check=check)):
             summary.pose_failures += int(not est.ok)

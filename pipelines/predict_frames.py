@@ -41,7 +41,8 @@ from datagen.nocs_io import decode_depth
 from pipelines.dataset import crop_inputs, detections_path, read_detections
 from pipelines.drawing import CATEGORY_COLORS, box_corners, draw_pose, project
 from pipelines.evaluate import write_results
-from pipelines.predict import DepthCheck, StageTimes, estimate_poses
+from pipelines.predict import StageTimes, estimate_poses
+from pipelines.scale_check import FrameDepth
 
 
 @dataclass(frozen=True)
@@ -353,7 +354,7 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
         smp.update({"cat_id": np.int64(c - 1), "prior": priors[c - 1].astype(np.float32)})
         samples.append(smp)
         kept.append((c, score, roi, m))
-    check = DepthCheck(dep, intr.K) if scale_check else None
+    check = FrameDepth.from_mm(dep, intr.K) if scale_check else None
     ests = estimate_poses(net, samples, 16, rng, times, depth_check=check)
     t = time.perf_counter()
     objects, img = [], rgb

@@ -124,6 +124,16 @@ def _error_rows(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _pose_recovery(run: dict[str, Any], wd: dict[str, Any] | None) -> str:
+    if not run.get("scale_check"):
+        return "Umeyama + RANSAC (the paper's)"
+    text = (f"Umeyama + RANSAC, each scale checked against the depth image (pipelines/scale_check.py, not in the "
+            f"paper): {run['scales_corrected']} of {run['eval_instances']} corrected with ground-truth masks")
+    if wd is not None:
+        text += f", {wd['scales_corrected']} of {wd['instances']} on detections"
+    return text
+
+
 def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_images: list[str] = ()) -> Path:
     run = data["run"]
     wd = data.get("with_detections")
@@ -139,11 +149,7 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_ima
         + (" (stopped by the time budget)" if run.get("stopped_by_budget") else "") + ".",
         f"- Evaluation data: {run['eval_data']}; {data['images']} images, {run['eval_instances']} instances "
         f"with ground-truth masks; {run['pose_failures']} RANSAC failures (identity pose).",
-        "- Pose recovery: Umeyama + RANSAC" + (
-            f", each scale checked against the depth image (pipelines/scale_check.py, not in the paper): "
-            f"{run['scales_corrected']} of {run['eval_instances']} corrected with ground-truth masks"
-            + (f", {wd['scales_corrected']} of {wd['instances']} on detections" if wd is not None else "")
-            if run.get("scale_check") else " (the paper's)") + ".",
+        f"- Pose recovery: {_pose_recovery(run, wd)}.",
         f"- Priors: {run['priors']}.",
     ]
     if det is not None:

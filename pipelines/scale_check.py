@@ -29,17 +29,22 @@ The k of least cost wins (ties to the smaller |log k|, so a consistent pose keep
 by part of the object's depth, and 5 cm (about a third of a mug or camera) tolerates that, so the
 check corrects gross scale errors, not rotations.
 
+The frame's part, that observed depth, is computed once per frame (``FrameDepth.from_mm``) and
+shared by its instances.
+
 Conventions: OpenCV camera frame, metres; depth (H, W) uint16 millimetres (0 = no depth); K =
 (fx, fy, cx, cy); model and NOCS in NOCS units.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipelines.pose import PoseEstimate, similarity_matrix
+from pipelines.pose import PoseEstimate, similarity_matrix, unique_valid_rows
 
 MARGIN_M = 0.05
 VIOLATION_TOLERANCE = 0.05
@@ -64,9 +69,24 @@ def nearest_depth(depth: np.ndarray, radius: int) -> np.ndarray:
     return np.where(np.isfinite(d), d, 0.0)
 
 
-def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarray, depth: np.ndarray,
-                K: tuple[float, float, float, float], ks: np.ndarray, scale: float,
-                margin: float = MARGIN_M) -> np.ndarray:
+class FrameDepth(NamedTuple):
+    """What the check reads of a frame: ``near`` (H, W), the smallest valid depth within RIM_PX pixels in
+    metres (0 = none), and K = (fx, fy, cx, cy)."""
+
+    near: np.ndarray
+    K: tuple[float, float, float, float]
+
+    @classmethod
+    def from_mm(cls, depth: np.ndarray, K: tuple[float, float, float, float]) -> FrameDepth:
+        """From the frame's depth (H, W) uint16 mm; once per frame, for all its instances."""
+        depth = np.asarray(depth)
+        if depth.ndim != 2:
+            raise ValueError(f"scale check: expected depth (H, W), got shape {depth.shape}")
+        return cls(nearest_depth(depth, RIM_PX), tuple(K))
+
+
+def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarray, frame: FrameDepth,
+                ks: np.ndarray, scale: float, margin: float = MARGIN_M) -> np.ndarray:
     """cost(k) for each k of ``ks`` (see the module docstring), vectorised over k: (len(ks),).
 
     placed_unit: (Nc, 3) = s R (model - mean(NOCS)), the placed model's offsets at k = 1 (metres);
@@ -74,14 +94,11 @@ def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarra
     """
     placed_unit = _check("placed_unit", placed_unit, "(Nc, 3)")
     observed = _check("observed", observed, "(N, 3)")
-    depth = np.asarray(depth)
-    if depth.ndim != 2:
-        raise ValueError(f"scale check: expected depth (H, W), got shape {depth.shape}")
     ks = np.asarray(ks, dtype=np.float64).reshape(-1)
     if not len(ks) or not (ks > 0).all():
         raise ValueError(f"scale check: expected positive scale factors ks, got {ks}")
-    fx, fy, cx, cy = K
-    h, w = depth.shape
+    fx, fy, cx, cy = frame.K
+    h, w = frame.near.shape
     X = center + ks[:, None, None] * placed_unit[None]  # (K, Nc, 3)
     z = X[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -89,8 +106,7 @@ def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarra
         v = np.round(X[..., 1] * fy / z + cy)
     inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)  # (K, Nc)
     d_obs = np.zeros(z.shape)
-    near = nearest_depth(depth, RIM_PX)
-    d_obs[inside] = near[v[inside].astype(np.int64), u[inside].astype(np.int64)]
+    d_obs[inside] = frame.near[v[inside].astype(np.int64), u[inside].astype(np.int64)]
     seen = inside & (d_obs > 0)
     violated = ((d_obs > z + margin) & seen).sum(1) / np.maximum(seen.sum(1), 1)  # (K,)
     violated = np.maximum(violated - VIOLATION_TOLERANCE, 0.0)
@@ -102,10 +118,9 @@ def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarra
 
 
 def check_scale(est: PoseEstimate, nocs: np.ndarray, points: np.ndarray, choose: np.ndarray, model: np.ndarray,
-                depth: np.ndarray, K: tuple[float, float, float, float], margin: float = MARGIN_M,
-                ks: np.ndarray = K_GRID) -> PoseEstimate:
+                frame: FrameDepth, margin: float = MARGIN_M, ks: np.ndarray = K_GRID) -> PoseEstimate:
     """``est`` (from ``pose.recover_pose`` on the same nocs, points and choose) with its scale and
-    translation re-chosen against ``depth`` (H, W) uint16 mm; the rotation and size are kept.
+    translation re-chosen against the frame's depth; the rotation and size are kept.
 
     nocs, points (N, 3) and choose (N,) as for ``recover_pose`` (repeated indices count once);
     model (Nc, 3) the reconstructed model. A failed estimate (``ok`` False) is returned as it is.
@@ -119,8 +134,7 @@ def check_scale(est: PoseEstimate, nocs: np.ndarray, points: np.ndarray, choose:
                          f"{points.shape} and {choose.shape}")
     if not est.ok:
         return est
-    _, keep = np.unique(choose, return_index=True)
-    keep = keep[np.isfinite(nocs[keep]).all(axis=1) & np.isfinite(points[keep]).all(axis=1)]
+    keep = unique_valid_rows(nocs, points, choose)
     if not len(keep):
         return est
     sR = est.sRT[:3, :3]
@@ -128,7 +142,7 @@ def check_scale(est: PoseEstimate, nocs: np.ndarray, points: np.ndarray, choose:
     R = sR / s
     center, mu_nocs = points[keep].mean(0), nocs[keep].mean(0)
     placed_unit = s * (model - mu_nocs) @ R.T  # (Nc, 3)
-    cost = scale_costs(placed_unit, center, points[keep], depth, K, ks, s, margin)
+    cost = scale_costs(placed_unit, center, points[keep], frame, ks, s, margin)
     order = np.lexsort((np.abs(np.log(ks)), cost))  # least cost, then nearest k = 1
     k = float(ks[order[0]])
     t = center - k * s * R @ mu_nocs

@@ -12,16 +12,16 @@ def _ratios(tiny_world, shrink: float) -> tuple[np.ndarray, np.ndarray]:
     """Umeyama's scale over the true one, before and after the check, with the GT NOCS scaled by ``shrink``."""
     from pipelines.dataset import read_frame
     from pipelines.pose import recover_pose
-    from pipelines.scale_check import check_scale
+    from pipelines.scale_check import FrameDepth, check_scale
 
     before, after = [], []
     rng = np.random.default_rng(0)
     for source, item in ground_truth_items(tiny_world):
-        depth = read_frame(item["prefix"]).depth
+        frame = FrameDepth.from_mm(read_frame(item["prefix"]).depth, source.K)
         for s in item["samples"]:
             nocs = s["nocs"] * shrink  # a collapsed estimate: every point pulled towards the centre
             est = recover_pose(nocs, s["points"], s["raw_choose"], s["model"], rng)
-            fixed = check_scale(est, nocs, s["points"], s["raw_choose"], s["model"], depth, source.K)
+            fixed = check_scale(est, nocs, s["points"], s["raw_choose"], s["model"], frame)
             before.append(est.scale / float(s["scale"]))
             after.append(fixed.scale / float(s["scale"]))
             np.testing.assert_allclose(fixed.sRT[:3, :3] / fixed.scale, est.sRT[:3, :3] / est.scale, atol=1e-9)

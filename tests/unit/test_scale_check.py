@@ -11,6 +11,7 @@ from pipelines.scale_check import (
     RIM_PX,
     UNEXPLAINED_FRACTION,
     VIOLATION_TOLERANCE,
+    FrameDepth,
     check_scale,
     scale_costs,
 )
@@ -54,7 +55,7 @@ def test_costs_match_the_loop_reference() -> None:
     center = np.array([0.01, -0.02, 0.7])
     observed = center + rng.normal(0, 0.04, (40, 3))
     ks = np.array([0.3, 0.8, 1.0, 1.2, 3.0])
-    got = scale_costs(placed_unit, center, observed, depth, K, ks, 0.2, margin=0.05)
+    got = scale_costs(placed_unit, center, observed, FrameDepth.from_mm(depth, K), ks, 0.2, margin=0.05)
     np.testing.assert_allclose(got, _reference_costs(placed_unit, center, observed, depth, ks, 0.2, 0.05),
                                rtol=0, atol=1e-12)
 
@@ -82,14 +83,15 @@ def test_a_collapsed_estimate_is_pulled_back_and_a_true_one_kept() -> None:
     depth, model, front, pts, t = _flat_scene(s_true)
     choose = np.arange(len(pts))
     true = PoseEstimate(similarity_matrix(s_true, np.eye(3), t), s_true, np.ones(3), True)
-    kept = check_scale(true, front, pts, choose, model, depth, SCENE_K)
+    frame = FrameDepth.from_mm(depth, SCENE_K)
+    kept = check_scale(true, front, pts, choose, model, frame)
     assert kept.scale == pytest.approx(s_true)
     np.testing.assert_allclose(kept.sRT, true.sRT, atol=1e-12)
     # NOCS collapsed to 40 %: Umeyama's scale is 2.5 x and its centre is the observed face's
     nocs = 0.4 * front
     big = PoseEstimate(similarity_matrix(2.5 * s_true, np.eye(3), pts.mean(0) - 2.5 * s_true * nocs.mean(0)),
                        2.5 * s_true, np.ones(3), True)
-    fixed = check_scale(big, nocs, pts, choose, model, depth, SCENE_K)
+    fixed = check_scale(big, nocs, pts, choose, model, frame)
     assert 0.75 * s_true < fixed.scale < 1.33 * s_true
     np.testing.assert_allclose(fixed.sRT[:3, :3] / fixed.scale, np.eye(3), atol=1e-12)
 
@@ -97,12 +99,13 @@ def test_a_collapsed_estimate_is_pulled_back_and_a_true_one_kept() -> None:
 def test_failed_estimates_pass_through_and_bad_shapes_raise() -> None:
     depth, model, front, pts, t = _flat_scene(0.2)
     failed = PoseEstimate(np.eye(4), 1.0, np.ones(3), False)
-    assert check_scale(failed, front, pts, np.arange(len(pts)), model, depth, K) is failed
+    frame = FrameDepth.from_mm(depth, K)
+    assert check_scale(failed, front, pts, np.arange(len(pts)), model, frame) is failed
     with pytest.raises(ValueError, match=r"must agree"):
-        check_scale(failed, front, pts[:-1], np.arange(len(pts)), model, depth, K)
+        check_scale(failed, front, pts[:-1], np.arange(len(pts)), model, frame)
     with pytest.raises(ValueError, match=r"depth \(H, W\)"):
-        scale_costs(model, t, pts, depth[None], K, np.ones(1), 0.2)
+        FrameDepth.from_mm(depth[None], K)
     with pytest.raises(ValueError, match="positive scale factors"):
-        scale_costs(model, t, pts, depth, K, np.array([0.0, 1.0]), 0.2)
+        scale_costs(model, t, pts, frame, np.array([0.0, 1.0]), 0.2)
     with pytest.raises(ValueError, match=r"model \(Nc, 3\)"):
-        check_scale(failed, front, pts, np.arange(len(pts)), model[:, :2], depth, K)
+        check_scale(failed, front, pts, np.arange(len(pts)), model[:, :2], frame)
