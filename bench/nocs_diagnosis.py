@@ -11,7 +11,12 @@ softmax(assignment logits) (N, Nc) and the reconstruction M = prior + D (Nc, 3):
   NOCS (1 = as spread as the truth; below 1, collapsed towards the middle);
 - NOCS error: the mean L2 distance of the NOCS estimate to the ground truth (NOCS units);
 - scale: Umeyama + RANSAC's scale over the true scale (medians);
-- |D|: the mean over prior points of the deformation's length (NOCS units; 0 = the prior unchanged).
+- |D|: the mean over prior points of the deformation's length (NOCS units; 0 = the prior unchanged);
+- spread x / y / z: the standard deviation of each NOCS coordinate of the estimate over the ground
+  truth's (medians): which axes collapse (y is the up axis of every category);
+- up-axis error: the angle between the estimated and the true y axis, from Umeyama + RANSAC and from a
+  fit with one scale per NOCS axis (``target ~ R diag(a) source + t`` by alternating least squares on
+  RANSAC's inliers; not in the pipeline), and the full rotation error of Umeyama + RANSAC (medians, degrees).
 Prints one markdown row per category.
 """
 
@@ -29,12 +34,28 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from datagen.categories import CATEGORIES  # noqa: E402
 from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.dataset import EvalDataset, open_source  # noqa: E402
-from pipelines.pose import recover_pose  # noqa: E402
+from pipelines.pose import ransac_umeyama, recover_pose, unique_valid_rows  # noqa: E402
 from pipelines.train import load_model  # noqa: E402
 
 
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(((x - x.mean(0)) ** 2).sum(1).mean()))
+
+
+def _axis_scaled_rotation(source: np.ndarray, target: np.ndarray, rotation: np.ndarray, iterations: int = 20
+                           ) -> np.ndarray:
+    """R of ``target ~ R diag(a) source + t``: a_k = sum (R^T y)_k x_k / sum x_k^2, then R by Procrustes (centred)."""
+    x, y = source - source.mean(0), target - target.mean(0)
+    r = rotation
+    for _ in range(iterations):
+        a = np.maximum(((y @ r) * x).sum(0) / np.maximum((x * x).sum(0), 1e-18), 1e-9)
+        u, _, vt = np.linalg.svd(y.T @ (x * a))
+        r = (u * np.array([1.0, 1.0, np.sign(np.linalg.det(u @ vt)) or 1.0])) @ vt
+    return r
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)), -1.0, 1.0))))
 
 
 def main() -> None:
@@ -77,17 +98,33 @@ def main() -> None:
                 st["error"].append(float(np.linalg.norm(nocs[j] - s["nocs"], axis=1).mean()))
                 est = recover_pose(nocs[j], s["points"], s["raw_choose"], recon[j], rng)
                 st["scale"].append(est.scale / float(s["scale"]))
+                truth = s["nocs"].std(0)
+                for ax, name in enumerate("xyz"):
+                    st["s" + name].append(float(nocs[j][:, ax].std() / max(truth[ax], 1e-9)))
+                R_true = s["rotation"].astype(np.float64)
+                R_est = est.sRT[:3, :3] / est.scale
+                st["up"].append(_angle(R_est[:, 1], R_true[:, 1]))
+                st["rot"].append(float(np.degrees(np.arccos(np.clip((np.trace(R_est.T @ R_true) - 1) / 2, -1, 1)))))
+                keep = unique_valid_rows(nocs[j], s["points"], s["raw_choose"])
+                res = ransac_umeyama(nocs[j][keep], s["points"][keep], np.random.default_rng(0))
+                if res.ok:
+                    inl = keep[res.inliers]
+                    R_axes = _axis_scaled_rotation(nocs[j][inl], s["points"][inl].astype(np.float64), res.rotation)
+                    st["up_axes"].append(_angle(R_axes[:, 1], R_true[:, 1]))
     print(f"{run}, {source.name} {args.split or cfg.eval.split}, {len(ds)} frames; uniform rows have entropy "
           f"log {priors.shape[1]} = {np.log(priors.shape[1]):.2f}\n")
-    print("| category | instances | entropy | max A | spread | NOCS error | Umeyama scale / true | mean abs D |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| category | instances | entropy | max A | spread | NOCS error | Umeyama scale / true | mean abs D | "
+          "spread x / y / z | up-axis error: Umeyama / per-axis scales | rotation error |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for c in CATEGORIES:
         st = stats.get(c)
         if not st:
             continue
         print(f"| {c} | {len(st['entropy'])} | {np.mean(st['entropy']):.2f} | {np.mean(st['max_p']):.3f} | "
               f"{np.median(st['spread']):.2f} | {np.median(st['error']):.3f} | {np.median(st['scale']):.2f} | "
-              f"{np.mean(st['deform']):.1e} |")
+              f"{np.mean(st['deform']):.1e} | {np.median(st['sx']):.2f} / {np.median(st['sy']):.2f} / "
+              f"{np.median(st['sz']):.2f} | {np.median(st['up']):.1f} / {np.median(st['up_axes']):.1f} | "
+              f"{np.median(st['rot']):.1f} |")
 
 
 if __name__ == "__main__":

@@ -103,6 +103,9 @@ class TrainConfig:
     weight_decay: float = 1e-6
     loss: LossWeights = field(default_factory=LossWeights)
     category_weights: CategoryWeights = field(default_factory=CategoryWeights)
+    # a mug whose label says its handle is hidden gets the symmetric classes' canonical rotation about y
+    # (the NOCS protocol scores it as symmetric; SPD and the paper train it as seen)
+    hidden_mugs_symmetric: bool = False
     workers: int = 2
     threads: int = 0  # torch intra-op threads in the main process (0: torch's default)
     device: Literal["auto", "cpu", "cuda"] = "auto"  # auto: CUDA when available

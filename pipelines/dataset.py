@@ -20,7 +20,9 @@ the translation, and per-point jitter. ``crop_instance`` decodes an instance onc
 Labels are read as stored: cam_T_obj = [sR | t], p_cam = s R p + t, where for mugs p and the
 label are in SPD's mug frame (SPD's preprocessing writes mug labels that way, and so does datagen:
 datagen/labels.py). Only the mugs' NOCS coordinates move, nocs <- s0 (nocs + T0) with the model's
-(T0, s0) of mug_meta.pkl. Symmetric classes (bottle, bowl, can) get the canonical rotation about y.
+(T0, s0) of mug_meta.pkl. Symmetric classes (bottle, bowl, can) get the canonical rotation about y; with
+``hidden_mugs_symmetric`` so does a mug whose label says its handle is hidden (handle_visibility 0), as
+the NOCS protocol scores it (not in SPD: SPD's training labels have no handle visibility).
 A rendered dataset of an older format (mug labels in the plain frame) is refused with a line that
 says to re-render it.
 
@@ -311,6 +313,13 @@ class Instance:
     scale: float
     rotation: np.ndarray  # (3, 3)
     translation: np.ndarray  # (3,)
+    handle_visible: bool = True  # the label's handle_visibility (mugs; True where the label has none)
+
+
+def handle_visible(label: dict, idx: int) -> bool:
+    """The label's handle_visibility of instance ``idx``; True where the label has none (SPD's CAMERA labels)."""
+    vis = label.get("handle_visibility")
+    return True if vis is None else bool(np.asarray(vis).reshape(-1)[idx])
 
 
 def decode_instance(frame: Frame, idx: int, img_size: int, coord_bgr: np.ndarray | None = None) -> Instance | None:
@@ -328,11 +337,12 @@ def decode_instance(frame: Frame, idx: int, img_size: int, coord_bgr: np.ndarray
     return Instance(crop, coord.reshape(-1, 3)[crop.pixels], int(lab["class_ids"][idx]) - 1,
                     str(lab["model_list"][idx]), float(np.asarray(lab["scales"][idx]).reshape(-1)[0]),
                     np.asarray(lab["rotations"][idx], dtype=np.float64),
-                    np.asarray(lab["translations"][idx], dtype=np.float64))
+                    np.asarray(lab["translations"][idx], dtype=np.float64), handle_visible(lab, idx))
 
 
 def instance_sample(inst: Instance, source: FrameSource, priors: np.ndarray, n_pts: int,
-                    rng: np.random.Generator | None, augment: bool) -> dict[str, np.ndarray]:
+                    rng: np.random.Generator | None, augment: bool,
+                    hidden_mugs_symmetric: bool = False) -> dict[str, np.ndarray]:
     """SPD's training / evaluation sample drawn from a decoded instance (see the module docstring)."""
     smp = crop_sample(inst.crop, source.K, n_pts, rng, augment)
     smp.pop("window")
@@ -354,7 +364,7 @@ def instance_sample(inst: Instance, source: FrameSource, priors: np.ndarray, n_p
         points = points + shift.astype(np.float32)
         t = t + shift
         points = points + np.clip(0.001 * rng.standard_normal(points.shape), -0.005, 0.005).astype(np.float32)
-    if cat in SYMMETRIC_IDS:
+    if cat in SYMMETRIC_IDS or (hidden_mugs_symmetric and cat == MUG_ID and not inst.handle_visible):
         S = symmetric_canonical(R)
         R = R @ S
         nocs = (nocs @ S).astype(np.float32)
@@ -370,13 +380,14 @@ def instance_sample(inst: Instance, source: FrameSource, priors: np.ndarray, n_p
 
 
 def build_sample(frame: Frame, idx: int, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
-                 rng: np.random.Generator | None, augment: bool) -> dict[str, np.ndarray] | None:
+                 rng: np.random.Generator | None, augment: bool,
+                 hidden_mugs_symmetric: bool = False) -> dict[str, np.ndarray] | None:
     """The SPD sample of instance ``idx`` of ``frame``; None when it has < 64 valid pixels.
 
     With ``augment`` False and ``rng`` None the sample is deterministic (evaluation).
     """
     inst = decode_instance(frame, idx, img_size, frame.coord_bgr)
-    return None if inst is None else instance_sample(inst, source, priors, n_pts, rng, augment)
+    return None if inst is None else instance_sample(inst, source, priors, n_pts, rng, augment, hidden_mugs_symmetric)
 
 
 def read_detections(path: str | Path) -> dict[str, np.ndarray]:
@@ -407,11 +418,14 @@ class TrainDataset(torch.utils.data.Dataset):
 
     cache: an ``instance_cache.InstanceCache`` of the same sources and img_size; samples are then
     drawn from it instead of the files, and are the same samples.
+
+    hidden_mugs_symmetric: a mug whose handle is hidden gets the canonical rotation about y, as the
+    symmetric classes do (its NOCS target is otherwise ambiguous up to that rotation).
     """
 
     def __init__(self, sources: list[FrameSource], priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
                  augment: bool = True, seed: int = 0, length: int | None = None, cache=None,
-                 category_weights: tuple[float, ...] | None = None):
+                 category_weights: tuple[float, ...] | None = None, hidden_mugs_symmetric: bool = False):
         if priors.shape[0] != len(CATEGORIES) or priors.ndim != 3 or priors.shape[2] != 3:
             raise ValueError(f"priors must be (6, Nc, 3), got {priors.shape}")
         self.category_weights = weights_or_none(category_weights, len(CATEGORIES))  # None: uniform
@@ -422,6 +436,7 @@ class TrainDataset(torch.utils.data.Dataset):
             raise UserError("no training frames")
         self.priors, self.img_size, self.n_pts, self.augment = priors, img_size, n_pts, augment
         self.seed, self.epoch = seed, 0
+        self.hidden_mugs_symmetric = hidden_mugs_symmetric
         self.length = length or len(self.items)
         self.cache = cache
         if cache is not None:
@@ -456,7 +471,8 @@ class TrainDataset(torch.utils.data.Dataset):
                 for idx in instance_order(rng, cats, n, self.category_weights):  # the first valid one, as below
                     if int(idx) in stored:
                         inst = self.cache.instance(stored[int(idx)])
-                        return instance_sample(inst, source, self.priors, self.n_pts, rng, self.augment)
+                        return instance_sample(inst, source, self.priors, self.n_pts, rng, self.augment,
+                                               self.hidden_mugs_symmetric)
                 return None
             frame = read_frame(str(source.root / prefix))
             cats = {} if self.category_weights is None else \
@@ -464,7 +480,7 @@ class TrainDataset(torch.utils.data.Dataset):
             for idx in instance_order(rng, cats, len(frame.label["instance_ids"]), self.category_weights):
                 # the first instance with enough valid pixels
                 sample = build_sample(frame, int(idx), source, self.priors, self.img_size, self.n_pts, rng,
-                                      self.augment)
+                                      self.augment, self.hidden_mugs_symmetric)
                 if sample is not None:
                     return sample
         except (UserError, OSError, ValueError, KeyError, pickle.UnpicklingError, EOFError):

@@ -18,8 +18,9 @@ memory-map the arrays, so DataLoader workers share one copy.
 
 Layout (.npy): frames (F, 3) int64 = first instance, instances kept, instances in the label (-1 when
 the frame failed to load); label_index, category (M,) int64; window (M, 4) int64; scale (M,),
-rotation (M, 3, 3), translation (M, 3) float64; model (M,) str; rgb (M, S, S, 3) uint8;
-pix_start (M + 1,) int64; pixels (P,) int32; depth (P,) uint16; coord (P, 3) uint8 (BGR, as stored).
+rotation (M, 3, 3), translation (M, 3) float64; handle (M,) bool (handle visible); model (M,) str;
+rgb (M, S, S, 3) uint8; pix_start (M + 1,) int64; pixels (P,) int32; depth (P,) uint16; coord (P, 3) uint8
+(BGR, as stored).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ import torch
 from datagen.errors import UserError
 from pipelines.dataset import Crop, FrameSource, Instance, decode_instance, read_frame, worker_init
 
-RECIPE_VERSION = 1  # bump when what an Instance holds, or how it is decoded, changes
+RECIPE_VERSION = 2  # bump when what an Instance holds, or how it is decoded, changes
 _FILES = ("color.png", "depth.png", "mask.png", "coord.png", "label.pkl")
 
 
@@ -111,6 +112,7 @@ def build(sources: list[FrameSource], img_size: int, folder: Path, workers: int 
         "scale": np.array([i.scale for i in insts], dtype=np.float64),
         "rotation": np.array([i.rotation for i in insts], dtype=np.float64).reshape(-1, 3, 3),
         "translation": np.array([i.translation for i in insts], dtype=np.float64).reshape(-1, 3),
+        "handle": np.array([i.handle_visible for i in insts], dtype=bool),
         "model": np.array([i.model for i in insts], dtype=str),
         "rgb": np.array([i.crop.rgb for i in insts], dtype=np.uint8).reshape(-1, img_size, img_size, 3),
         "pix_start": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
@@ -155,7 +157,8 @@ class InstanceCache:
         crop = Crop(np.array(a["window"][r]), np.array(a["rgb"][r]), a["pixels"][lo:hi].astype(np.int64),
                     np.array(a["depth"][lo:hi]))
         return Instance(crop, np.array(a["coord"][lo:hi]), int(a["category"][r]), str(a["model"][r]),
-                        float(a["scale"][r]), np.array(a["rotation"][r]), np.array(a["translation"][r]))
+                        float(a["scale"][r]), np.array(a["rotation"][r]), np.array(a["translation"][r]),
+                        bool(a["handle"][r]))
 
 
 def _alive(pid: int) -> bool:

@@ -258,7 +258,8 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
         if not main:
             cache = ensure_cache(sources, cfg.model.img_size, tc.cache_dir, build_it=False)
     ds = TrainDataset(sources, priors, cfg.model.img_size, cfg.model.n_pts, augment=True, seed=tc.seed,
-                      length=length, cache=cache, category_weights=tc.category_weights.as_tuple())
+                      length=length, cache=cache, category_weights=tc.category_weights.as_tuple(),
+                      hidden_mugs_symmetric=tc.hidden_mugs_symmetric)
     # The budget covers earlier invocations too (their epochs' step time, from the checkpoint), so
     # a resumed run stops where an uninterrupted one would, give or take their validation time.
     spent_min = sum(float(h.get("seconds", 0.0)) for h in history) / 60

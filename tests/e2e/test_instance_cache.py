@@ -32,9 +32,11 @@ def test_cached_samples_equal_the_samples_from_the_files(tiny_world, tmp_path):
     weighted = (1.0, 0.5, 3.0, 1.0, 2.0, 2.0)
     taken = {}
     for length, weights in ((None, None), (40, None), (40, weighted)):  # a pass, random frames, by category
-        plain = TrainDataset(sources, priors, 32, 64, seed=3, length=length, category_weights=weights)
+        sym = length is None  # hidden-handle mugs symmetric: the cache holds the handle's visibility too
+        plain = TrainDataset(sources, priors, 32, 64, seed=3, length=length, category_weights=weights,
+                             hidden_mugs_symmetric=sym)
         cached = TrainDataset(sources, priors, 32, 64, seed=3, length=length, cache=cache,
-                              category_weights=weights)
+                              category_weights=weights, hidden_mugs_symmetric=sym)
         for epoch in (0, 1):
             plain.set_epoch(epoch)
             cached.set_epoch(epoch)

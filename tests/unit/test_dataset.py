@@ -147,6 +147,28 @@ def test_mug_frame_and_symmetric_rotation_keep_the_pose_consistent():
     assert smp["rotation"][0, 2] == pytest.approx(smp["rotation"][2, 0], abs=1e-6)  # bottle: canonical
 
 
+def test_a_hidden_handle_makes_a_mug_symmetric_only_when_asked():
+    """hidden_mugs_symmetric: a mug with handle_visibility 0 gets the canonical rotation about y, and its NOCS
+    the same rotation, so the camera points still follow from the sample's pose; a visible handle keeps the label."""
+    priors = np.zeros((6, 1024, 3), np.float32)
+    for visible, asked, canonical in ((0, True, True), (0, False, False), (1, True, False), (None, True, False)):
+        frame, source = hand_made_frame("mug")
+        if visible is not None:
+            frame.label["handle_visibility"] = np.array([visible], np.int32)
+        smp = build_sample(frame, 0, source, priors, 64, 128, None, False, hidden_mugs_symmetric=asked)
+        R = frame.label["rotations"][0]
+        got = smp["rotation"].astype(np.float64)
+        if canonical:
+            assert got[0, 2] == pytest.approx(got[2, 0], abs=1e-6) and got[0, 0] + got[2, 2] > 0
+            np.testing.assert_allclose(got[:, 1], R[:, 1], atol=1e-6)  # a rotation about the mug's own y axis
+        else:
+            np.testing.assert_allclose(got, R, atol=1e-6)
+        plain = build_sample(frame, 0, source, priors, 64, 128, None, False)
+        p_plain = plain["nocs"] @ plain["sRT"][:3, :3].T + plain["sRT"][:3, 3]
+        p_smp = smp["nocs"] @ smp["sRT"][:3, :3].T + smp["sRT"][:3, 3]
+        np.testing.assert_allclose(p_smp, p_plain, atol=1e-5)
+
+
 def test_augmentation_is_seeded_and_bounded():
     frame, source = hand_made_frame("can")
     priors = np.zeros((6, 1024, 3), np.float32)
