@@ -295,7 +295,9 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         "eval_data": f"{source.name} at {source.root} ({cfg.meshes.val} unseen instances per category)"
         if source.name.startswith("synthetic") else f"{source.name} at {source.root}",
         "epochs": len(hist), "train_steps": int(sum(h.get("steps", 0) for h in hist)),
-        "batch_size": cfg.train.batch_size, "train_minutes": float(train_facts.get("minutes", 0.0)),
+        "batch_size": cfg.train.batch_size,
+        # a folder of ``pipeline train`` alone has no train_done.json: then the epochs' own times
+        "train_minutes": float(train_facts.get("minutes", sum(float(h.get("seconds", 0.0)) for h in hist) / 60)),
         "stopped_by_budget": bool(train_facts.get("stopped_by_budget", False)),
         "device": torch.cuda.get_device_name(device) if device.type == "cuda"
         else f"CPU ({platform.machine()}, {torch.get_num_threads()} threads)",
