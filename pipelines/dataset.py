@@ -216,7 +216,8 @@ LABEL_KEYS = ("instance_ids", "class_ids", "bboxes", "scales", "rotations", "tra
 
 
 def check_label(label: dict, where: str) -> None:
-    """A frame's label has the recipe's keys and one class id in 1..6 per instance, or UserError naming ``where``."""
+    """A frame's label has the recipe's keys, one class id in 1..6 per instance and, if it has handle_visibility,
+    one of those per instance; or UserError naming ``where``."""
     for key in LABEL_KEYS:
         if key not in label:
             raise UserError(f"{where} has no key '{key}'")
@@ -224,6 +225,10 @@ def check_label(label: dict, where: str) -> None:
     if len(ids) != len(label["instance_ids"]) or not np.all((ids >= 1) & (ids <= len(CATEGORIES))):
         raise UserError(f"{where}: expected one class id in 1..{len(CATEGORIES)} per instance, got "
                         f"{ids.tolist()} for {len(label['instance_ids'])} instances")
+    vis = label.get("handle_visibility")  # optional (SPD's CAMERA labels have none), one per instance if there
+    if vis is not None and np.asarray(vis).reshape(-1).shape != (len(label["instance_ids"]),):
+        raise UserError(f"{where}: expected one handle_visibility per instance ({len(label['instance_ids'])}), "
+                        f"got {np.asarray(vis).reshape(-1).tolist()}")
 
 
 def read_frame(prefix: str) -> Frame:

@@ -209,3 +209,6 @@ def test_a_label_with_a_class_id_out_of_range_or_missing_is_named():
             check_label(dict(label, class_ids=bad), "f_label.pkl")
     with pytest.raises(UserError, match="has no key 'scales'"):
         check_label({k: v for k, v in label.items() if k != "scales"}, "f_label.pkl")
+    check_label(dict(label, handle_visibility=np.array([0])), "f_label.pkl")
+    with pytest.raises(UserError, match="f_label.pkl: expected one handle_visibility per instance"):
+        check_label(dict(label, handle_visibility=np.array([1, 0])), "f_label.pkl")
