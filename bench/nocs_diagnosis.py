@@ -34,7 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from datagen.categories import CATEGORIES  # noqa: E402
 from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.dataset import EvalDataset, open_source  # noqa: E402
-from pipelines.pose import ransac_umeyama, recover_pose, unique_valid_rows  # noqa: E402
+from pipelines.metrics import pose_errors  # noqa: E402
+from pipelines.pose import ransac_umeyama, recover_pose, similarity_matrix, unique_valid_rows  # noqa: E402
 from pipelines.train import load_model  # noqa: E402
 
 
@@ -52,10 +53,6 @@ def _axis_scaled_rotation(source: np.ndarray, target: np.ndarray, rotation: np.n
         u, _, vt = np.linalg.svd(y.T @ (x * a))
         r = (u * np.array([1.0, 1.0, np.sign(np.linalg.det(u @ vt)) or 1.0])) @ vt
     return r
-
-
-def _angle(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)), -1.0, 1.0))))
 
 
 def main() -> None:
@@ -101,16 +98,19 @@ def main() -> None:
                 truth = s["nocs"].std(0)
                 for ax, name in enumerate("xyz"):
                     st["s" + name].append(float(nocs[j][:, ax].std() / max(truth[ax], 1e-9)))
-                R_true = s["rotation"].astype(np.float64)
-                R_est = est.sRT[:3, :3] / est.scale
-                st["up"].append(_angle(R_est[:, 1], R_true[:, 1]))
-                st["rot"].append(float(np.degrees(np.arccos(np.clip((np.trace(R_est.T @ R_true) - 1) / 2, -1, 1)))))
+                true = similarity_matrix(1.0, s["rotation"], np.zeros(3))[None]  # (1, 4, 4)
+                # symmetric: the angle between the y axes; not: the full rotation angle
+                (up, _), (rot, _) = pose_errors(np.repeat(est.sRT[None], 2, 0), np.repeat(true, 2, 0),
+                                                np.array([True, False]))
+                st["up"].append(float(up))
+                st["rot"].append(float(rot))
                 keep = unique_valid_rows(nocs[j], s["points"], s["raw_choose"])
                 res = ransac_umeyama(nocs[j][keep], s["points"][keep], np.random.default_rng(0))
                 if res.ok:
                     inl = keep[res.inliers]
                     R_axes = _axis_scaled_rotation(nocs[j][inl], s["points"][inl].astype(np.float64), res.rotation)
-                    st["up_axes"].append(_angle(R_axes[:, 1], R_true[:, 1]))
+                    axes = similarity_matrix(1.0, R_axes, np.zeros(3))[None]
+                    st["up_axes"].append(float(pose_errors(axes, true, np.array([True]))[0, 0]))
     print(f"{run}, {source.name} {args.split or cfg.eval.split}, {len(ds)} frames; uniform rows have entropy "
           f"log {priors.shape[1]} = {np.log(priors.shape[1]):.2f}\n")
     print("| category | instances | entropy | max A | spread | NOCS error | Umeyama scale / true | mean abs D | "

@@ -152,9 +152,9 @@ def run_train_eval(config: str | Path, out: str | Path | None = None, workers: i
         res = train(cfg, run_dir, priors, resume=True, validate=make_validator(cfg, priors), progress=progress)
         minutes = done.get("minutes", 0.0) + (time.perf_counter() - t0) / 60
         # a checkpoint trained elsewhere (torchrun): this call found it finished; its epochs' time is the record
-        from pipelines.train import read_checkpoint
+        from pipelines.train import history_minutes, read_checkpoint
 
-        epochs_min = sum(float(h.get("seconds", 0)) for h in read_checkpoint(res.checkpoint)["history"]) / 60
+        epochs_min = history_minutes(read_checkpoint(res.checkpoint)["history"])
         done = {"config_hash": chash, "epochs": res.epochs, "stopped_by_budget": res.stopped_by_budget,
                 "minutes": max(minutes, epochs_min)}
         atomic_write_text(done_path, json.dumps(done, indent=1) + "\n")
@@ -202,7 +202,7 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
     from pipelines.detection.data import FRAME_FILES, frame_instances
     from pipelines.detection.infer import detect_source
     from pipelines.detection.train import load_detector
-    from pipelines.train import resolve_device
+    from pipelines.train import history_minutes, resolve_device
 
     out = Path(out)
     net, _, state = load_detector(checkpoint, expect=cfg.detector)  # the architecture must match the config
@@ -220,7 +220,7 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
                        frames_per_s=round(len(s.frames) / s.seconds, 2), min_score=dc.min_score,
                        detector=f"Mask R-CNN {dc.backbone}-FPN, {dc.width} x {dc.height}",
                        train_epochs=len(state.get("history", [])),
-                       train_minutes=round(sum(float(h.get("seconds", 0)) for h in state.get("history", [])) / 60, 2),
+                       train_minutes=round(history_minutes(state.get("history", [])), 2),
                        train_images=int(sum(h.get("steps", 0) for h in state.get("history", [])) * dc.batch_size))
         atomic_write_text(tmp / "coco_metrics.json", json.dumps(metrics, indent=1) + "\n")
     _swap_in(ensure_dir(tmp), out)
@@ -257,7 +257,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     from pipelines.evaluate import load_results, metrics_json
     from pipelines.metrics import evaluate
     from pipelines.report import plot_curves, write_metrics, write_report_md
-    from pipelines.train import load_model, resolve_device
+    from pipelines.train import history_minutes, load_model, resolve_device
 
     source = _eval_source(cfg)
     n_frames = len(source.prefixes) if not cfg.eval.max_frames else min(cfg.eval.max_frames, len(source.prefixes))
@@ -297,7 +297,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         "epochs": len(hist), "train_steps": int(sum(h.get("steps", 0) for h in hist)),
         "batch_size": cfg.train.batch_size,
         # a folder of ``pipeline train`` alone has no train_done.json: then the epochs' own times
-        "train_minutes": float(train_facts.get("minutes", sum(float(h.get("seconds", 0.0)) for h in hist) / 60)),
+        "train_minutes": float(train_facts.get("minutes", history_minutes(hist))),
         "stopped_by_budget": bool(train_facts.get("stopped_by_budget", False)),
         "device": torch.cuda.get_device_name(device) if device.type == "cuda"
         else f"CPU ({platform.machine()}, {torch.get_num_threads()} threads)",

@@ -110,6 +110,11 @@ def read_checkpoint(path: str | Path) -> dict:
     return state
 
 
+def history_minutes(history: list[dict]) -> float:
+    """The training minutes of a checkpoint's history: the sum of its epochs' ``seconds``."""
+    return sum(float(h.get("seconds", 0.0)) for h in history) / 60
+
+
 def load_model(path: str | Path) -> tuple[torch.nn.Module, ModelConfig, dict]:
     """Rebuilds the network from a checkpoint alone; returns (net in eval mode, its config, the state)."""
     state = read_checkpoint(path)
@@ -262,7 +267,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
                       hidden_mugs_symmetric=tc.hidden_mugs_symmetric)
     # The budget covers earlier invocations too (their epochs' step time, from the checkpoint), so
     # a resumed run stops where an uninterrupted one would, give or take their validation time.
-    spent_min = sum(float(h.get("seconds", 0.0)) for h in history) / 60
+    spent_min = history_minutes(history)
     t_run = time.perf_counter()
     if tc.time_budget_min and spent_min >= tc.time_budget_min:
         return TrainResult(last, start, True)
