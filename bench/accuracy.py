@@ -54,6 +54,13 @@ def prepare(config: str, overrides: list[str]) -> None:
     t = time.perf_counter()
     ensure_dataset(cfg, workers=os.cpu_count() or 1)
     stage(f"frames ready in {time.perf_counter() - t:.0f} s: {cfg.dataset_root}")
+    if cfg.train.instance_cache:  # once, with every core, not twice at once inside the timed runs
+        from pipelines.instance_cache import ensure_cache
+        from pipelines.train import train_sources
+
+        t = time.perf_counter()
+        ensure_cache(train_sources(cfg), cfg.model.img_size, cfg.train.cache_dir, workers=os.cpu_count() or 1)
+        stage(f"instance cache ready in {time.perf_counter() - t:.0f} s")
 
 
 def launch(config: str, net: str, overrides: list[str], sequential: bool) -> subprocess.Popen:

@@ -4,20 +4,25 @@
 # sees (CAMERA25's split idea). The model here is the lite 6D-ViT; the SPD baseline is the same
 # file with `--set name=bench-spd --set model.rgb=psp --set model.point=mlp`. bench/accuracy.py
 # trains both at once, one core each, for the same wall-clock budget.
+# The recipe is the demo's (configs/default.yaml, whose comments give the measurements behind each
+# choice): 64 px crops, 256 points, batch 32, SPD's deformation weight 0.01, the instance cache, and
+# the depth scale check within the training sizes; its learning rate halves after 1300 steps, as in
+# the demo's recipe run for 45 minutes on one core (BENCHMARKS.md).
 name: bench
 dataset: data/bench
 meshes: {train: 50, val: 10, seed: 0}
 priors: {source: build, per_category: 50, iterations: 30}
-model: {rgb: pixelformer, point: pointformer, variant: lite, img_size: 96, n_pts: 512, nv_prior: 256,
-        center_points: true}
+model: {rgb: pixelformer, point: pointformer, variant: lite, img_size: 64, n_pts: 256, nv_prior: 256}
 train:
   epochs: 100                 # the budget ends training first
-  batch_size: 16
-  iters_per_epoch: 200
+  batch_size: 32
+  loss: {deform: 0.01}
+  iters_per_epoch: 100
   lr: 1.0e-3
-  lr_step_epochs: 4
+  lr_step_epochs: 13
   lr_gamma: 0.5
-  workers: 1
+  instance_cache: true        # bench/accuracy.py builds it before the timed runs
+  workers: 0
   threads: 1
   val_frames: 30
   time_budget_min: 60
@@ -43,7 +48,7 @@ detector:
   box_batch_per_image: 128
   time_budget_min: 60
   min_score: 0.5
-eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6}
+eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true}
 data:
   meshes: data/bench-meshes
   seed: 1

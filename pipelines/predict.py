@@ -34,6 +34,7 @@ from pipelines.evaluate import write_results
 from pipelines.metrics import chamfer_distance
 from pipelines.pose import PoseEstimate, model_size, recover_pose
 from pipelines.scale_check import FrameDepth, check_scale
+from pipelines.size_prior import admissible
 
 
 @dataclass
@@ -84,12 +85,14 @@ class StageTimes:
 
 @torch.inference_mode()
 def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
-                   times: StageTimes | None = None, depth_check: FrameDepth | None = None) -> list[PoseOutput]:
+                   times: StageTimes | None = None, depth_check: FrameDepth | None = None,
+                   size_range: np.ndarray | None = None) -> list[PoseOutput]:
     """The pose of each network-input sample, in batches.
 
     A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
     With ``depth_check`` (the samples' frame's depth and intrinsics) each Umeyama scale is checked
-    against the depth (``pipelines.scale_check``).
+    against the depth (``pipelines.scale_check``), among the sizes ``size_range`` (6, 2) admits for
+    the sample's category (``pipelines.size_prior``) where it is given.
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -107,8 +110,9 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
         t1 = time.perf_counter()
         for j, smp in enumerate(chunk):
             est = recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)
+            bounds = None if size_range is None else admissible(size_range, int(smp["cat_id"]))
             checked = est if depth_check is None else check_scale(est, nocs[j], smp["points"], smp["raw_choose"],
-                                                                   model[j], depth_check)
+                                                                   model[j], depth_check, size_bounds=bounds)
             out_list.append(PoseOutput(checked, model[j], checked.scale != est.scale))
         if times is not None:
             times.network += t1 - t
@@ -119,14 +123,15 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
 @torch.inference_mode()
 def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
             max_frames: int | None = None, batch_size: int = 16, seed: int = 0, results_dir: str | Path | None = None,
-            progress: bool = True, detections: str | Path | None = None, scale_check: bool = False
-            ) -> PredictionSummary:
+            progress: bool = True, detections: str | Path | None = None, scale_check: bool = False,
+            size_range: np.ndarray | None = None) -> PredictionSummary:
     """Runs the network over the frames of ``source``; writes one results pickle per frame if asked.
 
     Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
     results in SPD's layout), from the detected masks, classes and scores (the paper's setting;
     no reconstruction Chamfer then, as detections have no GT model). ``scale_check`` checks each
-    Umeyama scale against the frame's depth (``pipelines.scale_check``; not in the paper).
+    Umeyama scale against the frame's depth (``pipelines.scale_check``; not in the paper), within
+    the category sizes of ``size_range`` (6, 2) where given (``pipelines.size_prior``).
     """
     t0 = time.perf_counter()
     net.eval()
@@ -151,7 +156,7 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         pred_RTs, pred_scales = [], []
         check = FrameDepth.from_mm(item["data"].depth, source.K) if scale_check else None
         for smp, (est, model, corrected) in zip(samples, estimate_poses(net, samples, batch_size, rng,
-                                                                        depth_check=check)):
+                                                                        depth_check=check, size_range=size_range)):
             summary.pose_failures += int(not est.ok)
             summary.scales_corrected += int(corrected)
             pred_RTs.append(est.sRT)

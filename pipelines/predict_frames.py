@@ -9,8 +9,8 @@ unit) says otherwise. Intrinsics: ``--intrinsics FILE.json`` or the four flags, 
 Instances: the run's detector (score >= ``min_score``), or given masks (``--masks``: a folder in the
 detections layout of ``pipeline detect``, ``results_<last three prefix parts>.pkl``). Each goes
 through the run's pose network (the SPD crop recipe, no augmentation) and Umeyama + RANSAC, exactly
-as ``pipeline eval`` does, with the scale checked against the depth where the run's config has
-``eval.scale_check``.
+as ``pipeline eval`` does, with the scale checked against the depth (within the training sizes the
+checkpoint stores) where the run's config has ``eval.scale_check``.
 
 Output under ``out``, per frame (prefix relative to the input's root): ``<prefix>_poses.json``
 (objects: category, score, cam_T_obj 4 x 4 = [sR | t] in the OpenCV camera frame, metres; scale s;
@@ -234,6 +234,7 @@ class RunModels(NamedTuple):
     priors: np.ndarray  # (6, nv_prior, 3), the run's own
     detector: Any  # Mask R-CNN, or None with --masks
     dc: Any  # its DetectorConfig (the run config's thresholds), or None
+    size_range: np.ndarray | None  # (6, 2) the training sizes the scale check keeps to (pipelines.size_prior)
 
 
 def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
@@ -276,7 +277,9 @@ def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
             dc = cfg.detector
         det.roi_heads.detections_per_img = dc.max_detections
         det = det.to(dev)
-    return RunModels(cfg, net, mcfg, priors, det, dc)
+    from pipelines.size_prior import checkpoint_size_range
+
+    return RunModels(cfg, net, mcfg, priors, det, dc, checkpoint_size_range(state, f"checkpoint {ckpt}"))
 
 
 def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsics: str | None = None,
@@ -292,7 +295,7 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
         raise UserError(f"--batch-size must be >= 1, got {batch_size}")
     root, frames = find_frames(input, depth)
     intr = resolve_intrinsics(root, intrinsics, flags)
-    cfg, net, mcfg, priors, det_net, dc = load_run(run, device, detector=masks is None)
+    cfg, net, mcfg, priors, det_net, dc, sizes = load_run(run, device, detector=masks is None)
     if masks is not None and not Path(masks).is_dir():
         raise UserError(f"masks folder not found: {masks}")
     thr = min_score if min_score is not None else (dc.min_score if dc is not None else 0.0)
@@ -332,7 +335,7 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
                 continue
             try:
                 _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
-                           cfg.eval.scale_check)
+                           cfg.eval.scale_check, sizes)
             except UserError as e:
                 summary.failed.append((f.name, str(e)))
             except (ValueError, KeyError, IndexError) as e:  # a malformed masks or label file
@@ -342,7 +345,7 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
 
 
 def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
-               scale_check: bool) -> None:
+               scale_check: bool, size_range: np.ndarray | None) -> None:
     insts = _instances(det, thr)
     if any(m.shape != dep.shape for _, _, _, m in insts):
         raise UserError(f"{f.name}: its masks are not {dep.shape[1]} x {dep.shape[0]}")
@@ -355,7 +358,7 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
         samples.append(smp)
         kept.append((c, score, roi, m))
     check = FrameDepth.from_mm(dep, intr.K) if scale_check else None
-    ests = estimate_poses(net, samples, 16, rng, times, depth_check=check)
+    ests = estimate_poses(net, samples, 16, rng, times, depth_check=check, size_range=size_range)
     t = time.perf_counter()
     objects, img = [], rgb
     for (c, score, _roi, m), (est, _, _) in zip(kept, ests):

@@ -127,8 +127,9 @@ def _error_rows(data: dict[str, Any]) -> list[str]:
 def _pose_recovery(run: dict[str, Any], wd: dict[str, Any] | None) -> str:
     if not run.get("scale_check"):
         return "Umeyama + RANSAC (the paper's)"
+    sizes = f"; {run['size_range']}" if run.get("size_range") else ""
     text = (f"Umeyama + RANSAC, each scale checked against the depth image (pipelines/scale_check.py, not in the "
-            f"paper): {run['scales_corrected']} of {run['eval_instances']} corrected with ground-truth masks")
+            f"paper{sizes}): {run['scales_corrected']} of {run['eval_instances']} corrected with ground-truth masks")
     if wd is not None:
         text += f", {wd['scales_corrected']} of {wd['instances']} on detections"
     return text

@@ -109,11 +109,17 @@ def make_validator(cfg: PipelineConfig, priors: np.ndarray):
     from pipelines.predict import predict
 
     source = _eval_source(cfg)
+    sizes: list = []  # the training sizes, read at the first validation (the scale check's range)
 
     def validate(net, epoch: int) -> dict:
+        if cfg.eval.scale_check and not sizes:
+            from pipelines.size_prior import training_size_range
+            from pipelines.train import train_sources
+
+            sizes.append(training_size_range(train_sources(cfg)))
         s = predict(net, source, priors, cfg.model.img_size, cfg.model.n_pts, max_frames=cfg.train.val_frames,
                     batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=False,
-                    scale_check=cfg.eval.scale_check)
+                    scale_check=cfg.eval.scale_check, size_range=sizes[0] if sizes else None)
         net.train()
         if not s.results:
             return {}
@@ -242,6 +248,21 @@ def _swap_in(tmp: Path, res_dir: Path) -> None:
     os.replace(tmp, res_dir)
 
 
+def _size_range(cfg: PipelineConfig, state: dict, ckpt: Path) -> tuple[np.ndarray | None, str]:
+    """The category sizes the scale check keeps to, and where they come from: the checkpoint's, else (a
+    checkpoint from before they were stored) the config's training labels, else none."""
+    from pipelines.size_prior import checkpoint_size_range, training_size_range
+    from pipelines.train import train_sources
+
+    r = checkpoint_size_range(state, f"checkpoint {ckpt}")
+    if r is not None:
+        return r, "within the checkpoint's training sizes"
+    try:
+        return training_size_range(train_sources(cfg)), "within the sizes of the config's training labels"
+    except UserError:
+        return None, "no size range: the checkpoint has none and the training labels are not here"
+
+
 def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_how: str, train_facts: dict,
                  checkpoint: Path | None = None, progress: bool = True) -> dict:
     """Predictions -> results pickles -> metrics.json -> report.md, plots and box images.
@@ -274,10 +295,11 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     check_priors(state, priors, f"checkpoint {ckpt}")
     device = resolve_device(cfg.train.device)
     net = net.to(device)
+    size_range, sizes_from = _size_range(cfg, state, ckpt) if cfg.eval.scale_check else (None, "")
     common = dict(net=net, source=source, priors=priors, img_size=mcfg.img_size, n_pts=mcfg.n_pts,
                   max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress,
-                  scale_check=cfg.eval.scale_check)
-    check = ", scales checked against depth" if cfg.eval.scale_check else ""
+                  scale_check=cfg.eval.scale_check, size_range=size_range)
+    check = f", scales checked against depth ({sizes_from})" if cfg.eval.scale_check else ""
     stage(f"eval: {n_frames} frames of {source.name}, ground-truth masks{check}")
     s, gt_tmp = _predict_partial(run_dir / "results", **common)
     if not s.results:
@@ -302,7 +324,8 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         "device": torch.cuda.get_device_name(device) if device.type == "cuda"
         else f"CPU ({platform.machine()}, {torch.get_num_threads()} threads)",
         "eval_instances": s.instances, "pose_failures": s.pose_failures, "eval_seconds": round(s.seconds, 1),
-        "scale_check": cfg.eval.scale_check, "scales_corrected": s.scales_corrected,
+        "scale_check": cfg.eval.scale_check, "size_range": sizes_from,
+        "scales_corrected": s.scales_corrected,
         "skipped_frames": s.skipped_frames, "priors": priors_how, "config": str(run_dir / "config.yaml"),
     }
     extra = {}

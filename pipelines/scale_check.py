@@ -25,6 +25,14 @@ placed model is X_k = mean(observed) + k s R (model - mean(NOCS)). Each k costs
   of the placed object's diagonal) from every placed model point. It grows as k shrinks.
 
 The k of least cost wins (ties to the smaller |log k|, so a consistent pose keeps k = 1).
+
+With the category's size range (``pipelines.size_prior``: the training instances' box diagonals,
+widened by a quarter either way), k is searched over the 4 % steps whose box lies in that range
+instead of the fixed grid. Where the depth cannot decide, the range's geometric middle is taken:
+no k fits (least cost above NO_FIT_COST: the rotation is wrong, or the object is cut by the
+image border) or every k fits alike (costs within FLAT_COST: a sliver with no depth around it).
+Without the range such poses came out a quarter to five times their object's size.
+
 ``margin`` is absolute: a pose with a somewhat wrong rotation sticks out of the observed surface
 by part of the object's depth, and 5 cm (about a third of a mug or camera) tolerates that, so the
 check corrects gross scale errors, not rotations.
@@ -51,7 +59,10 @@ VIOLATION_TOLERANCE = 0.05
 RIM_PX = 2
 COVERAGE_WEIGHT = 0.5
 UNEXPLAINED_FRACTION = 0.1
-K_GRID = np.exp(0.04 * np.arange(-35, 7))  # 0.247 ... 1.27 in steps of 4 %, k = 1 included
+NO_FIT_COST = 0.2  # with a size range: above this least cost no scale fits the depth (a wrong rotation, a cut object)
+FLAT_COST = 0.02  # with a size range: costs this close say nothing (a sliver at the border, no depth around it)
+STEP = 0.04  # log step of the scale factors: 4 %
+K_GRID = np.exp(STEP * np.arange(-35, 7))  # 0.247 ... 1.27, k = 1 included
 
 
 def _check(name: str, a: np.ndarray, shape: str) -> np.ndarray:
@@ -117,13 +128,42 @@ def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarra
     return violated + COVERAGE_WEIGHT * unexplained
 
 
+def scale_grid(bounds: tuple[float, float] | None, diagonal: float, ks: np.ndarray = K_GRID) -> np.ndarray:
+    """The scale factors k to try: ``ks`` without ``bounds``; with them (the box diagonals in metres a pose
+    may have, ``size_prior.admissible``), every 4 % step (k = 1 among the steps) whose box ``k * diagonal``
+    lies within them, or, where the bounds are narrower than a step, the one k nearest 1 within them.
+    """
+    if bounds is None:
+        return ks
+    if not diagonal > 0:
+        raise ValueError(f"scale check: expected a positive box diagonal, got {diagonal}")
+    lo, hi = bounds[0] / diagonal, bounds[1] / diagonal
+    if not 0 < lo <= hi:
+        raise ValueError(f"scale check: expected bounds 0 < smallest <= largest, got {bounds}")
+    steps = np.exp(STEP * np.arange(np.ceil(np.log(lo) / STEP), np.floor(np.log(hi) / STEP) + 1))
+    return steps if len(steps) else np.array([min(max(1.0, lo), hi)])
+
+
+def choose_scale(ks: np.ndarray, cost: np.ndarray, typical: float | None = None) -> float:
+    """The k of least cost, ties to the smallest |log k| (a consistent pose keeps k = 1). With ``typical``
+    (the k of the category's typical size): that k's nearest step where the depth cannot decide, i.e.
+    no k fits (least cost above NO_FIT_COST) or all fit alike (costs within FLAT_COST)."""
+    if typical is not None and (cost.min() > NO_FIT_COST or np.ptp(cost) < FLAT_COST):
+        return float(ks[np.argmin(np.abs(np.log(ks / typical)))])
+    return float(ks[np.lexsort((np.abs(np.log(ks)), cost))[0]])
+
+
 def check_scale(est: PoseEstimate, nocs: np.ndarray, points: np.ndarray, choose: np.ndarray, model: np.ndarray,
-                frame: FrameDepth, margin: float = MARGIN_M, ks: np.ndarray = K_GRID) -> PoseEstimate:
+                frame: FrameDepth, margin: float = MARGIN_M, ks: np.ndarray = K_GRID,
+                size_bounds: tuple[float, float] | None = None) -> PoseEstimate:
     """``est`` (from ``pose.recover_pose`` on the same nocs, points and choose) with its scale and
     translation re-chosen against the frame's depth; the rotation and size are kept.
 
     nocs, points (N, 3) and choose (N,) as for ``recover_pose`` (repeated indices count once);
-    model (Nc, 3) the reconstructed model. A failed estimate (``ok`` False) is returned as it is.
+    model (Nc, 3) the reconstructed model. ``size_bounds``: the box diagonals (metres) the object
+    may have (``size_prior.admissible``): the scale is then chosen among those only (``scale_grid``),
+    and where the depth cannot decide, their geometric middle is taken (``choose_scale``).
+    A failed estimate (``ok`` False) is returned as it is.
     """
     nocs = _check("nocs", nocs, "(N, 3)")
     points = _check("points", points, "(N, 3)")
@@ -142,8 +182,10 @@ def check_scale(est: PoseEstimate, nocs: np.ndarray, points: np.ndarray, choose:
     R = sR / s
     center, mu_nocs = points[keep].mean(0), nocs[keep].mean(0)
     placed_unit = s * (model - mu_nocs) @ R.T  # (Nc, 3)
+    diagonal = s * float(np.linalg.norm(est.size))  # Umeyama's box diagonal, metres
+    ks = scale_grid(size_bounds, diagonal, ks)
     cost = scale_costs(placed_unit, center, points[keep], frame, ks, s, margin)
-    order = np.lexsort((np.abs(np.log(ks)), cost))  # least cost, then nearest k = 1
-    k = float(ks[order[0]])
+    typical = None if size_bounds is None else float(np.sqrt(size_bounds[0] * size_bounds[1])) / diagonal
+    k = choose_scale(ks, cost, typical)
     t = center - k * s * R @ mu_nocs
     return PoseEstimate(similarity_matrix(k * s, R, t), k * s, est.size, True)

@@ -39,6 +39,7 @@ from model.registry import ModelConfig, build_model
 from pipelines import distributed as ddp
 from pipelines.config import PipelineConfig, SourceConfig
 from pipelines.dataset import FrameSource, TrainDataset, collate, open_source, worker_init
+from pipelines.size_prior import training_size_range
 
 CHECKPOINT_VERSION = 1
 LOG_FIELDS = ("epoch", "loss", "cd", "cor", "deform", "spar", "ce", "lr", "steps", "seconds", "samples_per_s",
@@ -85,7 +86,9 @@ def check_priors(state: dict, priors: np.ndarray, what: str) -> None:
 
 
 def save_checkpoint(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer, sched: Any, epoch: int,
-                    cfg: PipelineConfig, history: list[dict], priors: np.ndarray | None = None) -> None:
+                    cfg: PipelineConfig, history: list[dict], priors: np.ndarray | None = None,
+                    size_range: np.ndarray | None = None) -> None:
+    """The training state; ``size_range`` (6, 2) the training instances' sizes (``pipelines.size_prior``)."""
     state = {
         "version": CHECKPOINT_VERSION, "epoch": epoch, "config": to_dict(cfg), "model_config": to_dict(cfg.model),
         "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
@@ -94,6 +97,8 @@ def save_checkpoint(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer
     }
     if priors is not None:
         state["priors_sha"] = priors_sha(priors)
+    if size_range is not None:
+        state["size_range"] = np.asarray(size_range, dtype=np.float64).tolist()
     atomic_write(path, lambda p: torch.save(state, p))
 
 
@@ -251,6 +256,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     model = ddp.wrap(net, d, device)
 
     sources = train_sources(cfg)
+    size_range = training_size_range(sources) if main else None  # into the checkpoint, for the scale check
     n_items = sum(len(s.prefixes) for s in sources)
     length = tc.iters_per_epoch * tc.batch_size if tc.iters_per_epoch else n_items
     cache = None
@@ -325,7 +331,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
             row.update({f"val_{k}": round(v, 4) for k, v in validate(net, epoch).items()})
         history.append(row)
         if main:
-            save_checkpoint(last, net, opt, sched, epoch, cfg, history, priors)
+            save_checkpoint(last, net, opt, sched, epoch, cfg, history, priors, size_range)
             append_log(log_path, row)
         if progress:
             val = " ".join(f"{k}={row[k]}" for k in row if k.startswith("val_"))

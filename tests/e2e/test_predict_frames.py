@@ -85,12 +85,14 @@ def test_poses_equal_those_of_eval_for_the_same_checkpoint_and_masks(run_folder,
 
 
 def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_input, tmp_path):
-    """eval.scale_check in the run's config: pipeline predict checks the scales as eval does."""
+    """eval.scale_check in the run's config: pipeline predict checks the scales as eval does, within the
+    checkpoint's training sizes."""
     import dataclasses
 
     from datagen.configtools import save_config
     from pipelines.predict import predict
     from pipelines.predict_frames import predict_frames
+    from pipelines.size_prior import checkpoint_size_range
     from pipelines.train import load_model
 
     cfg, run, priors = run_folder
@@ -100,8 +102,11 @@ def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_inpu
     save_config(dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, scale_check=True)), checked / "config.yaml")
     s = predict_frames(checked, inp, tmp_path / "out", masks=str(masks), progress=False)
     assert s.frames == len(source.prefixes) and not s.failed
-    net, mcfg, _ = load_model(run / "checkpoints" / "last.pt")
-    ref = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False, scale_check=True)
+    net, mcfg, state = load_model(run / "checkpoints" / "last.pt")
+    sizes = checkpoint_size_range(state, "last.pt")  # the training sizes the check keeps to travel in the checkpoint
+    assert sizes is not None
+    ref = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False, scale_check=True,
+                  size_range=sizes)
     plain = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False)
     # a one-step network's NOCS are collapsed: the check changes some of its scales
     assert any(not np.allclose(a["pred_RTs"], b["pred_RTs"]) for a, b in zip(ref.results, plain.results))

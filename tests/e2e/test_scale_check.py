@@ -44,3 +44,43 @@ def test_scale_check_undoes_collapsed_nocs(tiny_world) -> None:
     print("collapsed NOCS, ratio after the check:", np.round(np.percentile(after, [0, 10, 50, 90, 100]), 3))
     assert np.mean((after > 0.75) & (after < 1.33)) >= 0.8
     assert np.all(after < 2.0)
+
+
+def test_training_size_range_spans_the_instances_the_labels_show(tiny_world) -> None:
+    """Against the library: a non-mug model's box diagonal is 1, so its size is its meta.scale."""
+    import json
+
+    from datagen.categories import CATEGORIES
+    from datagen.nocs_io import read_label
+    from pipelines.config import load_pipeline_config
+    from pipelines.size_prior import admissible, check_size_range, training_size_range
+    from pipelines.train import train_sources
+    from tests.e2e.conftest import write_config
+
+    cfg = load_pipeline_config(write_config(tiny_world))
+    sources = train_sources(cfg)
+    got = check_size_range(training_size_range(sources))
+    want: dict[int, list[float]] = {}
+    for p in sources[0].prefixes:
+        lab = read_label(f"{sources[0].root / p}_label.pkl")
+        for c, name in zip(lab["class_ids"], lab["model_list"]):
+            meta = json.loads((tiny_world / "meshes" / "models" / "train" / CATEGORIES[c - 1] / name /
+                               "meta.json").read_text())
+            want.setdefault(int(c) - 1, []).append(meta["scale"])
+    for c in range(len(CATEGORIES)):
+        if c not in want:
+            assert np.isnan(got[c]).all() and admissible(got, c) is None
+        elif CATEGORIES[c] != "mug":  # mugs are measured in SPD's mug frame, wider than the tight box
+            np.testing.assert_allclose(got[c], [min(want[c]), max(want[c])], rtol=0.03)
+            lo, hi = admissible(got, c)
+            assert lo == pytest.approx(got[c, 0] / 1.25) and hi == pytest.approx(got[c, 1] * 1.25)
+    # one label per source is enough to give a range; fewer than one frame is refused
+    assert np.isfinite(training_size_range(sources, max_frames=1)).any()
+    with pytest.raises(ValueError, match="max_frames"):
+        training_size_range(sources, max_frames=0)
+    with pytest.raises(ValueError, match=r"\(6, 2\)"):
+        check_size_range(got[:5])
+    bad = np.ones((len(CATEGORIES), 2))
+    bad[0] = [0.3, 0.2]
+    with pytest.raises(ValueError, match="smallest <= largest"):
+        check_size_range(bad)

@@ -59,9 +59,17 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
     metrics = json.loads((run / "metrics.json").read_text())
     run_facts, wd = metrics["run"], metrics["with_detections"]
     assert run_facts["scale_check"] is True and 0 <= run_facts["scales_corrected"] <= run_facts["eval_instances"]
-    assert (f"each scale checked against the depth image (pipelines/scale_check.py, not in the paper): "
-            f"{run_facts['scales_corrected']} of {run_facts['eval_instances']} corrected with ground-truth masks, "
-            f"{wd['scales_corrected']} of {wd['instances']} on detections.") in (run / "report.md").read_text()
+    assert run_facts["size_range"] == "within the checkpoint's training sizes"
+    assert (f"each scale checked against the depth image (pipelines/scale_check.py, not in the paper; within the "
+            f"checkpoint's training sizes): {run_facts['scales_corrected']} of {run_facts['eval_instances']} corrected "
+            f"with ground-truth masks, {wd['scales_corrected']} of {wd['instances']} on detections.") in \
+        (run / "report.md").read_text()
+    # the checkpoint carries its training sizes (pipelines/size_prior.py), for pipeline predict on a user's frames
+    from pipelines.size_prior import checkpoint_size_range, training_size_range
+    from pipelines.train import train_sources
+
+    stored = checkpoint_size_range(read_checkpoint(run / "checkpoints" / "last.pt"), "last.pt")
+    np.testing.assert_array_equal(stored, training_size_range(train_sources(load_pipeline_config(cfg_path))))
 
 
 def quick_config(folder, **train):

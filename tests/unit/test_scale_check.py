@@ -109,3 +109,63 @@ def test_failed_estimates_pass_through_and_bad_shapes_raise() -> None:
         scale_costs(model, t, pts, frame, np.array([0.0, 1.0]), 0.2)
     with pytest.raises(ValueError, match=r"model \(Nc, 3\)"):
         check_scale(failed, front, pts, np.arange(len(pts)), model[:, :2], frame)
+
+
+def test_scale_grid_keeps_to_the_bounds() -> None:
+    from pipelines.scale_check import K_GRID, STEP, scale_grid
+
+    assert scale_grid(None, 0.3) is K_GRID
+    d = 0.3  # Umeyama's box diagonal
+    for bounds in [(0.2, 0.35), (0.02, 0.05), (0.5, 2.0), (0.301, 0.302)]:
+        ks = scale_grid(bounds, d)
+        assert len(ks) >= 1
+        assert np.all(ks * d >= bounds[0] * (1 - 1e-12)) and np.all(ks * d <= bounds[1] * (1 + 1e-12)), bounds
+        if len(ks) > 1:  # 4 % steps from end to end, k = 1 on the lattice
+            np.testing.assert_allclose(np.diff(np.log(ks)), STEP)
+            np.testing.assert_allclose(np.log(ks) / STEP, np.round(np.log(ks) / STEP), atol=1e-9)
+            assert ks.min() * d < bounds[0] * np.exp(STEP) and ks.max() * d > bounds[1] / np.exp(STEP)
+    assert 1.0 in scale_grid((0.2, 0.35), d)
+    assert scale_grid((0.301, 0.302), d) == pytest.approx([0.301 / 0.3])  # narrower than a step: nearest 1
+    with pytest.raises(ValueError, match="bounds"):
+        scale_grid((0.3, 0.2), d)
+    with pytest.raises(ValueError, match="diagonal"):
+        scale_grid((0.2, 0.3), 0.0)
+
+
+def test_choose_scale_takes_the_typical_size_only_where_the_depth_cannot_decide() -> None:
+    from pipelines.scale_check import FLAT_COST, NO_FIT_COST, choose_scale
+
+    ks = np.exp(0.04 * np.arange(-10, 11))
+    fits = np.abs(np.log(ks / ks[3]))  # a clear minimum at ks[3]
+    assert choose_scale(ks, fits) == ks[3] and choose_scale(ks, fits, typical=ks[15]) == ks[3]
+    flat = np.full(len(ks), 0.3)
+    assert choose_scale(ks, flat) == 1.0  # ties: k = 1
+    assert choose_scale(ks, flat + 0.5 * FLAT_COST * np.linspace(0, 1, len(ks)), typical=ks[15] * 1.01) == ks[15]
+    no_fit = NO_FIT_COST + 0.1 + fits
+    assert choose_scale(ks, no_fit) == ks[3] and choose_scale(ks, no_fit, typical=ks[18]) == ks[18]
+
+
+def test_size_bounds_hold_where_the_depth_says_nothing() -> None:
+    s_true = 0.2
+    depth, model, front, pts, t = _flat_scene(s_true)
+    face = depth < 900
+    depth[~face] = 0  # no depth but the cube's face: no scale violates free space
+    frame = FrameDepth.from_mm(depth, SCENE_K)
+    choose = np.arange(len(pts))
+    nocs = 0.2 * front  # collapsed to 20 %: Umeyama's scale 5 x
+    big = PoseEstimate(similarity_matrix(5 * s_true, np.eye(3), pts.mean(0) - 5 * s_true * nocs.mean(0)),
+                       5 * s_true, np.ones(3), True)
+    free = check_scale(big, nocs, pts, choose, model, frame)
+    assert free.scale > 1.5 * s_true  # the cost alone cannot tell: the smallest |log k| of K_GRID wins
+    diag = s_true * np.sqrt(3)  # est.size is ones(3): the box diagonal is sqrt(3) s
+    bounds = (0.6 * diag, 1.5 * diag)
+    held = check_scale(big, nocs, pts, choose, model, frame, size_bounds=bounds)
+    assert bounds[0] <= held.scale * np.sqrt(3) <= bounds[1] * (1 + 1e-12)
+    np.testing.assert_allclose(held.sRT[:3, :3] / held.scale, np.eye(3), atol=1e-12)
+    # with the wall behind it the depth decides within the bounds: the true pose is kept, the 5 x one undone
+    depth, *_ = _flat_scene(s_true)
+    frame = FrameDepth.from_mm(depth, SCENE_K)
+    true = PoseEstimate(similarity_matrix(s_true, np.eye(3), t), s_true, np.ones(3), True)
+    assert check_scale(true, front, pts, choose, model, frame, size_bounds=bounds).scale == pytest.approx(s_true)
+    fixed = check_scale(big, nocs, pts, choose, model, frame, size_bounds=(0.5 * diag, 2 * diag))
+    assert 0.75 * s_true < fixed.scale < 1.33 * s_true
