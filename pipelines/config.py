@@ -213,6 +213,9 @@ class EvalConfig:
     # check each Umeyama scale against the depth image and correct gross errors (pipelines/scale_check.py);
     # not in SPD or 6D-ViT, whose pose is Umeyama + RANSAC alone
     scale_check: bool = False
+    # with the scale check: keep each scale to the category's training sizes, widened by a quarter either way
+    # (pipelines/size_prior.py; the range travels in the checkpoint); false: the depth alone decides
+    size_range: bool = True
 
     def __post_init__(self) -> None:
         if self.masks == "detections" and not self.detections:

@@ -335,7 +335,7 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
                 continue
             try:
                 _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
-                           cfg.eval.scale_check, sizes)
+                           cfg.eval.scale_check, sizes if cfg.eval.size_range else None)
             except UserError as e:
                 summary.failed.append((f.name, str(e)))
             except (ValueError, KeyError, IndexError) as e:  # a malformed masks or label file

@@ -112,7 +112,7 @@ def make_validator(cfg: PipelineConfig, priors: np.ndarray):
     sizes: list = []  # the training sizes, read at the first validation (the scale check's range)
 
     def validate(net, epoch: int) -> dict:
-        if cfg.eval.scale_check and not sizes:
+        if cfg.eval.scale_check and cfg.eval.size_range and not sizes:
             from pipelines.size_prior import training_size_range
             from pipelines.train import train_sources
 
@@ -295,7 +295,10 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     check_priors(state, priors, f"checkpoint {ckpt}")
     device = resolve_device(cfg.train.device)
     net = net.to(device)
-    size_range, sizes_from = _size_range(cfg, state, ckpt) if cfg.eval.scale_check else (None, "")
+    size_range, sizes_from = (None, "")
+    if cfg.eval.scale_check:
+        size_range, sizes_from = _size_range(cfg, state, ckpt) if cfg.eval.size_range else \
+            (None, "no size range: eval.size_range is false")
     common = dict(net=net, source=source, priors=priors, img_size=mcfg.img_size, n_pts=mcfg.n_pts,
                   max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress,
                   scale_check=cfg.eval.scale_check, size_range=size_range)

@@ -84,3 +84,25 @@ def test_training_size_range_spans_the_instances_the_labels_show(tiny_world) -> 
     bad[0] = [0.3, 0.2]
     with pytest.raises(ValueError, match="smallest <= largest"):
         check_size_range(bad)
+
+
+def test_eval_of_a_checkpoint_without_sizes_reads_them_from_the_training_labels(tiny_world, tmp_path) -> None:
+    from pipelines.config import load_pipeline_config
+    from pipelines.run import _size_range
+    from pipelines.size_prior import training_size_range
+    from pipelines.train import train_sources
+    from tests.e2e.conftest import write_config
+
+    cfg = load_pipeline_config(write_config(tiny_world))
+    stored = np.full((6, 2), 0.2)
+    r, how = _size_range(cfg, {"size_range": stored.tolist()}, tmp_path / "last.pt")
+    np.testing.assert_array_equal(r, stored)
+    assert how == "within the checkpoint's training sizes"
+    r, how = _size_range(cfg, {}, tmp_path / "last.pt")  # a checkpoint from before sizes were stored
+    np.testing.assert_array_equal(r, training_size_range(train_sources(cfg)))
+    assert how == "within the sizes of the config's training labels"
+    elsewhere = load_pipeline_config(write_config(tmp_path))  # its frames were never rendered
+    r, how = _size_range(elsewhere, {}, tmp_path / "last.pt")
+    assert r is None and how.startswith("no size range")
+    with pytest.raises(ValueError, match="size_range"):
+        _size_range(cfg, {"size_range": [[0.2, 0.1]] * 6}, tmp_path / "last.pt")

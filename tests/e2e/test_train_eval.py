@@ -70,6 +70,13 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
 
     stored = checkpoint_size_range(read_checkpoint(run / "checkpoints" / "last.pt"), "last.pt")
     np.testing.assert_array_equal(stored, training_size_range(train_sources(load_pipeline_config(cfg_path))))
+    # eval.size_range false: the depth alone decides
+    proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "eval", "--config", str(cfg_path), "--out", str(run),
+                           "--set", "eval.scale_check=true", "--set", "eval.size_range=false"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    facts = json.loads((run / "metrics.json").read_text())["run"]
+    assert facts["size_range"] == "no size range: eval.size_range is false"
 
 
 def quick_config(folder, **train):
