@@ -52,10 +52,11 @@ detector:
   time_budget_min: 5
   min_score: 0.5
 # scale_check: Umeyama's scale checked against the depth image (pipelines/scale_check.py; not in the paper).
-# An 8-minute network cannot yet tell camera, laptop and mug orientations apart, its NOCS estimate of them
-# collapses towards the model's middle and Umeyama's scale comes out about 3 x. On the demo's three seeds the
-# check cut the scale failures from 269-280 to 66-77 of 575 poses and raised 3D50 from 30.8-33.6 to 47.2-48.8
-# (BENCHMARKS.md, "Accuracy per CPU-hour").
+# An 8-minute network cannot yet tell camera and mug orientations apart, its NOCS estimate of them collapses
+# towards the model's middle and Umeyama's scale comes out about 3 x. size_range (default true) keeps the
+# checked scale within the category's training sizes, widened by a quarter (pipelines/size_prior.py). On the
+# seed-0 demo: 208 scale failures of 575 poses without the check, 16 with the depth alone, 0 within the
+# sizes; 3D50 40.5 / 60.5 / 60.9 (BENCHMARKS.md, "Scale failures").
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true}
 data:
   meshes: data/meshes          # datagen meshes --out data/meshes (train and val instances)
