@@ -109,17 +109,12 @@ def make_validator(cfg: PipelineConfig, priors: np.ndarray):
     from pipelines.predict import predict
 
     source = _eval_source(cfg)
-    sizes: list = []  # the training sizes, read at the first validation (the scale check's range)
 
-    def validate(net, epoch: int) -> dict:
-        if cfg.eval.scale_check and cfg.eval.size_range and not sizes:
-            from pipelines.size_prior import training_size_range
-            from pipelines.train import train_sources
-
-            sizes.append(training_size_range(train_sources(cfg)))
+    def validate(net, epoch: int, size_range: np.ndarray | None = None) -> dict:
+        sizes = size_range if cfg.eval.size_range else None
         s = predict(net, source, priors, cfg.model.img_size, cfg.model.n_pts, max_frames=cfg.train.val_frames,
                     batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=False,
-                    scale_check=cfg.eval.scale_check, size_range=sizes[0] if sizes else None)
+                    scale_check=cfg.eval.scale_check, size_range=sizes)
         net.train()
         if not s.results:
             return {}
@@ -249,11 +244,14 @@ def _swap_in(tmp: Path, res_dir: Path) -> None:
 
 
 def _size_range(cfg: PipelineConfig, state: dict, ckpt: Path) -> tuple[np.ndarray | None, str]:
-    """The category sizes the scale check keeps to, and where they come from: the checkpoint's, else (a
-    checkpoint from before they were stored) the config's training labels, else none."""
+    """The category sizes the scale check keeps to, and where they come from: none where ``eval.size_range``
+    is false, else the checkpoint's, else (a checkpoint from before they were stored) the config's training
+    labels, else none."""
     from pipelines.size_prior import checkpoint_size_range, training_size_range
     from pipelines.train import train_sources
 
+    if not cfg.eval.size_range:
+        return None, "no size range: eval.size_range is false"
     r = checkpoint_size_range(state, f"checkpoint {ckpt}")
     if r is not None:
         return r, "within the checkpoint's training sizes"
@@ -295,10 +293,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     check_priors(state, priors, f"checkpoint {ckpt}")
     device = resolve_device(cfg.train.device)
     net = net.to(device)
-    size_range, sizes_from = (None, "")
-    if cfg.eval.scale_check:
-        size_range, sizes_from = _size_range(cfg, state, ckpt) if cfg.eval.size_range else \
-            (None, "no size range: eval.size_range is false")
+    size_range, sizes_from = _size_range(cfg, state, ckpt) if cfg.eval.scale_check else (None, "")
     common = dict(net=net, source=source, priors=priors, img_size=mcfg.img_size, n_pts=mcfg.n_pts,
                   max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress,
                   scale_check=cfg.eval.scale_check, size_range=size_range)

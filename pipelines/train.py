@@ -215,7 +215,8 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
           validate=None, progress: bool = True) -> TrainResult:
     """Trains ``cfg.model``; returns the last checkpoint, the epochs done and whether the budget stopped it.
 
-    ``validate(net, epoch) -> dict`` (optional) scores the quick validation subset (rank 0 only).
+    ``validate(net, epoch, size_range) -> dict`` (optional) scores the quick validation subset (rank 0
+    only); ``size_range`` is the training sizes this run stores in its checkpoint (``pipelines.size_prior``).
     """
     run_dir = Path(run_dir)
     last = run_dir / "checkpoints" / "last.pt"
@@ -328,7 +329,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
                "samples_per_s": round(samples / max(secs, 1e-9), 2), "skipped": int(skipped),
                "processes": d.world}
         if validate is not None and tc.val_frames and main:
-            row.update({f"val_{k}": round(v, 4) for k, v in validate(net, epoch).items()})
+            row.update({f"val_{k}": round(v, 4) for k, v in validate(net, epoch, size_range).items()})
         history.append(row)
         if main:
             save_checkpoint(last, net, opt, sched, epoch, cfg, history, priors, size_range)
