@@ -6,7 +6,7 @@
 # trains both at once, one core each, for the same wall-clock budget.
 # The recipe is the demo's (configs/default.yaml, whose comments give the measurements behind each
 # choice): 64 px crops, 256 points, batch 32, SPD's deformation weight 0.01, the instance cache, and
-# the depth scale check within the training sizes; its learning rate halves after 1300 steps, as in
+# the depth scale check within the training sizes, the depth refinement; its learning rate halves after 1300 steps, as in
 # the demo's recipe run for 45 minutes on one core (BENCHMARKS.md).
 name: bench
 dataset: data/bench
@@ -48,7 +48,8 @@ detector:
   box_batch_per_image: 128
   time_budget_min: 60
   min_score: 0.5
-eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true}
+eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
+       refine: true}
 data:
   meshes: data/bench-meshes
   seed: 1

@@ -1,6 +1,6 @@
 # The demo (`make demo`): the whole job on this 2-core CPU in under 20 minutes. 24 procedural
 # instances per category for training and 6 unseen ones for evaluation, 600 + 100 CAMERA-style
-# frames, the lite 6D-ViT and a Mask R-CNN trained for fixed wall-clock budgets (8 + 5 minutes). `datagen render` reads only the
+# frames, the lite 6D-ViT and a Mask R-CNN trained for fixed wall-clock budgets (8.5 + 5 minutes). `datagen render` reads only the
 # `data:` section. Paths are relative to the working directory.
 name: default
 dataset: data/default
@@ -27,7 +27,9 @@ train:
   instance_cache: true
   workers: 0
   val_frames: 20
-  time_budget_min: 8            # with the detector's 5 minutes, the demo stays under 20 minutes from nothing
+  # the run ends at the step that reaches the budget; with the detector's 5 minutes the demo stays under
+  # 20 minutes from nothing (about 560 steps of batch 32 on this CPU)
+  time_budget_min: 8.5
 # The detection stage (the paper scores poses on Mask R-CNN detections): torchvision's Mask R-CNN, a CPU-sized
 # ResNet-18-FPN with 128 FPN channels at 320 x 240 (frames halved), anchors halved to match, fewer RoIs than
 # torchvision's defaults, from scratch for a 5-minute budget (about 250 steps of batch 4 with bf16 autocast).
@@ -57,7 +59,12 @@ detector:
 # checked scale within the category's training sizes, widened by a quarter (pipelines/size_prior.py). On the
 # seed-0 demo: 208 scale failures of 575 poses without the check, 16 with the depth alone, 0 within the
 # sizes; 3D50 40.5 / 60.5 / 60.9 (BENCHMARKS.md, "Scale failures").
-eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true}
+# refine: each pose then refined against the observed points and the depth, a search over the heading about
+# the model's up axis and ICP with the checked scale kept (pipelines/refine.py; not in the paper). The
+# network learns camera and mug headings last (the lens, the handle); the points show them. On the three
+# seed demos of 600 steps: 3D50 58.6 -> 70.8, 10°5cm 28.3 -> 49.5 for seed 0 (BENCHMARKS.md, "Refinement").
+eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
+       refine: true}
 data:
   meshes: data/meshes          # datagen meshes --out data/meshes (train and val instances)
   seed: 0

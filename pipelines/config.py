@@ -111,7 +111,7 @@ class TrainConfig:
     device: Literal["auto", "cpu", "cuda"] = "auto"  # auto: CUDA when available
     seed: int = 0
     val_frames: int = 20  # frames of the eval split scored after each epoch (0: none)
-    time_budget_min: float = 0.0  # stop after the epoch that crosses this budget (0: no budget)
+    time_budget_min: float = 0.0  # stop at the step that reaches this budget, the epoch cut short (0: no budget)
     sources: tuple[SourceConfig, ...] = ()
     # decode and crop every training instance once (pipelines/instance_cache.py; the same samples, less CPU);
     # it takes about img_size^2 * 3 bytes plus 9 bytes per valid pixel per instance on disk
@@ -170,7 +170,7 @@ class DetectorConfig:
     threads: int = 0  # torch intra-op threads (0: torch's default)
     device: Literal["auto", "cpu", "cuda"] = "auto"
     seed: int = 0
-    time_budget_min: float = 0.0  # stop after the epoch that crosses it (0: none)
+    time_budget_min: float = 0.0  # stop at the step that reaches it, the epoch cut short (0: none)
     rpn_post_nms_train: int = 1000  # proposals kept per image in training (torchvision: 2000)
     box_batch_per_image: int = 256  # RoIs sampled per image for the box head (torchvision: 512)
     max_detections: int = 20  # per image, after NMS
@@ -216,6 +216,10 @@ class EvalConfig:
     # with the scale check: keep each scale to the category's training sizes, widened by a quarter either way
     # (pipelines/size_prior.py; the range travels in the checkpoint); false: the depth alone decides
     size_range: bool = True
+    # after the scale check, refine each rotation and translation against the observed points and the depth:
+    # a search over the heading about the model's up axis, then ICP with the scale kept (pipelines/refine.py);
+    # not in SPD or 6D-ViT
+    refine: bool = False
 
     def __post_init__(self) -> None:
         if self.masks == "detections" and not self.detections:

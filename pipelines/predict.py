@@ -33,6 +33,7 @@ from pipelines.dataset import (
 from pipelines.evaluate import write_results
 from pipelines.metrics import chamfer_distance
 from pipelines.pose import PoseEstimate, model_size, recover_pose
+from pipelines.refine import TURNED_DEG, refine_pose, rotation_change
 from pipelines.scale_check import FrameDepth, check_scale
 from pipelines.size_prior import admissible
 
@@ -46,6 +47,7 @@ class PredictionSummary:
     instances: int = 0
     pose_failures: int = 0
     scales_corrected: int = 0  # poses whose Umeyama scale the depth check changed
+    poses_turned: int = 0  # poses the depth refinement turned by more than TURNED_DEG
     seconds: float = 0.0
 
     def chamfer_table(self) -> dict[str, float | None]:
@@ -68,11 +70,13 @@ def gt_pose(label: dict, i: int, source: FrameSource) -> tuple[np.ndarray, np.nd
 
 
 class PoseOutput(NamedTuple):
-    """One instance's pose, its reconstructed model (Nc, 3), and whether the depth check changed its scale."""
+    """One instance's pose, its reconstructed model (Nc, 3), whether the depth check changed its scale,
+    and by how many degrees the depth refinement turned it (0 without refinement)."""
 
     estimate: PoseEstimate
     model: np.ndarray
     scale_corrected: bool
+    turned_deg: float = 0.0
 
 
 @dataclass
@@ -85,17 +89,21 @@ class StageTimes:
 
 @torch.inference_mode()
 def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
-                   times: StageTimes | None = None, depth_check: FrameDepth | None = None,
-                   size_range: np.ndarray | None = None) -> list[PoseOutput]:
+                   times: StageTimes | None = None, depth: FrameDepth | None = None,
+                   size_range: np.ndarray | None = None, scale_check: bool = True,
+                   refine: bool = False) -> list[PoseOutput]:
     """The pose of each network-input sample, in batches.
 
     A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
-    With ``depth_check`` (the samples' frame's depth and intrinsics) each Umeyama scale is checked
-    against the depth (``pipelines.scale_check``), among the sizes ``size_range`` (6, 2) admits for
-    the sample's category (``pipelines.size_prior``) where it is given.
+    With ``depth`` (the samples' frame's depth and intrinsics): if ``scale_check``, each Umeyama scale
+    is checked against the depth (``pipelines.scale_check``), among the sizes ``size_range`` (6, 2)
+    admits for the sample's category (``pipelines.size_prior``) where it is given; then if ``refine``,
+    each pose is refined against the sample's points and the depth (``pipelines.refine``).
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    if refine and depth is None:
+        raise ValueError("estimate_poses: refine needs the frame's depth")
     device = next(net.parameters()).device
     out_list = []
     for b0 in range(0, len(samples), batch_size):
@@ -111,9 +119,10 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
         for j, smp in enumerate(chunk):
             est = recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)
             bounds = None if size_range is None else admissible(size_range, int(smp["cat_id"]))
-            checked = est if depth_check is None else check_scale(est, nocs[j], smp["points"], smp["raw_choose"],
-                                                                   model[j], depth_check, size_bounds=bounds)
-            out_list.append(PoseOutput(checked, model[j], checked.scale != est.scale))
+            checked = est if depth is None or not scale_check else \
+                check_scale(est, nocs[j], smp["points"], smp["raw_choose"], model[j], depth, size_bounds=bounds)
+            final = refine_pose(checked, smp["points"], model[j], depth) if refine else checked
+            out_list.append(PoseOutput(final, model[j], checked.scale != est.scale, rotation_change(checked, final)))
         if times is not None:
             times.network += t1 - t
             times.umeyama += time.perf_counter() - t1
@@ -124,14 +133,15 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
 def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
             max_frames: int | None = None, batch_size: int = 16, seed: int = 0, results_dir: str | Path | None = None,
             progress: bool = True, detections: str | Path | None = None, scale_check: bool = False,
-            size_range: np.ndarray | None = None) -> PredictionSummary:
+            size_range: np.ndarray | None = None, refine: bool = False) -> PredictionSummary:
     """Runs the network over the frames of ``source``; writes one results pickle per frame if asked.
 
     Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
     results in SPD's layout), from the detected masks, classes and scores (the paper's setting;
     no reconstruction Chamfer then, as detections have no GT model). ``scale_check`` checks each
     Umeyama scale against the frame's depth (``pipelines.scale_check``; not in the paper), within
-    the category sizes of ``size_range`` (6, 2) where given (``pipelines.size_prior``).
+    the category sizes of ``size_range`` (6, 2) where given (``pipelines.size_prior``). ``refine``
+    then refines each pose against the frame's depth (``pipelines.refine``; not in the paper).
     """
     t0 = time.perf_counter()
     net.eval()
@@ -154,11 +164,13 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         n_gt = len(lab["instance_ids"])
         gts = [gt_pose(lab, i, source) for i in range(n_gt)]
         pred_RTs, pred_scales = [], []
-        check = FrameDepth.from_mm(item["data"].depth, source.K) if scale_check else None
-        for smp, (est, model, corrected) in zip(samples, estimate_poses(net, samples, batch_size, rng,
-                                                                        depth_check=check, size_range=size_range)):
+        depth = FrameDepth.from_mm(item["data"].depth, source.K) if scale_check or refine else None
+        for smp, (est, model, corrected, turned) in zip(samples, estimate_poses(
+                net, samples, batch_size, rng, depth=depth, size_range=size_range, scale_check=scale_check,
+                refine=refine)):
             summary.pose_failures += int(not est.ok)
             summary.scales_corrected += int(corrected)
+            summary.poses_turned += int(turned > TURNED_DEG)
             pred_RTs.append(est.sRT)
             pred_scales.append(est.size)
             if "model" in smp:

@@ -10,7 +10,8 @@ Instances: the run's detector (score >= ``min_score``), or given masks (``--mask
 detections layout of ``pipeline detect``, ``results_<last three prefix parts>.pkl``). Each goes
 through the run's pose network (the SPD crop recipe, no augmentation) and Umeyama + RANSAC, exactly
 as ``pipeline eval`` does, with the scale checked against the depth (within the training sizes the
-checkpoint stores) where the run's config has ``eval.scale_check``.
+checkpoint stores) where the run's config has ``eval.scale_check``, and the pose refined against the
+depth where it has ``eval.refine``.
 
 Output under ``out``, per frame (prefix relative to the input's root): ``<prefix>_poses.json``
 (objects: category, score, cam_T_obj 4 x 4 = [sR | t] in the OpenCV camera frame, metres; scale s;
@@ -335,7 +336,7 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
                 continue
             try:
                 _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
-                           cfg.eval.scale_check, sizes if cfg.eval.size_range else None)
+                           cfg.eval.scale_check, sizes if cfg.eval.size_range else None, cfg.eval.refine)
             except UserError as e:
                 summary.failed.append((f.name, str(e)))
             except (ValueError, KeyError, IndexError) as e:  # a malformed masks or label file
@@ -345,7 +346,7 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
 
 
 def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
-               scale_check: bool, size_range: np.ndarray | None) -> None:
+               scale_check: bool, size_range: np.ndarray | None, refine: bool) -> None:
     insts = _instances(det, thr)
     if any(m.shape != dep.shape for _, _, _, m in insts):
         raise UserError(f"{f.name}: its masks are not {dep.shape[1]} x {dep.shape[0]}")
@@ -357,11 +358,12 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
         smp.update({"cat_id": np.int64(c - 1), "prior": priors[c - 1].astype(np.float32)})
         samples.append(smp)
         kept.append((c, score, roi, m))
-    check = FrameDepth.from_mm(dep, intr.K) if scale_check else None
-    ests = estimate_poses(net, samples, 16, rng, times, depth_check=check, size_range=size_range)
+    depth = FrameDepth.from_mm(dep, intr.K) if scale_check or refine else None
+    ests = estimate_poses(net, samples, 16, rng, times, depth=depth, size_range=size_range, scale_check=scale_check,
+                          refine=refine)
     t = time.perf_counter()
     objects, img = [], rgb
-    for (c, score, _roi, m), (est, _, _) in zip(kept, ests):
+    for (c, score, _roi, m), (est, *_) in zip(kept, ests):
         sRT, size = est.sRT, est.size
         corners = box_corners(sRT, size)
         s = float(np.cbrt(abs(np.linalg.det(sRT[:3, :3]))))

@@ -21,6 +21,7 @@ import numpy as np  # noqa: E402
 from datagen.categories import CATEGORIES  # noqa: E402
 from datagen.fileio import atomic_write, atomic_write_text  # noqa: E402
 from pipelines.metrics import NOCSMetrics  # noqa: E402
+from pipelines.refine import TURNED_DEG  # noqa: E402
 
 TABLE_KEYS = ("3D50", "3D75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm")
 HEADERS = ("3D50", "3D75", "5°2cm", "5°5cm", "10°2cm", "10°5cm", "10°10cm")
@@ -125,13 +126,21 @@ def _error_rows(data: dict[str, Any]) -> list[str]:
 
 
 def _pose_recovery(run: dict[str, Any], wd: dict[str, Any] | None) -> str:
-    if not run.get("scale_check"):
+    if not run.get("scale_check") and not run.get("refine"):
         return "Umeyama + RANSAC (the paper's)"
-    sizes = f"; {run['size_range']}" if run.get("size_range") else ""
-    text = (f"Umeyama + RANSAC, each scale checked against the depth image (pipelines/scale_check.py, not in the "
-            f"paper{sizes}): {run['scales_corrected']} of {run['eval_instances']} corrected with ground-truth masks")
-    if wd is not None:
-        text += f", {wd['scales_corrected']} of {wd['instances']} on detections"
+    text = "Umeyama + RANSAC"
+    if run.get("scale_check"):
+        sizes = f"; {run['size_range']}" if run.get("size_range") else ""
+        text += (f", each scale checked against the depth image (pipelines/scale_check.py, not in the paper{sizes}): "
+                 f"{run['scales_corrected']} of {run['eval_instances']} corrected with ground-truth masks")
+        if wd is not None:
+            text += f", {wd['scales_corrected']} of {wd['instances']} on detections"
+    if run.get("refine"):
+        turned = f"{run.get('poses_turned', 0)} of {run['eval_instances']} turned by more than {TURNED_DEG:.0f}°"
+        text += (f"; then each pose refined against the depth, a heading search and ICP (pipelines/refine.py, not in "
+                 f"the paper): {turned} with ground-truth masks")
+        if wd is not None:
+            text += f", {wd.get('poses_turned', 0)} of {wd['instances']} on detections"
     return text
 
 

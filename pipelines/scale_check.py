@@ -96,6 +96,22 @@ class FrameDepth(NamedTuple):
         return cls(nearest_depth(depth, RIM_PX), tuple(K))
 
 
+def seen_through(X: np.ndarray, frame: FrameDepth, margin: float) -> np.ndarray:
+    """(K,) for K placed models X (K, Nc, 3), metres: of each model's points that project onto a pixel with
+    depth, the fraction whose observed depth lies more than ``margin`` behind them."""
+    fx, fy, cx, cy = frame.K
+    h, w = frame.near.shape
+    z = X[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(X[..., 0] * fx / z + cx)
+        v = np.round(X[..., 1] * fy / z + cy)
+    inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)  # (K, Nc)
+    d_obs = np.zeros(z.shape)
+    d_obs[inside] = frame.near[v[inside].astype(np.int64), u[inside].astype(np.int64)]
+    seen = inside & (d_obs > 0)
+    return ((d_obs > z + margin) & seen).sum(1) / np.maximum(seen.sum(1), 1)
+
+
 def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarray, frame: FrameDepth,
                 ks: np.ndarray, scale: float, margin: float = MARGIN_M) -> np.ndarray:
     """cost(k) for each k of ``ks`` (see the module docstring), vectorised over k: (len(ks),).
@@ -108,19 +124,8 @@ def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarra
     ks = np.asarray(ks, dtype=np.float64).reshape(-1)
     if not len(ks) or not (ks > 0).all():
         raise ValueError(f"scale check: expected positive scale factors ks, got {ks}")
-    fx, fy, cx, cy = frame.K
-    h, w = frame.near.shape
     X = center + ks[:, None, None] * placed_unit[None]  # (K, Nc, 3)
-    z = X[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.round(X[..., 0] * fx / z + cx)
-        v = np.round(X[..., 1] * fy / z + cy)
-    inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)  # (K, Nc)
-    d_obs = np.zeros(z.shape)
-    d_obs[inside] = frame.near[v[inside].astype(np.int64), u[inside].astype(np.int64)]
-    seen = inside & (d_obs > 0)
-    violated = ((d_obs > z + margin) & seen).sum(1) / np.maximum(seen.sum(1), 1)  # (K,)
-    violated = np.maximum(violated - VIOLATION_TOLERANCE, 0.0)
+    violated = np.maximum(seen_through(X, frame, margin) - VIOLATION_TOLERANCE, 0.0)  # (K,)
     # |q - k p| > f k s  <=>  |q / k - p| > f s: one tree of the k = 1 model answers every k
     q = (observed - center)[None, :, :] / ks[:, None, None]  # (K, N, 3)
     d, _ = cKDTree(placed_unit).query(q.reshape(-1, 3))

@@ -13,6 +13,10 @@ stopped and ``load_model`` rebuilds the network from the file alone. They are wr
 temporary name and renamed, so an interrupted write never replaces the last good one. A
 non-finite loss stops the run with a clear message and leaves that checkpoint untouched.
 
+Time budget (``train.time_budget_min``): the step that reaches it ends the run, its epoch cut short
+(checkpointed and validated like any other), so a run takes its budget and not up to an epoch more.
+The budget counts earlier invocations' epochs too; a resumed run that has spent it returns at once.
+
 Logs: ``<run>/train_log.csv`` (one row per epoch: losses, lr, time, skipped frames, processes,
 quick validation 5°5cm / 10°5cm on a fixed subset of the eval split).
 
@@ -293,6 +297,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
         steps = samples = skipped = 0
         t0 = time.perf_counter()
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{tc.epochs}", unit="step", disable=not progress, leave=False)
+        cut = False  # the budget ran out within this epoch
         for batch in bar:
             skipped += batch["n_skipped"]
             if tc.time_budget_min:
@@ -302,6 +307,9 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
             # a batch none of whose frames loaded, on any rank: every rank skips the step; rank 0's clock rules
             skip, progress_now = ddp.max_over_ranks([float("rgb" not in batch), progress_now if main else 0.0],
                                                     d, device)
+            if tc.time_budget_min and progress_now >= 1.0 and steps:  # the budget ends at a step, not an epoch
+                cut = True
+                break
             if skip:
                 continue
             for g in opt.param_groups:
@@ -339,10 +347,11 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
             print(f"epoch {epoch + 1}/{tc.epochs}: loss {row['loss']:.4f} ({steps} steps, {secs:.0f} s, "
                   f"{row['samples_per_s']} samples/s, {int(skipped)} frames skipped) {val}", flush=True)
         used_min = spent_min + (time.perf_counter() - t_run) / 60
-        over = bool(tc.time_budget_min) and used_min >= tc.time_budget_min and epoch + 1 < tc.epochs
+        over = cut or (bool(tc.time_budget_min) and used_min >= tc.time_budget_min and epoch + 1 < tc.epochs)
         if ddp.any_rank([over and main], d, device)[0]:  # rank 0's clock decides for all
             if progress:
-                print(f"time budget of {tc.time_budget_min} min reached after epoch {epoch + 1}; stopping",
-                      flush=True)
+                where = f"in epoch {epoch + 1}, after {steps} of {steps_per_epoch} steps" if cut else \
+                    f"after epoch {epoch + 1}"
+                print(f"time budget of {tc.time_budget_min} min reached {where}; stopping", flush=True)
             return TrainResult(last, epoch + 1, True)
     return TrainResult(last, len(history), False)

@@ -159,9 +159,15 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
         t0 = time.perf_counter()
         bar = tqdm(loader, desc=f"detector epoch {epoch + 1}/{dc.epochs}", unit="step", disable=not progress,
                    leave=False)
+        cut = False  # the budget ran out within this epoch
         for imgs, targets, n_bad in bar:
             skipped += n_bad
-            if ddp.any_rank([not imgs], d, device)[0]:  # every rank skips a step some rank has no image for
+            spent = bool(dc.time_budget_min) and spent_min + (time.perf_counter() - t_run) / 60 >= dc.time_budget_min
+            no_image, spent = ddp.any_rank([not imgs, spent and main], d, device)  # rank 0's clock decides for all
+            if spent and steps:  # the budget ends at a step, not an epoch
+                cut = True
+                break
+            if no_image:  # every rank skips a step some rank has no image for
                 continue
             lr = _lr(dc, step, epoch)
             for g in opt.param_groups:
@@ -203,10 +209,10 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
                   f"{steps} steps, {secs:.0f} s, {row['images_per_s']} images/s, {int(skipped)} frames skipped)",
                   flush=True)
         used_min = spent_min + (time.perf_counter() - t_run) / 60
-        over = bool(dc.time_budget_min) and used_min >= dc.time_budget_min and epoch + 1 < dc.epochs
+        over = cut or (bool(dc.time_budget_min) and used_min >= dc.time_budget_min and epoch + 1 < dc.epochs)
         if ddp.any_rank([over and main], d, device)[0]:
             if progress:
-                print(f"detector: time budget of {dc.time_budget_min} min reached after epoch {epoch + 1}; stopping",
-                      flush=True)
+                where = f"in epoch {epoch + 1}, after {steps} steps" if cut else f"after epoch {epoch + 1}"
+                print(f"detector: time budget of {dc.time_budget_min} min reached {where}; stopping", flush=True)
             return TrainResult(last, epoch + 1, True)
     return TrainResult(last, len(history), False)

@@ -85,8 +85,8 @@ def test_poses_equal_those_of_eval_for_the_same_checkpoint_and_masks(run_folder,
 
 
 def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_input, tmp_path):
-    """eval.scale_check in the run's config: pipeline predict checks the scales as eval does, within the
-    checkpoint's training sizes."""
+    """eval.scale_check and eval.refine in the run's config: pipeline predict checks the scales as eval does,
+    within the checkpoint's training sizes, and refines the poses as eval does."""
     import dataclasses
 
     from datagen.configtools import save_config
@@ -99,16 +99,17 @@ def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_inpu
     source, inp, masks = plain_input
     checked = tmp_path / "run"
     shutil.copytree(run, checked)
-    save_config(dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, scale_check=True)), checked / "config.yaml")
+    save_config(dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, scale_check=True, refine=True)),
+                checked / "config.yaml")
     s = predict_frames(checked, inp, tmp_path / "out", masks=str(masks), progress=False)
     assert s.frames == len(source.prefixes) and not s.failed
     net, mcfg, state = load_model(run / "checkpoints" / "last.pt")
     sizes = checkpoint_size_range(state, "last.pt")  # the training sizes the check keeps to travel in the checkpoint
     assert sizes is not None
     ref = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False, scale_check=True,
-                  size_range=sizes)
+                  size_range=sizes, refine=True)
     plain = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False)
-    # a one-step network's NOCS are collapsed: the check changes some of its scales
+    # a one-step network's NOCS are collapsed: the check changes some of its scales, the refinement its rotations
     assert any(not np.allclose(a["pred_RTs"], b["pred_RTs"]) for a, b in zip(ref.results, plain.results))
     for prefix, r in zip(source.prefixes, ref.results):
         doc = json.loads((tmp_path / "out" / f"{prefix}_poses.json").read_text())

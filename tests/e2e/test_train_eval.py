@@ -70,13 +70,18 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
 
     stored = checkpoint_size_range(read_checkpoint(run / "checkpoints" / "last.pt"), "last.pt")
     np.testing.assert_array_equal(stored, training_size_range(train_sources(load_pipeline_config(cfg_path))))
-    # eval.size_range false: the depth alone decides
+    # eval.size_range false: the depth alone decides; eval.refine: then each pose is refined against the depth
     proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "eval", "--config", str(cfg_path), "--out", str(run),
-                           "--set", "eval.scale_check=true", "--set", "eval.size_range=false"],
-                          capture_output=True, text=True, timeout=600)
+                           "--set", "eval.scale_check=true", "--set", "eval.size_range=false",
+                           "--set", "eval.refine=true"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    facts = json.loads((run / "metrics.json").read_text())["run"]
+    metrics = json.loads((run / "metrics.json").read_text())
+    facts, wd = metrics["run"], metrics["with_detections"]
     assert facts["size_range"] == "no size range: eval.size_range is false"
+    assert facts["refine"] is True and 0 <= facts["poses_turned"] <= facts["eval_instances"]
+    assert (f"; then each pose refined against the depth, a heading search and ICP (pipelines/refine.py, not in the "
+            f"paper): {facts['poses_turned']} of {facts['eval_instances']} turned by more than 15° with ground-truth "
+            f"masks, {wd['poses_turned']} of {wd['instances']} on detections.") in (run / "report.md").read_text()
 
 
 def quick_config(folder, **train):
@@ -100,6 +105,24 @@ def test_resumed_training_equals_uninterrupted(tiny_world):
         torch.testing.assert_close(a["model"][k], b["model"][k], rtol=0, atol=1e-6)
     net, mcfg, _ = load_model(tiny_world / "resumed" / "checkpoints" / "last.pt")  # from the file alone
     assert mcfg == cfg.model and not net.training
+
+
+def test_time_budget_ends_the_run_at_a_step_within_its_epoch(tiny_world):
+    """A budget far shorter than one epoch: the epoch is cut at the step that reaches it, and saved."""
+    import time
+
+    cfg = quick_config(tiny_world, iters_per_epoch=2000, epochs=2, time_budget_min=0.05)  # 3 s of steps
+    priors, _ = ensure_priors(cfg)
+    run = tiny_world / "cut"
+    t0 = time.perf_counter()
+    res = train(cfg, run, priors, progress=False)
+    assert time.perf_counter() - t0 < 60  # 2000 steps would take minutes
+    assert res.stopped_by_budget and res.epochs == 1
+    state = read_checkpoint(run / "checkpoints" / "last.pt")
+    assert state["epoch"] == 0 and 1 <= state["history"][0]["steps"] < 2000
+    assert state["history"][0]["seconds"] >= 3.0
+    res = train(cfg, run, priors, resume=True, progress=False)  # spent: nothing more is trained
+    assert res.stopped_by_budget and read_checkpoint(run / "checkpoints" / "last.pt")["history"] == state["history"]
 
 
 def test_time_budget_counts_the_epochs_of_earlier_invocations(tiny_world):

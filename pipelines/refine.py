@@ -1,0 +1,120 @@
+"""Depth refinement of a pose: a search over the heading about the model's up axis, then ICP.
+
+Not part of SPD or 6D-ViT, which recover the pose by Umeyama + RANSAC alone; ``eval.refine`` turns
+it on (the CPU configs do, the paper config does not). It runs after the depth scale check
+(``pipelines.scale_check``) and keeps that scale.
+
+Why. The network learns a camera's and a mug's up axis early and their heading late: the heading
+lies in a small part, the lens or the handle (BENCHMARKS.md, "Where camera and mug fail"). Where it
+does not know the heading, its NOCS estimate of the observed points is averaged over headings, and
+Umeyama's rotation is off by tens of degrees about the up axis and tilted with it. The observed
+points themselves show the handle or the lens: a rigid fit of the reconstructed model (prior +
+deformation) to them finds where the part is, given a start near the right heading.
+
+What. H start rotations R_h = R Ry(2 pi h / H), h = 0 .. H-1 (R Umeyama's; rotations of the placed
+model about its own y axis through its centre, the NOCS origin, so t is kept). Each is refined by
+ICP with the scale s kept: every observed point is paired with its nearest reconstructed-model point
+(one KD-tree in the model frame answers all hypotheses), and R, t are re-fit to the pairs (Kabsch),
+ITERATIONS times. No pair is trimmed: the observed points farthest from the model are the handle's
+and the lens's, the very points that tell the heading. Each refined hypothesis costs
+
+    cost = mean(min(d, CAP)) + FREE_WEIGHT * seen_through
+
+- d: each observed point's distance to the placed model, in NOCS units (metres / s);
+- seen_through: of the placed model's points that project onto a pixel with depth, the fraction
+  whose observed depth lies more than MARGIN_M behind them (the camera sees through the model there:
+  a lens placed where there is none), as in the scale check but with a tighter margin, since here
+  the rotation is what is judged. Its weight is small: the reconstruction's handle is not the
+  instance's, and a heavier weight prefers headings that hide the handle behind the body (measured
+  in BENCHMARKS.md, with the other constants).
+
+The hypothesis of least cost wins, ties to the smaller h (the network's own heading is h = 0).
+Symmetric categories go through the same search; their heading does not matter and their ICP
+refines the up axis and the translation.
+
+Conventions: OpenCV camera frame, metres; model in NOCS units; points (N, 3) the observed points the
+network saw (its input subset: what the pose was fitted to).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pipelines.pose import PoseEstimate, similarity_matrix
+from pipelines.scale_check import FrameDepth, seen_through
+
+HEADINGS = 12  # start headings, 30 degrees apart
+ITERATIONS = 25
+CAP = 0.1  # NOCS units: an observed point farther than this from the model costs this
+FREE_WEIGHT = 0.1
+MARGIN_M = 0.015
+MIN_POINTS = 32
+TURNED_DEG = 15.0  # the predictions' summary and the report count the poses turned by more than this
+
+
+def y_rotations(n: int) -> np.ndarray:
+    """(n, 3, 3) rotations about y by 2 pi h / n, h = 0 .. n-1."""
+    a = 2 * np.pi * np.arange(n) / n
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros((n, 3, 3))
+    out[:, 0, 0], out[:, 0, 2], out[:, 1, 1], out[:, 2, 0], out[:, 2, 2] = c, s, 1.0, -s, c
+    return out
+
+
+def kabsch_batched(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rigid fits dst ~ R src + t of H point-set pairs: (H, N, 3), (H, N, 3) -> R (H, 3, 3), t (H, 3)."""
+    src, dst = np.asarray(src, dtype=np.float64), np.asarray(dst, dtype=np.float64)
+    if src.ndim != 3 or src.shape[-1] != 3 or src.shape != dst.shape:
+        raise ValueError(f"kabsch: expected src and dst (H, N, 3) of one shape, got {src.shape} and {dst.shape}")
+    mu_s, mu_d = src.mean(1), dst.mean(1)  # (H, 3)
+    cov = np.einsum("hni,hnj->hij", dst - mu_d[:, None], src - mu_s[:, None])  # (H, 3, 3)
+    u, _, vt = np.linalg.svd(cov)
+    sign = np.ones((len(src), 3))
+    sign[np.linalg.det(u) * np.linalg.det(vt) < 0, 2] = -1.0
+    R = np.einsum("hij,hj,hjk->hik", u, sign, vt)
+    return R, mu_d - np.einsum("hij,hj->hi", R, mu_s)
+
+
+def refine_pose(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame: FrameDepth,
+                headings: int = HEADINGS, iterations: int = ITERATIONS, free_weight: float = FREE_WEIGHT,
+                margin: float = MARGIN_M, cap: float = CAP) -> PoseEstimate:
+    """``est`` with its rotation and translation refined against the observed ``points`` (N, 3) and the
+    frame's depth (module docstring); its scale and size are kept. ``model`` (Nc, 3): the reconstructed
+    model. A failed estimate, or fewer than MIN_POINTS distinct finite points, is returned as it is."""
+    points = np.asarray(points, dtype=np.float64)
+    model = np.asarray(model, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"refine: expected points (N, 3), got shape {points.shape}")
+    if model.ndim != 2 or model.shape[1] != 3 or len(model) < 3:
+        raise ValueError(f"refine: expected model (Nc, 3) with Nc >= 3, got shape {model.shape}")
+    if headings < 1 or iterations < 0:
+        raise ValueError(f"refine: expected headings >= 1 and iterations >= 0, got {headings} and {iterations}")
+    if not est.ok:
+        return est
+    P = np.unique(points[np.isfinite(points).all(1)], axis=0)  # the input subset repeats points
+    if len(P) < MIN_POINTS:
+        return est
+    s = est.scale
+    R0, t0 = est.sRT[:3, :3] / s, est.sRT[:3, 3]
+    R = R0[None] @ y_rotations(headings)  # (H, 3, 3)
+    t = np.repeat(t0[None], headings, 0)  # (H, 3)
+    tree = cKDTree(model)
+    for step in range(iterations + 1):
+        q = np.einsum("hnj,hji->hni", P[None] - t[:, None], R) / s  # (H, N, 3) model frame: R^T (p - t) / s
+        d, j = tree.query(q.reshape(-1, 3))
+        d, j = d.reshape(headings, -1), j.reshape(headings, -1)  # (H, N) NOCS units, model indices
+        if step < iterations:
+            R, t = kabsch_batched(s * model[j], np.broadcast_to(P, q.shape))
+    X = s * np.einsum("hij,nj->hni", R, model) + t[:, None]  # (H, Nc, 3)
+    cost = np.minimum(d, cap).mean(1) + free_weight * seen_through(X, frame, margin)
+    h = int(np.argmin(cost))  # ties: the first, the network's heading
+    return PoseEstimate(similarity_matrix(s, R[h], t[h]), s, est.size, True)
+
+
+def rotation_change(before: PoseEstimate, after: PoseEstimate) -> float:
+    """Degrees between the two estimates' rotations (0 where either failed)."""
+    if not (before.ok and after.ok):
+        return 0.0
+    r1, r2 = before.sRT[:3, :3] / before.scale, after.sRT[:3, :3] / after.scale
+    return float(np.degrees(np.arccos(np.clip((np.sum(r1 * r2) - 1.0) / 2.0, -1.0, 1.0))))

@@ -1,0 +1,133 @@
+"""The depth refinement: its batched pieces against loops over the formulas, its contract, and the
+heading it finds on a model whose heading is in a small part."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipelines.pose import PoseEstimate, similarity_matrix
+from pipelines.refine import MIN_POINTS, kabsch_batched, refine_pose, rotation_change, y_rotations
+from pipelines.scale_check import FrameDepth, seen_through
+
+K = (500.0, 500.0, 32.0, 24.0)
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def test_y_rotations_turn_about_y_by_equal_steps() -> None:
+    R = y_rotations(12)
+    assert R.shape == (12, 3, 3)
+    np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0)
+    np.testing.assert_allclose(R[0], np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(R[:, :, 1], np.broadcast_to([0.0, 1.0, 0.0], (12, 3)), atol=1e-12)  # y stays
+    np.testing.assert_allclose(R[3] @ [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], atol=1e-12)  # 90 degrees: z -> x
+
+
+def test_kabsch_matches_a_loop_of_single_fits_and_recovers_exact_motions() -> None:
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(4, 50, 3))
+    Rs = np.stack([_random_rotation(rng) for _ in range(4)])
+    ts = rng.normal(size=(4, 3))
+    exact = np.einsum("hij,hnj->hni", Rs, src) + ts[:, None]
+    R, t = kabsch_batched(src, exact)
+    np.testing.assert_allclose(R, Rs, atol=1e-9)
+    np.testing.assert_allclose(t, ts, atol=1e-9)
+    noisy = exact + rng.normal(0, 0.1, exact.shape)
+    R, t = kabsch_batched(src, noisy)
+    for h in range(4):  # the textbook fit, one pair at a time
+        a, b = src[h] - src[h].mean(0), noisy[h] - noisy[h].mean(0)
+        u, _, vt = np.linalg.svd(b.T @ a)
+        d = np.sign(np.linalg.det(u @ vt))
+        ref = u @ np.diag([1.0, 1.0, d]) @ vt
+        np.testing.assert_allclose(R[h], ref, atol=1e-9)
+        np.testing.assert_allclose(t[h], noisy[h].mean(0) - ref @ src[h].mean(0), atol=1e-9)
+    mirrored = src * np.array([1.0, 1.0, -1.0])  # a reflection is no rotation: det stays +1
+    R, _ = kabsch_batched(src, mirrored)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0)
+    with pytest.raises(ValueError, match=r"\(H, N, 3\)"):
+        kabsch_batched(src, src[:, :10])
+
+
+def test_seen_through_matches_a_loop_reference() -> None:
+    rng = np.random.default_rng(1)
+    depth = rng.integers(600, 900, (48, 64)).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.3] = 0
+    frame = FrameDepth.from_mm(depth, K)
+    X = np.array([0.0, 0.0, 0.7]) + rng.normal(0, 0.06, (3, 80, 3))
+    X[0, :5, 2] = -0.1  # behind the camera
+    got = seen_through(X, frame, 0.015)
+    fx, fy, cx, cy = K
+    for h in range(3):
+        seen = through = 0
+        for x, y, z in X[h]:
+            if z <= 0:
+                continue
+            u, v = round(x * fx / z + cx), round(y * fy / z + cy)
+            if not (0 <= u < 64 and 0 <= v < 48) or frame.near[v, u] <= 0:
+                continue
+            seen += 1
+            through += frame.near[v, u] > z + 0.015
+        assert got[h] == pytest.approx(through / max(seen, 1), abs=1e-12)
+
+
+def _mug(rng: np.random.Generator) -> np.ndarray:
+    """(1200, 3) NOCS-like points: a cylinder's wall and a handle on its +x side, the heading's only cue."""
+    a = rng.uniform(0, 2 * np.pi, 1000)
+    body = np.stack([0.25 * np.cos(a), rng.uniform(-0.3, 0.3, 1000), 0.25 * np.sin(a)], 1)
+    b = rng.uniform(-np.pi / 2, np.pi / 2, 200)
+    handle = np.stack([0.25 + 0.12 * np.cos(b), 0.15 * np.sin(b), rng.normal(0, 0.01, 200)], 1)
+    return np.concatenate([body, handle])
+
+
+def _scene(rng):
+    """A mug model, a true pose that shows its handle, and the points a camera at the origin sees of it."""
+    model = _mug(rng)
+    s = 0.2
+    R = y_rotations(8)[1] @ np.array([[1, 0, 0], [0, np.cos(0.3), -np.sin(0.3)], [0, np.sin(0.3), np.cos(0.3)]])
+    t = np.array([0.02, 0.01, 0.8])
+    X = s * model @ R.T + t
+    normals_out = X - t  # the camera sees the half facing it (a crude visibility, enough here)
+    seen = X[(normals_out * (X - 0)).sum(1) < 0]
+    return model, s, R, t, seen
+
+
+def test_refine_finds_the_heading_from_a_turned_start_and_keeps_a_true_pose() -> None:
+    rng = np.random.default_rng(2)
+    model, s, R, t, seen = _scene(rng)
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), K)  # no depth: the points alone decide
+    points = seen[rng.choice(len(seen), 256, replace=False)]
+    size = np.array([0.74, 0.6, 0.5])
+    for turn in (0, 2, 4, 6):  # 0, 60, 120 and 180 degrees about the model's up axis
+        start = R @ y_rotations(12)[turn]
+        est = PoseEstimate(similarity_matrix(s, start, t), s, size, True)
+        got = refine_pose(est, points, model, frame)
+        true = PoseEstimate(similarity_matrix(s, R, t), s, size, True)
+        assert rotation_change(got, true) < 3.0, turn
+        np.testing.assert_allclose(got.sRT[:3, 3], t, atol=0.005)
+        assert got.scale == s and got.size is size and got.ok
+
+
+def test_refine_contract() -> None:
+    rng = np.random.default_rng(3)
+    model, s, R, t, seen = _scene(rng)
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), K)
+    est = PoseEstimate(similarity_matrix(s, R, t), s, np.ones(3), True)
+    failed = PoseEstimate(np.eye(4), 1.0, np.ones(3), False)
+    assert refine_pose(failed, seen, model, frame) is failed
+    few = np.repeat(seen[: MIN_POINTS - 1], 8, axis=0)  # repeated points count once
+    assert refine_pose(est, few, model, frame) is est
+    with pytest.raises(ValueError, match=r"points \(N, 3\)"):
+        refine_pose(est, seen[:, :2], model, frame)
+    with pytest.raises(ValueError, match=r"model \(Nc, 3\)"):
+        refine_pose(est, seen, model[:2], frame)
+    with pytest.raises(ValueError, match="headings"):
+        refine_pose(est, seen, model, frame, headings=0)
+    assert rotation_change(est, failed) == 0.0
+    turned = PoseEstimate(similarity_matrix(s, R @ y_rotations(4)[1], t), s, np.ones(3), True)
+    assert rotation_change(est, turned) == pytest.approx(90.0)
