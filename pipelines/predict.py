@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from datagen.categories import CATEGORIES
 from pipelines.dataset import (
+    SYMMETRIC_IDS,
     EvalDataset,
     Frame,
     FrameSource,
@@ -47,7 +48,7 @@ class PredictionSummary:
     instances: int = 0
     pose_failures: int = 0
     scales_corrected: int = 0  # poses whose Umeyama scale the depth check changed
-    poses_turned: int = 0  # poses the depth refinement turned by more than TURNED_DEG
+    poses_turned: int = 0  # poses the depth refinement turned by more than TURNED_DEG (the y axis: bottle, bowl, can)
     seconds: float = 0.0
 
     def chamfer_table(self) -> dict[str, float | None]:
@@ -122,7 +123,8 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
             checked = est if depth is None or not scale_check else \
                 check_scale(est, nocs[j], smp["points"], smp["raw_choose"], model[j], depth, size_bounds=bounds)
             final = refine_pose(checked, smp["points"], model[j], depth) if refine else checked
-            out_list.append(PoseOutput(final, model[j], checked.scale != est.scale, rotation_change(checked, final)))
+            turned = rotation_change(checked, final, int(smp["cat_id"]) in SYMMETRIC_IDS)
+            out_list.append(PoseOutput(final, model[j], checked.scale != est.scale, turned))
         if times is not None:
             times.network += t1 - t
             times.umeyama += time.perf_counter() - t1

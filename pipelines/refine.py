@@ -78,18 +78,20 @@ def kabsch_batched(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.nda
 
 def refine_pose(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame: FrameDepth,
                 headings: int = HEADINGS, iterations: int = ITERATIONS, free_weight: float = FREE_WEIGHT,
-                margin: float = MARGIN_M, cap: float = CAP) -> PoseEstimate:
+                margin: float = MARGIN_M, cap: float = CAP, trim: float = 1.0) -> PoseEstimate:
     """``est`` with its rotation and translation refined against the observed ``points`` (N, 3) and the
     frame's depth (module docstring); its scale and size are kept. ``model`` (Nc, 3): the reconstructed
-    model. A failed estimate, or fewer than MIN_POINTS distinct finite points, is returned as it is."""
+    model. ``trim`` < 1: each ICP step fits only that fraction of the pairs, the nearest (measured worse, kept
+    for the benchmark). A failed estimate, or fewer than MIN_POINTS distinct finite points, is returned as it is."""
     points = np.asarray(points, dtype=np.float64)
     model = np.asarray(model, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"refine: expected points (N, 3), got shape {points.shape}")
     if model.ndim != 2 or model.shape[1] != 3 or len(model) < 3:
         raise ValueError(f"refine: expected model (Nc, 3) with Nc >= 3, got shape {model.shape}")
-    if headings < 1 or iterations < 0:
-        raise ValueError(f"refine: expected headings >= 1 and iterations >= 0, got {headings} and {iterations}")
+    if headings < 1 or iterations < 0 or not 0 < trim <= 1:
+        raise ValueError(f"refine: expected headings >= 1, iterations >= 0 and 0 < trim <= 1, got {headings}, "
+                         f"{iterations} and {trim}")
     if not est.ok:
         return est
     P = np.unique(points[np.isfinite(points).all(1)], axis=0)  # the input subset repeats points
@@ -105,16 +107,22 @@ def refine_pose(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame:
         d, j = tree.query(q.reshape(-1, 3))
         d, j = d.reshape(headings, -1), j.reshape(headings, -1)  # (H, N) NOCS units, model indices
         if step < iterations:
-            R, t = kabsch_batched(s * model[j], np.broadcast_to(P, q.shape))
+            src, dst = s * model[j], np.broadcast_to(P, q.shape)  # (H, N, 3)
+            if trim < 1:
+                near = np.argsort(d, axis=1)[:, : max(3, int(np.ceil(trim * len(P))))]  # (H, n)
+                src, dst = np.take_along_axis(src, near[..., None], 1), np.take_along_axis(dst, near[..., None], 1)
+            R, t = kabsch_batched(src, dst)
     X = s * np.einsum("hij,nj->hni", R, model) + t[:, None]  # (H, Nc, 3)
     cost = np.minimum(d, cap).mean(1) + free_weight * seen_through(X, frame, margin)
     h = int(np.argmin(cost))  # ties: the first, the network's heading
     return PoseEstimate(similarity_matrix(s, R[h], t[h]), s, est.size, True)
 
 
-def rotation_change(before: PoseEstimate, after: PoseEstimate) -> float:
-    """Degrees between the two estimates' rotations (0 where either failed)."""
+def rotation_change(before: PoseEstimate, after: PoseEstimate, symmetric: bool = False) -> float:
+    """Degrees between the two estimates' rotations, or between their y axes for a ``symmetric`` category,
+    whose turn about y means nothing (0 where either failed)."""
     if not (before.ok and after.ok):
         return 0.0
     r1, r2 = before.sRT[:3, :3] / before.scale, after.sRT[:3, :3] / after.scale
-    return float(np.degrees(np.arccos(np.clip((np.sum(r1 * r2) - 1.0) / 2.0, -1.0, 1.0))))
+    cos = r1[:, 1] @ r2[:, 1] if symmetric else (np.sum(r1 * r2) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))

@@ -131,3 +131,4 @@ def test_refine_contract() -> None:
     assert rotation_change(est, failed) == 0.0
     turned = PoseEstimate(similarity_matrix(s, R @ y_rotations(4)[1], t), s, np.ones(3), True)
     assert rotation_change(est, turned) == pytest.approx(90.0)
+    assert rotation_change(est, turned, symmetric=True) == pytest.approx(0.0, abs=1e-6)  # y kept

@@ -1,0 +1,112 @@
+"""The depth refinement's constants, tried on one checkpoint: NOCS metrics for each variant in one pass.
+
+    .venv/bin/python bench/refine_variants.py --run runs/default --frames 30 \
+        --variants none,default,trim0.9,free0.5,iters15,headings8
+
+The network runs once per frame (ground-truth masks, the eval recipe, the scale check within the
+checkpoint's training sizes); each variant then refines the same checked poses with
+``pipelines.refine.refine_pose`` and is scored by the NOCS protocol (published IoU). A variant is
+``none`` (no refinement), ``default`` (the module's constants) or ``+``-joined changes of them:
+``headingsN``, ``itersN``, ``freeX`` (FREE_WEIGHT), ``marginX`` (metres), ``capX`` and ``trimX``
+(each ICP step fits the nearest fraction X of the pairs; the default fits all). Prints one line per variant:
+its refinement seconds, 3D50, 5°5cm, 10°5cm, and per category 3D50 / 10°5cm / median rotation error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from pipelines.config import load_pipeline_config  # noqa: E402
+from pipelines.dataset import EvalDataset  # noqa: E402
+from pipelines.metrics import evaluate, is_symmetric, pose_errors  # noqa: E402
+from pipelines.predict import estimate_poses, gt_pose  # noqa: E402
+from pipelines.refine import refine_pose  # noqa: E402
+from pipelines.scale_check import FrameDepth  # noqa: E402
+from pipelines.size_prior import checkpoint_size_range  # noqa: E402
+from pipelines.train import load_model, resolve_source  # noqa: E402
+
+KEYS = {"headings": ("headings", int), "iters": ("iterations", int), "free": ("free_weight", float),
+        "margin": ("margin", float), "cap": ("cap", float), "trim": ("trim", float)}
+
+
+def parse(variant: str) -> dict | None:
+    if variant == "none":
+        return None
+    kw: dict = {}
+    for part in variant.split("+"):
+        if part == "default":
+            continue
+        key = next((k for k in KEYS if part.startswith(k)), None)
+        if key is None:
+            raise SystemExit(f"unknown variant part {part!r} (expected default or one of {sorted(KEYS)} + a value)")
+        name, cast = KEYS[key]
+        kw[name] = cast(part[len(key):])
+    return kw
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--run", required=True, help="a run folder (its config.yaml, priors.npy and checkpoint)")
+    ap.add_argument("--frames", type=int, default=30, help="eval frames (spread over the split)")
+    ap.add_argument("--variants", default="none,default")
+    args = ap.parse_args()
+    run = Path(args.run)
+    torch.set_num_threads(1)
+    cfg = load_pipeline_config(run / "config.yaml")
+    net, mcfg, state = load_model(run / "checkpoints" / "last.pt")
+    priors = np.load(run / "priors.npy")
+    sizes = checkpoint_size_range(state, "checkpoint")
+    source = resolve_source(cfg.eval.source, cfg)
+    ds = EvalDataset(source, priors, mcfg.img_size, mcfg.n_pts, args.frames)
+    variants = {v: parse(v) for v in args.variants.split(",")}
+    results = {v: [] for v in variants}
+    rot = {v: [] for v in variants}
+    secs = dict.fromkeys(variants, 0.0)
+    rng = np.random.default_rng(cfg.eval.seed)
+    for f in range(len(ds)):
+        item = ds[f]
+        if item is None:
+            continue
+        lab, samples, kept = item["label"], item["samples"], item["kept"]
+        frame = FrameDepth.from_mm(item["data"].depth, source.K)
+        outs = estimate_poses(net, samples, 32, rng, depth=frame, size_range=sizes)
+        gts = [gt_pose(lab, i, source) for i in range(len(lab["instance_ids"]))]
+        hv = np.asarray(lab.get("handle_visibility", np.ones(len(gts))), np.int64).reshape(-1)
+        for v, kw in variants.items():
+            RTs, sizes_out = [], []
+            for i, smp, out in zip(kept, samples, outs):
+                est = out.estimate
+                if kw is not None:
+                    t0 = time.perf_counter()
+                    est = refine_pose(est, smp["points"], out.model, frame, **kw)
+                    secs[v] += time.perf_counter() - t0
+                RTs.append(est.sRT)
+                sizes_out.append(est.size)
+                sym = is_symmetric(np.array([lab["class_ids"][i]]), hv[i : i + 1])
+                rot[v].append((int(lab["class_ids"][i]), pose_errors(est.sRT[None], gts[i][0][None], sym)[0, 0]))
+            results[v].append({
+                "image_path": item["prefix"], "gt_class_ids": np.asarray(lab["class_ids"], np.int64),
+                "gt_bboxes": np.asarray(lab["bboxes"], np.int64).reshape(-1, 4),
+                "gt_RTs": np.stack([g[0] for g in gts]), "gt_scales": np.stack([g[1] for g in gts]),
+                "gt_handle_visibility": hv, "pred_class_ids": np.asarray([lab["class_ids"][i] for i in kept], np.int64),
+                "pred_bboxes": np.asarray([lab["bboxes"][i] for i in kept], np.int64).reshape(-1, 4),
+                "pred_scores": np.ones(len(kept)), "pred_RTs": np.stack(RTs), "pred_scales": np.stack(sizes_out)})
+    for v in variants:
+        m = evaluate(results[v], formulas=("published",))["published"]
+        s = m.summary()
+        r = np.array(rot[v])
+        cats = " ".join(f"{c} {100 * m.summary(c)['3D50']:.0f}/{100 * m.summary(c)['10deg5cm']:.0f}/"
+                        f"{np.median(r[r[:, 0] == k + 1, 1]):.0f}°" for k, c in enumerate(m.classes))
+        print(f"{v}: {secs[v]:.1f} s, 3D50 {100 * s['3D50']:.1f}, 5°5cm {100 * s['5deg5cm']:.1f}, "
+              f"10°5cm {100 * s['10deg5cm']:.1f} | {cats}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
