@@ -1,6 +1,6 @@
 # The demo (`make demo`): the whole job on this 2-core CPU in under 20 minutes. 24 procedural
 # instances per category for training and 6 unseen ones for evaluation, 600 + 100 CAMERA-style
-# frames, the lite 6D-ViT and a Mask R-CNN trained for fixed wall-clock budgets (8.5 + 5 minutes). `datagen render` reads only the
+# frames, the lite 6D-ViT and a Mask R-CNN trained for fixed wall-clock budgets (8 + 5 minutes). `datagen render` reads only the
 # `data:` section. Paths are relative to the working directory.
 name: default
 dataset: data/default
@@ -27,9 +27,9 @@ train:
   instance_cache: true
   workers: 0
   val_frames: 20
-  # the run ends at the step that reaches the budget; with the detector's 5 minutes the demo stays under
-  # 20 minutes from nothing (about 560 steps of batch 32 on this CPU)
-  time_budget_min: 8.5
+  # the run ends at the step that reaches the budget (the quick validations inside it); with the
+  # detector's 5 minutes the demo stays under 20 minutes from nothing: 8.5 took 20.2 (BENCHMARKS.md)
+  time_budget_min: 8
 # The detection stage (the paper scores poses on Mask R-CNN detections): torchvision's Mask R-CNN, a CPU-sized
 # ResNet-18-FPN with 128 FPN channels at 320 x 240 (frames halved), anchors halved to match, fewer RoIs than
 # torchvision's defaults, from scratch for a 5-minute budget (about 250 steps of batch 4 with bf16 autocast).
