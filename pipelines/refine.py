@@ -32,6 +32,10 @@ The hypothesis of least cost wins, ties to the smaller h (the network's own head
 Symmetric categories go through the same search; their heading does not matter and their ICP
 refines the up axis and the translation.
 
+Limits: every observed point is fitted, so a mask that takes in background or a neighbour pulls the
+pose towards those points. On the demo's 5-minute detector's masks the refinement does not help
+(BENCHMARKS.md, "The depth refinement").
+
 Conventions: OpenCV camera frame, metres; model in NOCS units; points (N, 3) the observed points the
 network saw (its input subset: what the pose was fitted to).
 """

@@ -28,15 +28,9 @@ def trained(tiny_world, tmp_path_factory):
 
 def _gt_detections(source, prefix: str) -> dict:
     """The frame's category instances (mask + meta) as an SPD-layout detections dict with score 1."""
-    from pipelines.detection.data import frame_instances
+    from bench.gt_detections import gt_detections
 
-    inst = frame_instances(str(source.root / prefix))
-    rois = []
-    for m in inst.masks:
-        rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
-        rois.append([rows[0], cols[0], rows[-1] + 1, cols[-1] + 1])
-    return {"rois": np.asarray(rois, np.int32).reshape(-1, 4), "class_ids": inst.class_ids.astype(np.int32),
-            "scores": np.ones(len(inst.ids), np.float32), "masks": inst.masks.transpose(1, 2, 0)}
+    return gt_detections(str(source.root / prefix))
 
 
 def test_detector_trains_and_writes_detections_the_reader_accepts(trained, tmp_path):
