@@ -62,7 +62,8 @@ detector:
 # refine: each pose then refined against the observed points and the depth, a search over the heading about
 # the model's up axis and ICP with the checked scale kept (pipelines/refine.py; not in the paper). The
 # network learns camera and mug headings last (the lens, the handle); the points show them. On the three
-# seed demos of 600 steps: 3D50 58.6 -> 70.8, 10°5cm 28.3 -> 49.5 for seed 0 (BENCHMARKS.md, "Refinement").
+# earlier demo checkpoints (600 steps each): 3D50 54.8-58.6 -> 64.2-70.8, 10°5cm 26.3-28.3 -> 44.6-50.0
+# (BENCHMARKS.md, "The depth refinement").
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
        refine: true}
 data:
