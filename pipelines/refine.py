@@ -45,7 +45,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipelines.pose import PoseEstimate, similarity_matrix
+from pipelines.metrics import pose_errors
+from pipelines.pose import PoseEstimate, similarity_matrix, umeyama_batched
 from pipelines.scale_check import FrameDepth, seen_through
 
 HEADINGS = 12  # start headings, 30 degrees apart
@@ -67,17 +68,14 @@ def y_rotations(n: int) -> np.ndarray:
 
 
 def kabsch_batched(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares rigid fits dst ~ R src + t of H point-set pairs: (H, N, 3), (H, N, 3) -> R (H, 3, 3), t (H, 3)."""
+    """Least-squares rigid fits dst ~ R src + t of H point-set pairs: (H, N, 3), (H, N, 3) -> R (H, 3, 3), t (H, 3).
+
+    Umeyama's rotation does not depend on the scale, so it is the rigid fit's; t follows with scale 1."""
     src, dst = np.asarray(src, dtype=np.float64), np.asarray(dst, dtype=np.float64)
     if src.ndim != 3 or src.shape[-1] != 3 or src.shape != dst.shape:
         raise ValueError(f"kabsch: expected src and dst (H, N, 3) of one shape, got {src.shape} and {dst.shape}")
-    mu_s, mu_d = src.mean(1), dst.mean(1)  # (H, 3)
-    cov = np.einsum("hni,hnj->hij", dst - mu_d[:, None], src - mu_s[:, None])  # (H, 3, 3)
-    u, _, vt = np.linalg.svd(cov)
-    sign = np.ones((len(src), 3))
-    sign[np.linalg.det(u) * np.linalg.det(vt) < 0, 2] = -1.0
-    R = np.einsum("hij,hj,hjk->hik", u, sign, vt)
-    return R, mu_d - np.einsum("hij,hj->hi", R, mu_s)
+    _, R, _ = umeyama_batched(src, dst)
+    return R, dst.mean(1) - np.einsum("hij,hj->hi", R, src.mean(1))
 
 
 def refine_pose(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame: FrameDepth,
@@ -124,9 +122,7 @@ def refine_pose(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame:
 
 def rotation_change(before: PoseEstimate, after: PoseEstimate, symmetric: bool = False) -> float:
     """Degrees between the two estimates' rotations, or between their y axes for a ``symmetric`` category,
-    whose turn about y means nothing (0 where either failed)."""
+    whose turn about y means nothing (``metrics.pose_errors``; 0 where either failed)."""
     if not (before.ok and after.ok):
         return 0.0
-    r1, r2 = before.sRT[:3, :3] / before.scale, after.sRT[:3, :3] / after.scale
-    cos = r1[:, 1] @ r2[:, 1] if symmetric else (np.sum(r1 * r2) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return float(pose_errors(before.sRT[None], after.sRT[None], np.array([symmetric]))[0, 0])
