@@ -7,9 +7,11 @@ The network runs once per frame (ground-truth masks, the eval recipe, the scale 
 checkpoint's training sizes); each variant then refines the same checked poses with
 ``pipelines.refine.refine_pose`` and is scored by the NOCS protocol (published IoU). A variant is
 ``none`` (no refinement), ``default`` (the module's constants) or ``+``-joined changes of them:
-``headingsN``, ``itersN``, ``freeX`` (FREE_WEIGHT), ``marginX`` (metres), ``capX`` and ``trimX``
-(each ICP step fits the nearest fraction X of the pairs; the default fits all). Prints one line per variant:
-its refinement seconds, 3D50, 5°5cm, 10°5cm, and per category 3D50 / 10°5cm / median rotation error.
+``headingsN``, ``itersN``, ``freeX`` (FREE_WEIGHT), ``marginX`` (metres), ``capX``, ``trimX``
+(each ICP step fits the nearest fraction X of the pairs; the default fits all) and ``spanC:X/C:X``
+(category C's heading search reaches X degrees, as ``eval.refine_span_deg``; 180 for the rest).
+Prints one line per variant: its refinement seconds, 3D50, 5°5cm, 10°5cm, and per category 3D50 / 10°5cm /
+median rotation error.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from datagen.categories import CATEGORIES  # noqa: E402
 from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.dataset import EvalDataset  # noqa: E402
 from pipelines.metrics import evaluate, is_symmetric, pose_errors  # noqa: E402
@@ -33,7 +36,8 @@ from pipelines.size_prior import checkpoint_size_range  # noqa: E402
 from pipelines.train import load_model, resolve_source  # noqa: E402
 
 KEYS = {"headings": ("headings", int), "iters": ("iterations", int), "free": ("free_weight", float),
-        "margin": ("margin", float), "cap": ("cap", float), "trim": ("trim", float)}
+        "margin": ("margin", float), "cap": ("cap", float), "trim": ("trim", float),
+        "span": ("span", lambda v: {c: float(x) for c, x in (kv.split(":") for kv in v.split("/"))})}
 
 
 def parse(variant: str) -> dict | None:
@@ -85,7 +89,10 @@ def main() -> None:
                 est = out.estimate
                 if kw is not None:
                     t0 = time.perf_counter()
-                    est = refine_pose(est, smp["points"], out.model, frame, **kw)
+                    spans = kw.get("span", {})
+                    icp = {k: x for k, x in kw.items() if k != "span"}
+                    est = refine_pose(est, smp["points"], out.model, frame, **icp,
+                                      span_deg=spans.get(CATEGORIES[int(smp["cat_id"])], 180.0))
                     secs[v] += time.perf_counter() - t0
                 RTs.append(est.sRT)
                 sizes_out.append(est.size)

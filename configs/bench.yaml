@@ -49,7 +49,7 @@ detector:
   time_budget_min: 60
   min_score: 0.5
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
-       refine: true}
+       refine: true, refine_span_deg: {laptop: 90}}
 data:
   meshes: data/bench-meshes
   seed: 1

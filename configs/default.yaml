@@ -65,7 +65,7 @@ detector:
 # earlier demo checkpoints (600 steps each): 3D50 54.8-58.6 -> 64.2-70.8, 10°5cm 26.3-28.3 -> 44.6-50.0
 # (BENCHMARKS.md, "The depth refinement").
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
-       refine: true}
+       refine: true, refine_span_deg: {laptop: 90}}
 data:
   meshes: data/meshes          # datagen meshes --out data/meshes (train and val instances)
   seed: 0

@@ -88,6 +88,30 @@ class CategoryWeights:
 
 
 @dataclass(frozen=True)
+class HeadingSpans:
+    """How far the depth refinement's heading search reaches from the network's heading, per category, in
+    degrees (pipelines/refine.py): 180 (the default) tries all 12 start headings, 90 the seven within a quarter
+    turn, 0 the network's alone."""
+
+    bottle: float = 180.0
+    bowl: float = 180.0
+    camera: float = 180.0
+    can: float = 180.0
+    laptop: float = 180.0
+    mug: float = 180.0
+
+    def __post_init__(self) -> None:
+        for name in CATEGORIES:
+            v = getattr(self, name)
+            if not 0 <= v <= 180:
+                raise ValueError(f"eval.refine_span_deg.{name} must be in [0, 180] degrees, got {v}")
+
+    def as_tuple(self) -> tuple[float, ...]:
+        """The spans in category order (``datagen.categories.CATEGORIES``)."""
+        return tuple(float(getattr(self, name)) for name in CATEGORIES)
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     epochs: int = 100
     batch_size: int = 32
@@ -220,10 +244,13 @@ class EvalConfig:
     # a search over the heading about the model's up axis, then ICP with the scale kept (pipelines/refine.py);
     # not in SPD or 6D-ViT
     refine: bool = False
+    # how far from the network's heading, in degrees, each category's heading search reaches (pipelines/refine.py)
+    refine_span_deg: HeadingSpans = field(default_factory=HeadingSpans)
 
     def __post_init__(self) -> None:
         if self.masks == "detections" and not self.detections:
             raise ValueError("eval.detections must name a folder when eval.masks is 'detections'")
+
 
 
 @dataclass(frozen=True)

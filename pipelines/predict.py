@@ -13,6 +13,7 @@ size of the GT model points (2 max |p| per axis, mugs in the mug frame).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -92,14 +93,15 @@ class StageTimes:
 def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
                    times: StageTimes | None = None, depth: FrameDepth | None = None,
                    size_range: np.ndarray | None = None, scale_check: bool = True,
-                   refine: bool = False) -> list[PoseOutput]:
+                   refine: bool = False, spans: Sequence[float] | None = None) -> list[PoseOutput]:
     """The pose of each network-input sample, in batches.
 
     A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
     With ``depth`` (the samples' frame's depth and intrinsics): if ``scale_check``, each Umeyama scale
     is checked against the depth (``pipelines.scale_check``), among the sizes ``size_range`` (6, 2)
     admits for the sample's category (``pipelines.size_prior``) where it is given; then if ``refine``,
-    each pose is refined against the sample's points and the depth (``pipelines.refine``).
+    each pose is refined against the sample's points and the depth (``pipelines.refine``), its heading
+    search reaching ``spans[category]`` degrees (six, category order; None: all headings).
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -122,7 +124,8 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
             bounds = None if size_range is None else admissible(size_range, int(smp["cat_id"]))
             checked = est if depth is None or not scale_check else \
                 check_scale(est, nocs[j], smp["points"], smp["raw_choose"], model[j], depth, size_bounds=bounds)
-            final = refine_pose(checked, smp["points"], model[j], depth) if refine else checked
+            span = 180.0 if spans is None else float(spans[int(smp["cat_id"])])
+            final = refine_pose(checked, smp["points"], model[j], depth, span_deg=span) if refine else checked
             turned = rotation_change(checked, final, int(smp["cat_id"]) in SYMMETRIC_IDS)
             out_list.append(PoseOutput(final, model[j], checked.scale != est.scale, turned))
         if times is not None:
@@ -135,7 +138,8 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
 def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
             max_frames: int | None = None, batch_size: int = 16, seed: int = 0, results_dir: str | Path | None = None,
             progress: bool = True, detections: str | Path | None = None, scale_check: bool = False,
-            size_range: np.ndarray | None = None, refine: bool = False) -> PredictionSummary:
+            size_range: np.ndarray | None = None, refine: bool = False,
+            spans: Sequence[float] | None = None) -> PredictionSummary:
     """Runs the network over the frames of ``source``; writes one results pickle per frame if asked.
 
     Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
@@ -143,7 +147,8 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     no reconstruction Chamfer then, as detections have no GT model). ``scale_check`` checks each
     Umeyama scale against the frame's depth (``pipelines.scale_check``; not in the paper), within
     the category sizes of ``size_range`` (6, 2) where given (``pipelines.size_prior``). ``refine``
-    then refines each pose against the frame's depth (``pipelines.refine``; not in the paper).
+    then refines each pose against the frame's depth (``pipelines.refine``; not in the paper), the heading
+    search of each category reaching its ``spans`` degrees (``estimate_poses``).
     """
     t0 = time.perf_counter()
     net.eval()
@@ -169,7 +174,7 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         depth = FrameDepth.from_mm(item["data"].depth, source.K) if scale_check or refine else None
         for smp, (est, model, corrected, turned) in zip(samples, estimate_poses(
                 net, samples, batch_size, rng, depth=depth, size_range=size_range, scale_check=scale_check,
-                refine=refine)):
+                refine=refine, spans=spans)):
             summary.pose_failures += int(not est.ok)
             summary.scales_corrected += int(corrected)
             summary.poses_turned += int(turned > TURNED_DEG)

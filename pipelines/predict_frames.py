@@ -336,7 +336,8 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
                 continue
             try:
                 _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
-                           cfg.eval.scale_check, sizes if cfg.eval.size_range else None, cfg.eval.refine)
+                           cfg.eval.scale_check, sizes if cfg.eval.size_range else None, cfg.eval.refine,
+                           cfg.eval.refine_span_deg.as_tuple())
             except UserError as e:
                 summary.failed.append((f.name, str(e)))
             except (ValueError, KeyError, IndexError) as e:  # a malformed masks or label file
@@ -346,7 +347,7 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
 
 
 def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
-               scale_check: bool, size_range: np.ndarray | None, refine: bool) -> None:
+               scale_check: bool, size_range: np.ndarray | None, refine: bool, spans: tuple[float, ...]) -> None:
     insts = _instances(det, thr)
     if any(m.shape != dep.shape for _, _, _, m in insts):
         raise UserError(f"{f.name}: its masks are not {dep.shape[1]} x {dep.shape[0]}")
@@ -360,7 +361,7 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
         kept.append((c, score, roi, m))
     depth = FrameDepth.from_mm(dep, intr.K) if scale_check or refine else None
     ests = estimate_poses(net, samples, 16, rng, times, depth=depth, size_range=size_range, scale_check=scale_check,
-                          refine=refine)
+                          refine=refine, spans=spans)
     t = time.perf_counter()
     objects, img = [], rgb
     for (c, score, _roi, m), (est, *_) in zip(kept, ests):

@@ -29,8 +29,16 @@ and the lens's, the very points that tell the heading. Each refined hypothesis c
   in BENCHMARKS.md, with the other constants).
 
 The hypothesis of least cost wins, ties to the smaller h (the network's own heading is h = 0).
-Symmetric categories go through the same search; their heading does not matter and their ICP
-refines the up axis and the translation.
+Symmetric categories go through the same search; their heading does not matter, but the 12 starts are
+12 tries of ICP, and the least cost among them finds the up axis better than one.
+
+The search's span. ``span_deg`` < 180 keeps only the start headings within that angle of the network's
+(``eval.refine_span_deg``, per category; 90: the seven within a quarter turn). The CPU configs give the
+laptop 90. An open laptop is nearly symmetric under the half turn that swaps its base and its lid (about the
+axis that bisects them): from a start turned by 150-210 degrees ICP converges to the swapped laptop, which
+fits the observed points as well as the true one or better, since the reconstruction's lid angle is not
+the instance's. The network learns the laptop's heading from its large parts, but not always to within a
+quarter turn; the starts within one bring those back (BENCHMARKS.md, "The depth refinement").
 
 Limits: every observed point is fitted, so a mask that takes in background or a neighbour pulls the
 pose towards those points. On the demo's 5-minute detector's masks the refinement does not help
@@ -41,6 +49,8 @@ network saw (its input subset: what the pose was fitted to).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -78,36 +88,53 @@ def kabsch_batched(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.nda
     return R, dst.mean(1) - np.einsum("hij,hj->hi", R, src.mean(1))
 
 
-def refine_pose(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame: FrameDepth,
-                headings: int = HEADINGS, iterations: int = ITERATIONS, free_weight: float = FREE_WEIGHT,
-                margin: float = MARGIN_M, cap: float = CAP, trim: float = 1.0) -> PoseEstimate:
-    """``est`` with its rotation and translation refined against the observed ``points`` (N, 3) and the
-    frame's depth (module docstring); its scale and size are kept. ``model`` (Nc, 3): the reconstructed
-    model. ``trim`` < 1: each ICP step fits only that fraction of the pairs, the nearest (measured worse, kept
-    for the benchmark). A failed estimate, or fewer than MIN_POINTS distinct finite points, is returned as it is."""
+class Hypotheses(NamedTuple):
+    """The refined start headings of one pose: rotations R (H, 3, 3), translations t (H, 3), costs (H,).
+    Row 0 started from the network's own heading."""
+
+    R: np.ndarray
+    t: np.ndarray
+    cost: np.ndarray
+
+    def pose(self, est: PoseEstimate, h: int) -> PoseEstimate:
+        """``est`` with hypothesis ``h``'s rotation and translation; its scale and size kept."""
+        return PoseEstimate(similarity_matrix(est.scale, self.R[h], self.t[h]), est.scale, est.size, True)
+
+
+def heading_hypotheses(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame: FrameDepth,
+                       headings: int = HEADINGS, iterations: int = ITERATIONS, free_weight: float = FREE_WEIGHT,
+                       margin: float = MARGIN_M, cap: float = CAP, trim: float = 1.0,
+                       span_deg: float = 180.0) -> Hypotheses | None:
+    """The start rotations of ``est`` (module docstring: ``headings`` about its up axis, those within
+    ``span_deg`` of its own), each refined by ICP against the observed ``points`` (N, 3) with the scale kept,
+    and their costs. ``model`` (Nc, 3): the reconstructed model. ``trim`` < 1: each ICP step fits only that
+    fraction of the pairs, the nearest (measured worse, kept for the benchmark). None for a failed estimate or
+    fewer than MIN_POINTS distinct finite points."""
     points = np.asarray(points, dtype=np.float64)
     model = np.asarray(model, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"refine: expected points (N, 3), got shape {points.shape}")
     if model.ndim != 2 or model.shape[1] != 3 or len(model) < 3:
         raise ValueError(f"refine: expected model (Nc, 3) with Nc >= 3, got shape {model.shape}")
-    if headings < 1 or iterations < 0 or not 0 < trim <= 1:
-        raise ValueError(f"refine: expected headings >= 1, iterations >= 0 and 0 < trim <= 1, got {headings}, "
-                         f"{iterations} and {trim}")
+    if headings < 1 or iterations < 0 or not 0 < trim <= 1 or not 0 <= span_deg <= 180:
+        raise ValueError(f"refine: expected headings >= 1, iterations >= 0, 0 < trim <= 1 and 0 <= span_deg <= 180, "
+                         f"got {headings}, {iterations}, {trim} and {span_deg}")
     if not est.ok:
-        return est
+        return None
     P = np.unique(points[np.isfinite(points).all(1)], axis=0)  # the input subset repeats points
     if len(P) < MIN_POINTS:
-        return est
+        return None
     s = est.scale
     R0, t0 = est.sRT[:3, :3] / s, est.sRT[:3, 3]
-    R = R0[None] @ y_rotations(headings)  # (H, 3, 3)
-    t = np.repeat(t0[None], headings, 0)  # (H, 3)
+    turn = (np.arange(headings) * 360.0 / headings + 180.0) % 360.0 - 180.0  # (H,) degrees in [-180, 180)
+    starts = y_rotations(headings)[np.abs(turn) <= span_deg + 1e-9]  # row 0 is the network's heading
+    R = R0[None] @ starts  # (H, 3, 3)
+    t = np.repeat(t0[None], len(R), 0)  # (H, 3)
     tree = cKDTree(model)
     for step in range(iterations + 1):
         q = np.einsum("hnj,hji->hni", P[None] - t[:, None], R) / s  # (H, N, 3) model frame: R^T (p - t) / s
         d, j = tree.query(q.reshape(-1, 3))
-        d, j = d.reshape(headings, -1), j.reshape(headings, -1)  # (H, N) NOCS units, model indices
+        d, j = d.reshape(len(R), -1), j.reshape(len(R), -1)  # (H, N) NOCS units, model indices
         if step < iterations:
             src, dst = s * model[j], np.broadcast_to(P, q.shape)  # (H, N, 3)
             if trim < 1:
@@ -115,9 +142,17 @@ def refine_pose(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame:
                 src, dst = np.take_along_axis(src, near[..., None], 1), np.take_along_axis(dst, near[..., None], 1)
             R, t = kabsch_batched(src, dst)
     X = s * np.einsum("hij,nj->hni", R, model) + t[:, None]  # (H, Nc, 3)
-    cost = np.minimum(d, cap).mean(1) + free_weight * seen_through(X, frame, margin)
-    h = int(np.argmin(cost))  # ties: the first, the network's heading
-    return PoseEstimate(similarity_matrix(s, R[h], t[h]), s, est.size, True)
+    return Hypotheses(R, t, np.minimum(d, cap).mean(1) + free_weight * seen_through(X, frame, margin))
+
+
+def refine_pose(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame: FrameDepth,
+                **kwargs) -> PoseEstimate:
+    """``est`` with its rotation and translation refined against the observed ``points`` (N, 3) and the
+    frame's depth: the least-cost hypothesis of ``heading_hypotheses``, whose keyword arguments it takes (ties:
+    the first, the network's heading); its scale and size are kept. A failed estimate, or one with too few
+    points, is returned as it is."""
+    hyp = heading_hypotheses(est, points, model, frame, **kwargs)
+    return est if hyp is None else hyp.pose(est, int(np.argmin(hyp.cost)))
 
 
 def rotation_change(before: PoseEstimate, after: PoseEstimate, symmetric: bool = False) -> float:

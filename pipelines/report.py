@@ -137,8 +137,10 @@ def _pose_recovery(run: dict[str, Any], wd: dict[str, Any] | None) -> str:
             text += f", {wd['scales_corrected']} of {wd['instances']} on detections"
     if run.get("refine"):
         turned = f"{run.get('poses_turned', 0)} of {run['eval_instances']} turned by more than {TURNED_DEG:.0f}°"
+        spans = {c: v for c, v in (run.get("refine_span_deg") or {}).items() if v < 180}
+        spans = "".join(f"; {c}'s search within {v:g}° of the network's heading" for c, v in spans.items())
         text += (f"; then each pose refined against the depth, a heading search and ICP (pipelines/refine.py, not in "
-                 f"the paper): {turned} with ground-truth masks")
+                 f"the paper{spans}): {turned} with ground-truth masks")
         if wd is not None:
             text += f", {wd.get('poses_turned', 0)} of {wd['instances']} on detections"
     return text

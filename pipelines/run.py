@@ -21,6 +21,7 @@ detections of the eval split and ``coco_metrics.json``), ``results_detections/*.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -114,7 +115,8 @@ def make_validator(cfg: PipelineConfig, priors: np.ndarray):
         sizes = size_range if cfg.eval.size_range else None
         s = predict(net, source, priors, cfg.model.img_size, cfg.model.n_pts, max_frames=cfg.train.val_frames,
                     batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=False,
-                    scale_check=cfg.eval.scale_check, size_range=sizes, refine=cfg.eval.refine)
+                    scale_check=cfg.eval.scale_check, size_range=sizes, refine=cfg.eval.refine,
+                    spans=cfg.eval.refine_span_deg.as_tuple())
         net.train()
         if not s.results:
             return {}
@@ -296,7 +298,8 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     size_range, sizes_from = _size_range(cfg, state, ckpt) if cfg.eval.scale_check else (None, "")
     common = dict(net=net, source=source, priors=priors, img_size=mcfg.img_size, n_pts=mcfg.n_pts,
                   max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress,
-                  scale_check=cfg.eval.scale_check, size_range=size_range, refine=cfg.eval.refine)
+                  scale_check=cfg.eval.scale_check, size_range=size_range, refine=cfg.eval.refine,
+                  spans=cfg.eval.refine_span_deg.as_tuple())
     check = f", scales checked against depth ({sizes_from})" if cfg.eval.scale_check else ""
     check += ", poses refined against depth" if cfg.eval.refine else ""
     stage(f"eval: {n_frames} frames of {source.name}, ground-truth masks{check}")
@@ -324,7 +327,9 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         else f"CPU ({platform.machine()}, {torch.get_num_threads()} threads)",
         "eval_instances": s.instances, "pose_failures": s.pose_failures, "eval_seconds": round(s.seconds, 1),
         "scale_check": cfg.eval.scale_check, "size_range": sizes_from,
-        "scales_corrected": s.scales_corrected, "refine": cfg.eval.refine, "poses_turned": s.poses_turned,
+        "scales_corrected": s.scales_corrected, "refine": cfg.eval.refine,
+        "refine_span_deg": dataclasses.asdict(cfg.eval.refine_span_deg) if cfg.eval.refine else {},
+        "poses_turned": s.poses_turned,
         "skipped_frames": s.skipped_frames, "priors": priors_how, "config": str(run_dir / "config.yaml"),
     }
     extra = {}

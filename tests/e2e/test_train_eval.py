@@ -73,15 +73,19 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
     # eval.size_range false: the depth alone decides; eval.refine: then each pose is refined against the depth
     proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "eval", "--config", str(cfg_path), "--out", str(run),
                            "--set", "eval.scale_check=true", "--set", "eval.size_range=false",
-                           "--set", "eval.refine=true"], capture_output=True, text=True, timeout=600)
+                           "--set", "eval.refine=true", "--set", "eval.refine_span_deg.laptop=90"],
+                          capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     metrics = json.loads((run / "metrics.json").read_text())
     facts, wd = metrics["run"], metrics["with_detections"]
     assert facts["size_range"] == "no size range: eval.size_range is false"
     assert facts["refine"] is True and 0 <= facts["poses_turned"] <= facts["eval_instances"]
+    assert facts["refine_span_deg"] == {"bottle": 180, "bowl": 180, "camera": 180, "can": 180, "laptop": 90, "mug": 180}
     assert (f"; then each pose refined against the depth, a heading search and ICP (pipelines/refine.py, not in the "
-            f"paper): {facts['poses_turned']} of {facts['eval_instances']} turned by more than 15° with ground-truth "
-            f"masks, {wd['poses_turned']} of {wd['instances']} on detections.") in (run / "report.md").read_text()
+            f"paper; laptop's search within 90° of the network's heading): {facts['poses_turned']} of "
+            f"{facts['eval_instances']} turned by more than 15° with ground-truth masks, {wd['poses_turned']} of "
+            f"{wd['instances']} on detections.") in \
+        (run / "report.md").read_text()
 
 
 def quick_config(folder, **train):

@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 from pipelines.pose import PoseEstimate, similarity_matrix
-from pipelines.refine import MIN_POINTS, kabsch_batched, refine_pose, rotation_change, y_rotations
+from pipelines.refine import (
+    MIN_POINTS,
+    heading_hypotheses,
+    kabsch_batched,
+    refine_pose,
+    rotation_change,
+    y_rotations,
+)
 from pipelines.scale_check import FrameDepth, seen_through
 
 K = (500.0, 500.0, 32.0, 24.0)
@@ -113,6 +120,23 @@ def test_refine_finds_the_heading_from_a_turned_start_and_keeps_a_true_pose() ->
         assert got.scale == s and got.size is size and got.ok
 
 
+def test_the_span_keeps_the_start_headings_near_the_network_heading() -> None:
+    rng = np.random.default_rng(2)
+    model, s, R, t, seen = _scene(rng)
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), K)
+    points = seen[rng.choice(len(seen), 256, replace=False)]
+    est = PoseEstimate(similarity_matrix(s, R @ y_rotations(12)[6], t), s, np.ones(3), True)  # turned 180 degrees
+    true = PoseEstimate(similarity_matrix(s, R, t), s, np.ones(3), True)
+    for span, n in ((180, 12), (179, 11), (90, 7), (30, 3), (0, 1)):
+        hyp = heading_hypotheses(est, points, model, frame, span_deg=span)
+        assert hyp.R.shape == (n, 3, 3) and hyp.t.shape == (n, 3) and hyp.cost.shape == (n,), span
+    assert rotation_change(refine_pose(est, points, model, frame), true) < 3.0  # the half turn found ...
+    near = refine_pose(est, points, model, frame, span_deg=90)  # ... and out of reach within a quarter turn
+    assert rotation_change(near, true) > 60.0
+    np.testing.assert_allclose(refine_pose(est, points, model, frame, span_deg=0).sRT,
+                               heading_hypotheses(est, points, model, frame, headings=1).pose(est, 0).sRT)
+
+
 def test_refine_contract() -> None:
     rng = np.random.default_rng(3)
     model, s, R, t, seen = _scene(rng)
@@ -132,3 +156,18 @@ def test_refine_contract() -> None:
     turned = PoseEstimate(similarity_matrix(s, R @ y_rotations(4)[1], t), s, np.ones(3), True)
     assert rotation_change(est, turned) == pytest.approx(90.0)
     assert rotation_change(est, turned, symmetric=True) == pytest.approx(0.0, abs=1e-6)  # y kept
+
+
+def test_the_config_gives_each_category_its_span() -> None:
+    from datagen.errors import UserError
+    from pipelines.config import load_pipeline_config
+    from tests.conftest import REPO
+
+    cfg = load_pipeline_config(REPO / "configs" / "tiny.yaml", ["eval.refine_span_deg.laptop=90"])
+    assert cfg.eval.refine_span_deg.as_tuple() == (180, 180, 180, 180, 90, 180)
+    for shipped in ("default", "bench"):  # the CPU configs; the paper's has no refinement
+        assert load_pipeline_config(REPO / "configs" / f"{shipped}.yaml").eval.refine_span_deg.laptop == 90
+    with pytest.raises(UserError, match=r"eval.refine_span_deg.mug must be in \[0, 180\] degrees, got 270"):
+        load_pipeline_config(REPO / "configs" / "tiny.yaml", ["eval.refine_span_deg.mug=270"])
+    with pytest.raises(UserError, match="laptops"):
+        load_pipeline_config(REPO / "configs" / "tiny.yaml", ["eval.refine_span_deg.laptops=90"])
