@@ -6,7 +6,8 @@
 # trains both at once, one core each, for the same wall-clock budget.
 # The recipe is the demo's (configs/default.yaml, whose comments give the measurements behind each
 # choice): 64 px crops, 256 points, batch 32, SPD's deformation weight 0.01, the instance cache, and
-# the depth scale check within the training sizes, the depth refinement; its learning rate halves after 1300 steps, as in
+# the depth scale check within the training sizes, the depth refinement (the laptop's heading search within
+# a quarter turn); its learning rate halves after 1300 steps, as in
 # the demo's recipe run for 45 minutes on one core (BENCHMARKS.md).
 name: bench
 dataset: data/bench

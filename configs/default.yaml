@@ -63,7 +63,9 @@ detector:
 # the model's up axis and ICP with the checked scale kept (pipelines/refine.py; not in the paper). The
 # network learns camera and mug headings last (the lens, the handle); the points show them. On the three
 # earlier demo checkpoints (600 steps each): 3D50 54.8-58.6 -> 64.2-70.8, 10°5cm 26.3-28.3 -> 44.6-50.0
-# (BENCHMARKS.md, "The depth refinement").
+# (BENCHMARKS.md, "The depth refinement"). refine_span_deg: the laptop's search stays within a quarter turn
+# of the network's heading: its half turn swaps base and lid, and ICP from there fits the swapped laptop as
+# well; on the seventh session's three demo checkpoints laptop 3D50 32-56 -> 49-68, the mean 3D50 +2.0-2.8.
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
        refine: true, refine_span_deg: {laptop: 90}}
 data:
