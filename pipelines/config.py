@@ -252,7 +252,6 @@ class EvalConfig:
             raise ValueError("eval.detections must name a folder when eval.masks is 'detections'")
 
 
-
 @dataclass(frozen=True)
 class PipelineConfig:
     name: str

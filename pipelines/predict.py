@@ -107,6 +107,8 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     if refine and depth is None:
         raise ValueError("estimate_poses: refine needs the frame's depth")
+    if spans is not None and len(spans) != len(CATEGORIES):
+        raise ValueError(f"estimate_poses: expected spans of the {len(CATEGORIES)} categories, got {len(spans)}")
     device = next(net.parameters()).device
     out_list = []
     for b0 in range(0, len(samples), batch_size):

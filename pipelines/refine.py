@@ -35,7 +35,7 @@ Symmetric categories go through the same search; their heading does not matter, 
 The search's span. ``span_deg`` < 180 keeps only the start headings within that angle of the network's
 (``eval.refine_span_deg``, per category; 90: the seven within a quarter turn). The CPU configs give the
 laptop 90. An open laptop is nearly symmetric under the half turn that swaps its base and its lid (about the
-axis that bisects them): from a start turned by 150-210 degrees ICP converges to the swapped laptop, which
+axis that bisects them): from a start turned by 120-210 degrees ICP converges to the swapped laptop, which
 fits the observed points as well as the true one or better, since the reconstruction's lid angle is not
 the instance's. The network learns the laptop's heading from its large parts, but not always to within a
 quarter turn; the starts within one bring those back (BENCHMARKS.md, "The depth refinement").

@@ -171,3 +171,10 @@ def test_the_config_gives_each_category_its_span() -> None:
         load_pipeline_config(REPO / "configs" / "tiny.yaml", ["eval.refine_span_deg.mug=270"])
     with pytest.raises(UserError, match="laptops"):
         load_pipeline_config(REPO / "configs" / "tiny.yaml", ["eval.refine_span_deg.laptops=90"])
+
+
+def test_estimate_poses_wants_a_span_for_each_category() -> None:
+    from pipelines.predict import estimate_poses
+
+    with pytest.raises(ValueError, match="spans of the 6 categories, got 5"):
+        estimate_poses(None, [], 1, np.random.default_rng(0), spans=(180.0,) * 5)  # checked before the network runs
