@@ -64,8 +64,16 @@ class SourceConfig:
     weight: int = 1  # relative share of training samples (SPD mixes CAMERA : Real at 3 : 1)
 
 
+class _PerCategory:
+    """A value for each category, one field each, named as in ``datagen.categories.CATEGORIES``."""
+
+    def as_tuple(self) -> tuple[float, ...]:
+        """The values in category order (``datagen.categories.CATEGORIES``)."""
+        return tuple(float(getattr(self, name)) for name in CATEGORIES)
+
+
 @dataclass(frozen=True)
-class CategoryWeights:
+class CategoryWeights(_PerCategory):
     """How often a training sample takes an instance of each category from a frame that holds several
     (pipelines/instance_choice.py); all equal (the default): uniformly, as SPD does."""
 
@@ -82,13 +90,9 @@ class CategoryWeights:
             if not (w > 0 and math.isfinite(w)):
                 raise ValueError(f"train.category_weights.{name} must be positive and finite, got {w}")
 
-    def as_tuple(self) -> tuple[float, ...]:
-        """The weights in category order (``datagen.categories.CATEGORIES``)."""
-        return tuple(float(getattr(self, name)) for name in CATEGORIES)
-
 
 @dataclass(frozen=True)
-class HeadingSpans:
+class HeadingSpans(_PerCategory):
     """How far the depth refinement's heading search reaches from the network's heading, per category, in
     degrees (pipelines/refine.py): 180 (the default) tries all 12 start headings, 90 the seven within a quarter
     turn, 0 the network's alone."""
@@ -105,10 +109,6 @@ class HeadingSpans:
             v = getattr(self, name)
             if not 0 <= v <= 180:
                 raise ValueError(f"eval.refine_span_deg.{name} must be in [0, 180] degrees, got {v}")
-
-    def as_tuple(self) -> tuple[float, ...]:
-        """The spans in category order (``datagen.categories.CATEGORIES``)."""
-        return tuple(float(getattr(self, name)) for name in CATEGORIES)
 
 
 @dataclass(frozen=True)
