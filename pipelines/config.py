@@ -20,7 +20,7 @@ SPD's preprocessing leaves them (kind ``camera`` or ``real``); left empty they u
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -71,6 +71,12 @@ class _PerCategory:
         """The values in category order (``datagen.categories.CATEGORIES``)."""
         return tuple(float(getattr(self, name)) for name in CATEGORIES)
 
+    def _validate(self, key: str, valid: Callable[[float], bool], expected: str) -> None:
+        for name in CATEGORIES:
+            v = getattr(self, name)
+            if not valid(v):
+                raise ValueError(f"{key}.{name} must be {expected}, got {v}")
+
 
 @dataclass(frozen=True)
 class CategoryWeights(_PerCategory):
@@ -85,10 +91,7 @@ class CategoryWeights(_PerCategory):
     mug: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in CATEGORIES:
-            w = getattr(self, name)
-            if not (w > 0 and math.isfinite(w)):
-                raise ValueError(f"train.category_weights.{name} must be positive and finite, got {w}")
+        self._validate("train.category_weights", lambda w: w > 0 and math.isfinite(w), "positive and finite")
 
 
 @dataclass(frozen=True)
@@ -105,10 +108,7 @@ class HeadingSpans(_PerCategory):
     mug: float = 180.0
 
     def __post_init__(self) -> None:
-        for name in CATEGORIES:
-            v = getattr(self, name)
-            if not 0 <= v <= 180:
-                raise ValueError(f"eval.refine_span_deg.{name} must be in [0, 180] degrees, got {v}")
+        self._validate("eval.refine_span_deg", lambda v: 0 <= v <= 180, "in [0, 180] degrees")
 
 
 @dataclass(frozen=True)
