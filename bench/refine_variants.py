@@ -25,8 +25,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from datagen.categories import CATEGORIES  # noqa: E402
-from pipelines.config import load_pipeline_config  # noqa: E402
+from pipelines.config import HeadingSpans, load_pipeline_config  # noqa: E402
 from pipelines.dataset import EvalDataset  # noqa: E402
 from pipelines.metrics import evaluate, is_symmetric, pose_errors  # noqa: E402
 from pipelines.predict import estimate_poses, gt_pose  # noqa: E402
@@ -37,13 +36,14 @@ from pipelines.train import load_model, resolve_source  # noqa: E402
 
 KEYS = {"headings": ("headings", int), "iters": ("iterations", int), "free": ("free_weight", float),
         "margin": ("margin", float), "cap": ("cap", float), "trim": ("trim", float),
-        "span": ("span", lambda v: {c: float(x) for c, x in (kv.split(":") for kv in v.split("/"))})}
+        "span": ("spans", lambda v: HeadingSpans(**{c: float(x) for c, x in (kv.split(":") for kv in v.split("/"))}))}
 
 
-def parse(variant: str) -> dict | None:
+def parse(variant: str) -> tuple[dict, tuple[float, ...]] | None:
+    """The variant's keyword arguments of ``refine_pose`` and its six spans (category order); None for none."""
     if variant == "none":
         return None
-    kw: dict = {}
+    kw: dict = {"spans": HeadingSpans()}
     for part in variant.split("+"):
         if part == "default":
             continue
@@ -52,7 +52,7 @@ def parse(variant: str) -> dict | None:
             raise SystemExit(f"unknown variant part {part!r} (expected default or one of {sorted(KEYS)} + a value)")
         name, cast = KEYS[key]
         kw[name] = cast(part[len(key):])
-    return kw
+    return kw, kw.pop("spans").as_tuple()
 
 
 def main() -> None:
@@ -89,10 +89,8 @@ def main() -> None:
                 est = out.estimate
                 if kw is not None:
                     t0 = time.perf_counter()
-                    spans = kw.get("span", {})
-                    icp = {k: x for k, x in kw.items() if k != "span"}
-                    est = refine_pose(est, smp["points"], out.model, frame, **icp,
-                                      span_deg=spans.get(CATEGORIES[int(smp["cat_id"])], 180.0))
+                    icp, spans = kw
+                    est = refine_pose(est, smp["points"], out.model, frame, **icp, span_deg=spans[int(smp["cat_id"])])
                     secs[v] += time.perf_counter() - t0
                 RTs.append(est.sRT)
                 sizes_out.append(est.size)
