@@ -159,6 +159,34 @@ DETECTOR_BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101")
 
 
 @dataclass(frozen=True)
+class SegmentConfig:
+    """The depth detector's proposals (pipelines/detection/segments.py): metres, pixels, fractions."""
+
+    min_height: float = 0.006  # m above the support plane where the foreground starts
+    max_height: float = 0.6  # m above it where it ends (walls and furniture beyond it)
+    plane_threshold: float = 0.006  # m: RANSAC inlier distance of the support plane
+    plane_iters: int = 200  # RANSAC triplets
+    min_plane_fraction: float = 0.15  # of the image the support's inliers must cover, else no plane
+    edge_abs: float = 0.01  # m: a depth step larger than this (or edge_rel x depth) cuts segments apart
+    edge_rel: float = 0.02
+    min_pixels: int = 100  # smaller segments are dropped
+    max_segments: int = 40  # per frame, the largest kept
+
+    def __post_init__(self) -> None:
+        p = "detector.segments."
+        if not 0 <= self.min_height < self.max_height:
+            raise ValueError(f"{p}min_height must be >= 0 and below {p}max_height, got {self.min_height}, "
+                             f"{self.max_height}")
+        if not (self.plane_threshold > 0 and self.edge_abs > 0 and self.edge_rel >= 0):
+            raise ValueError(f"{p}plane_threshold and {p}edge_abs must be > 0 and {p}edge_rel >= 0")
+        if not 0 <= self.min_plane_fraction <= 1:
+            raise ValueError(f"{p}min_plane_fraction must be in [0, 1], got {self.min_plane_fraction}")
+        for key in ("plane_iters", "min_pixels", "max_segments"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"{p}{key} must be at least 1, got {getattr(self, key)}")
+
+
+@dataclass(frozen=True)
 class DetectorConfig:
     """torchvision's Mask R-CNN (FPN), trained from scratch on the rendered frames (or from ``weights``).
 
@@ -167,6 +195,9 @@ class DetectorConfig:
     network, and masks and boxes are mapped back to the frame's size.
     """
 
+    # maskrcnn: torchvision's Mask R-CNN on the colour image (the paper's); depth: proposals cut from the depth
+    # image above the support plane, each classified from its RGB-D crop (pipelines/detection/depth_detector.py)
+    kind: Literal["maskrcnn", "depth"] = "maskrcnn"
     backbone: Literal["resnet18", "resnet34", "resnet50", "resnet101"] = "resnet50"
     # auto: GroupNorm from scratch (batch statistics of a few images are too noisy), torchvision's
     # frozen BatchNorm when starting from weights (what its weight files were trained with)
@@ -188,6 +219,10 @@ class DetectorConfig:
     warmup_iters: int = 500  # linear warm-up from lr / 1000
     lr_step_epochs: int = 10
     lr_gamma: float = 0.1
+    # step: warm-up over warmup_iters, then lr * lr_gamma ** (epoch // lr_step_epochs); cosine: warm-up over
+    # warmup_fraction of the epochs * iters_per_epoch steps, then a cosine decay to 0 that ends with them
+    schedule: Literal["step", "cosine"] = "step"
+    warmup_fraction: float = 0.05
     precision: Literal["auto", "fp32", "bf16"] = "auto"  # auto: bf16 autocast where the CPU / GPU has it
     flip: bool = True  # horizontal flips (augmentation); colour jitter always
     workers: int = 1
@@ -199,6 +234,9 @@ class DetectorConfig:
     box_batch_per_image: int = 256  # RoIs sampled per image for the box head (torchvision: 512)
     max_detections: int = 20  # per image, after NMS
     min_score: float = 0.5  # detections written for the pose network (COCO AP uses all above 0.05)
+    segments: SegmentConfig = field(default_factory=SegmentConfig)  # kind depth: the proposals
+    crop: int = 64  # kind depth: side in px of the classifier's crops
+    classifier_width: int = 32  # kind depth: channels of the classifier's first block (4 x in its last)
 
     def __post_init__(self) -> None:
         for key in ("epochs", "batch_size", "lr_step_epochs", "width", "height", "max_detections",
@@ -216,6 +254,13 @@ class DetectorConfig:
             raise ValueError("detector.fpn_channels must be >= 8 and detector.anchor_sizes >= 4 px")
         if not 0 <= self.min_score < 1:
             raise ValueError(f"detector.min_score must be in [0, 1), got {self.min_score}")
+        if not 0 <= self.warmup_fraction < 1:
+            raise ValueError(f"detector.warmup_fraction must be in [0, 1), got {self.warmup_fraction}")
+        if self.crop < 16 or self.classifier_width < 4:
+            raise ValueError(f"detector.crop must be >= 16 and detector.classifier_width >= 4, got {self.crop}, "
+                             f"{self.classifier_width}")
+        if self.kind == "depth" and self.batch_size < 2:
+            raise ValueError("detector.batch_size must be >= 2 for kind 'depth' (its classifier has BatchNorm)")
         if self.norm == "batch" and self.batch_size < 2:
             raise ValueError("detector.norm 'batch' needs detector.batch_size >= 2")
 

@@ -233,7 +233,7 @@ class RunModels(NamedTuple):
     net: Any  # the pose network, eval mode
     mcfg: Any  # its ModelConfig
     priors: np.ndarray  # (6, nv_prior, 3), the run's own
-    detector: Any  # Mask R-CNN, or None with --masks
+    detector: Any  # a detector of train.open_detector (Mask R-CNN or depth), or None with --masks
     dc: Any  # its DetectorConfig (the run config's thresholds), or None
     size_range: np.ndarray | None  # (6, 2) the training sizes the scale check keeps to (pipelines.size_prior)
 
@@ -241,7 +241,7 @@ class RunModels(NamedTuple):
 def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
     """The networks, configs and priors of a train-eval run folder."""
     from pipelines.config import load_pipeline_config
-    from pipelines.detection.train import checkpoint_path, load_detector
+    from pipelines.detection.train import checkpoint_path, open_detector
     from pipelines.train import load_model, resolve_device
 
     run = Path(run)
@@ -273,10 +273,9 @@ def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
         dpath = checkpoint_path(run)
         if not dpath.is_file():
             raise UserError(f"run folder {run} has no detector checkpoint ({dpath}); give --masks DIR instead")
-        det, dc, _ = load_detector(dpath, expect=cfg.detector)
-        if cfg.detector is not None:  # the run's thresholds (its checkpoint's architecture was just checked)
-            dc = cfg.detector
-        det.roi_heads.detections_per_img = dc.max_detections
+        # the run's thresholds (its checkpoint's architecture is checked against the run's config)
+        det, _ = open_detector(dpath, expect=cfg.detector, thresholds=cfg.detector)
+        dc = det.dc
         det = det.to(dev)
     from pipelines.size_prior import checkpoint_size_range
 
@@ -288,8 +287,6 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
                    masks: str | None = None, min_score: float | None = None, device: str = "auto",
                    batch_size: int = 4, seed: int = 0, progress: bool = True) -> PredictRun:
     """Runs detection (or given masks), the pose network and Umeyama on every input frame; see the module doc."""
-    from pipelines.detection.infer import detect_images
-
     if not depth_scale > 0:
         raise UserError(f"--depth-scale must be positive, got {depth_scale}")
     if batch_size < 1:
@@ -320,7 +317,8 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
             continue
         t = time.perf_counter()
         if det_net is not None:
-            found = detect_images(det_net, dc, [x[1] for x in loaded], [x[0].name for x in loaded])
+            depths = [x[2].astype(np.float32) / 1000.0 for x in loaded] if det_net.needs_depth else []
+            found = det_net.detect([x[1] for x in loaded], depths, intr.K, [x[0].name for x in loaded])
             dets = [d.spd(thr) for d in found]
         else:
             dets = []

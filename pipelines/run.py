@@ -187,8 +187,9 @@ def ensure_detector(cfg: PipelineConfig, run_dir: Path, progress: bool = True) -
         stage("detector: complete, skipped")
         return done
     d = cfg.detector
-    stage(f"detector: Mask R-CNN {d.backbone}-FPN at {d.width} x {d.height}, "
-          + (f"{d.time_budget_min:g} min budget" if d.time_budget_min else f"{d.epochs} epochs"))
+    what = f"Mask R-CNN {d.backbone}-FPN at {d.width} x {d.height}" if d.kind == "maskrcnn" else \
+        f"depth segments + RGB-D crop classifier ({d.crop} px)"
+    stage(f"detector: {what}, " + (f"{d.time_budget_min:g} min budget" if d.time_budget_min else f"{d.epochs} epochs"))
     t0 = time.perf_counter()
     res = train_detector(cfg, run_dir, resume=True, progress=progress)
     done = {"config_hash": chash, "epochs": res.epochs, "stopped_by_budget": res.stopped_by_budget,
@@ -204,24 +205,24 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
     from pipelines.detection.coco import coco_metrics
     from pipelines.detection.data import FRAME_FILES, frame_instances
     from pipelines.detection.infer import detect_source
-    from pipelines.detection.train import load_detector
+    from pipelines.detection.train import open_detector
     from pipelines.train import history_minutes, resolve_device
 
     out = Path(out)
-    net, _, state = load_detector(checkpoint, expect=cfg.detector)  # the architecture must match the config
-    dc = cfg.detector  # thresholds, precision and device are the config's
-    net.roi_heads.detections_per_img = dc.max_detections
-    net = net.to(resolve_device(dc.device))
+    # the architecture must match the config; thresholds, precision and device are the config's
+    det, state = open_detector(checkpoint, expect=cfg.detector, thresholds=cfg.detector)
+    dc = det.dc
+    det = det.to(resolve_device(dc.device))
     # a fresh folder swapped in when complete: never a mix of two checkpoints' detections
     tmp = out.with_name("." + out.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
-    s = detect_source(net, dc, source, tmp, max_frames=max_frames, progress=progress)
+    s = detect_source(det, source, tmp, max_frames=max_frames, progress=progress)
     have_gt = bool(s.frames) and all(Path(f"{f.prefix}_{x}").is_file() for f in s.frames for x in FRAME_FILES)
     metrics = coco_metrics([frame_instances(f.prefix) for f in s.frames], s.frames) if have_gt else None
     if metrics is not None:
         metrics.update(frames=len(s.frames), seconds=round(s.seconds, 1),
                        frames_per_s=round(len(s.frames) / s.seconds, 2), min_score=dc.min_score,
-                       detector=f"Mask R-CNN {dc.backbone}-FPN, {dc.width} x {dc.height}",
+                       detector=det.name,
                        train_epochs=len(state.get("history", [])),
                        train_minutes=round(history_minutes(state.get("history", [])), 2),
                        train_images=int(sum(h.get("steps", 0) for h in state.get("history", [])) * dc.batch_size))

@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from datagen.errors import UserError
 from datagen.fileio import atomic_pickle, ensure_dir
-from datagen.nocs_io import read_color
+from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig
 from pipelines.dataset import FrameSource, detections_path, spread_subset
 from pipelines.detection.data import scale_image, to_tensor
@@ -81,26 +81,30 @@ def detect_images(net: torch.nn.Module, dc: DetectorConfig, images: list[np.ndar
     return found
 
 
-def detect_source(net: torch.nn.Module, dc: DetectorConfig, source: FrameSource, out_dir: str | Path | None = None,
+def detect_source(detector, source: FrameSource, out_dir: str | Path | None = None,
                   max_frames: int | None = None, batch_size: int = 2, progress: bool = True,
                   keep: bool = True) -> DetectSummary:
-    """Runs the detector over (a spread subset of) a split; writes SPD-layout files into ``out_dir``.
+    """Runs a detector (``train.open_detector``) over (a spread subset of) a split; writes SPD-layout files
+    into ``out_dir``.
 
     keep: also return every frame's detections (COCO AP needs them; a large split may not).
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     t0 = time.perf_counter()
-    net.eval()
+    dc = detector.dc
     out = ensure_dir(out_dir) if out_dir is not None else None
     summary = DetectSummary()
     idx = spread_subset(len(source.prefixes), max_frames)
     for b0 in tqdm(range(0, len(idx), batch_size), desc="detect", unit="batch", disable=not progress, leave=False):
         prefixes = [source.prefixes[int(i)] for i in idx[b0 : b0 + batch_size]]
-        images = []
+        images, depths = [], []
         for p in prefixes:
             images.append(read_color(f"{source.root / p}_color.png"))  # UserError names a missing image
-        for p, det in zip(prefixes, detect_images(net, dc, images, [str(source.root / p) for p in prefixes])):
+            if detector.needs_depth:
+                depths.append(read_depth(f"{source.root / p}_depth.png").astype(np.float32) / 1000.0)
+        found = detector.detect(images, depths, source.K, [str(source.root / p) for p in prefixes])
+        for p, det in zip(prefixes, found):
             if out is not None:
                 atomic_pickle(detections_path(out, p), det.spd(dc.min_score))
                 summary.written += 1

@@ -16,6 +16,8 @@ resolved config; written atomically) and ``<run>/detector_log.csv`` (one row per
 from __future__ import annotations
 
 import dataclasses
+import math
+import os
 import time
 from pathlib import Path
 
@@ -44,14 +46,21 @@ LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "lo
 LOG_FIELDS = ("epoch", "loss", *LOSSES, "lr", "steps", "seconds", "images_per_s", "skipped", "processes")
 CHECKPOINT_NAME = "detector_last.pt"
 # what must match between a checkpoint and the config that loads it (the rest is training schedule)
-ARCH_KEYS = ("backbone", "resolved_norm", "width", "height", "fpn_channels", "anchor_sizes")
+ARCH_KEYS = {"maskrcnn": ("kind", "backbone", "resolved_norm", "width", "height", "fpn_channels", "anchor_sizes"),
+             "depth": ("kind", "crop", "classifier_width")}
 
 
 def checkpoint_path(run_dir: str | Path) -> Path:
     return Path(run_dir) / "checkpoints" / CHECKPOINT_NAME
 
 
-def _lr(dc: DetectorConfig, step: int, epoch: int) -> float:
+def lr_at(dc: DetectorConfig, step: int, epoch: int, total: int) -> float:
+    """The learning rate of global step ``step`` (0-based) of ``total`` (the module doc gives the schedules)."""
+    if dc.schedule == "cosine":
+        warm = max(1, round(dc.warmup_fraction * total))
+        if step < warm:
+            return dc.lr * (step + 1) / warm
+        return dc.lr * 0.5 * (1 + math.cos(math.pi * min(step - warm, total - warm) / max(total - warm, 1)))
     warm = 1.0 if step >= dc.warmup_iters else 1e-3 + (1 - 1e-3) * step / max(dc.warmup_iters, 1)
     return dc.lr * warm * dc.lr_gamma ** (epoch // dc.lr_step_epochs)
 
@@ -68,6 +77,8 @@ def load_detector(path: str | Path, expect: DetectorConfig | None = None
     """The detector of a checkpoint, in eval mode, with its config and state; UserError when the file is
     not a detector checkpoint, has another class count, or another architecture than ``expect``."""
     state, dc = read_detector_checkpoint(path, expect)
+    if dc.kind != "maskrcnn":
+        raise UserError(f"detector checkpoint {path} holds a {dc.kind} detector, not a Mask R-CNN (open_detector)")
     # the checkpoint holds every weight: the weights file it started from is not needed (nor read) again
     net = build_detector(dataclasses.replace(dc, norm=dc.resolved_norm), load_weights=False)
     try:
@@ -87,12 +98,51 @@ def read_detector_checkpoint(path: str | Path, expect: DetectorConfig | None = N
                         f"6 categories + background ({NUM_CLASSES})")
     dc = from_dict(DetectorConfig, state["model_config"], f"{path}: model_config")
     if expect is not None:
-        for key in ARCH_KEYS:
+        for key in ARCH_KEYS[dc.kind] if dc.kind == expect.kind else ("kind",):
             if getattr(dc, key) != getattr(expect, key):
                 name = "norm" if key == "resolved_norm" else key
                 raise UserError(f"detector checkpoint {path} has detector.{name} = {getattr(dc, key)!r}, the config "
                                 f"asks for {getattr(expect, key)!r}; use a new --out folder or the same config")
     return state, dc
+
+
+class MaskRCNNDetector:
+    """A trained Mask R-CNN behind the detectors' interface (``detect``; depth.DepthDetector is the other)."""
+
+    needs_depth = False
+
+    def __init__(self, net: torch.nn.Module, dc: DetectorConfig):
+        self.net, self.dc = net.eval(), dc
+        net.roi_heads.detections_per_img = dc.max_detections
+
+    def to(self, device) -> MaskRCNNDetector:
+        self.net = self.net.to(device)
+        return self
+
+    @property
+    def name(self) -> str:
+        return f"Mask R-CNN {self.dc.backbone}-FPN, {self.dc.width} x {self.dc.height}"
+
+    def detect(self, rgbs: list, depths: list, K, prefixes: list[str]) -> list:
+        from pipelines.detection.infer import detect_images
+
+        return detect_images(self.net, self.dc, rgbs, prefixes)
+
+
+def open_detector(path: str | Path, expect: DetectorConfig | None = None, thresholds: DetectorConfig | None = None):
+    """The detector of a checkpoint, of either kind, ready to ``detect``; with its state.
+
+    thresholds: the config whose min_score, max_detections, precision and device apply (default: the checkpoint's).
+    """
+    state, dc = read_detector_checkpoint(path, expect)
+    use = dataclasses.replace(thresholds, **{k: getattr(dc, k) for k in ARCH_KEYS[dc.kind] if k != "resolved_norm"}) \
+        if thresholds is not None else dc
+    if dc.kind == "depth":
+        from pipelines.detection.depth_detector import build_depth_detector
+
+        return build_depth_detector(state, use, path), state
+    net, _, _ = load_detector(path, expect)
+    return MaskRCNNDetector(net, use), state
 
 
 def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True, progress: bool = True) -> TrainResult:
@@ -105,6 +155,13 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
     log_path = run_dir / "detector_log.csv"
     if dc.threads:
         torch.set_num_threads(dc.threads)
+    if dc.kind == "depth":
+        if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+            raise UserError("detector.kind depth trains in one process (its classifier takes a minute); "
+                            "run pipeline train-detector without torchrun")
+        from pipelines.detection.depth_detector import train_depth_detector
+
+        return train_depth_detector(cfg, run_dir, train_sources(cfg), last, log_path, resume, progress)
     d, device = ddp.start(resolve_device(dc.device), dc.batch_size, "detector.batch_size")
     main = d.is_main
     progress = progress and main
@@ -143,6 +200,7 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
     n_items = sum(len(s.prefixes) for s in sources)
     length = dc.iters_per_epoch * dc.batch_size if dc.iters_per_epoch else n_items
     ds = DetectionDataset(sources, dc, seed=dc.seed, length=length)
+    total = dc.epochs * max(1, length // dc.batch_size)
     spent_min = sum(float(h.get("seconds", 0.0)) for h in history) / 60
     if dc.time_budget_min and spent_min >= dc.time_budget_min:
         return TrainResult(last, start, True)
@@ -169,7 +227,7 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
                 break
             if no_image:  # every rank skips a step some rank has no image for
                 continue
-            lr = _lr(dc, step, epoch)
+            lr = lr_at(dc, step, epoch, total)
             for g in opt.param_groups:
                 g["lr"] = lr
             imgs = [i.to(device, non_blocking=True) for i in imgs]
@@ -194,7 +252,7 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
         secs = time.perf_counter() - t0
         *loss_sums, images, skipped = ddp.all_sum([*sums.values(), images, skipped], d, device)
         row = {"epoch": epoch, **{k: round(v / max(steps * d.world, 1), 5) for k, v in zip(sums, loss_sums)},
-               "lr": round(_lr(dc, step, epoch), 8), "steps": steps, "seconds": round(secs, 2),
+               "lr": round(lr_at(dc, max(step - 1, 0), epoch, total), 8), "steps": steps, "seconds": round(secs, 2),
                "images_per_s": round(images / max(secs, 1e-9), 3), "skipped": int(skipped), "processes": d.world}
         history.append(row)
         if main:

@@ -1,0 +1,152 @@
+"""Depth-first instance proposals: the support plane, what stands on it, cut at depth edges.
+
+Frames: the OpenCV camera frame (x right, y down, z forward), metres; depth (H, W) metres with 0
+where the sensor has no reading; intrinsics K = (fx, fy, cx, cy) in pixels.
+
+Method (a table-top segmentation, as robots segment unseen objects on a support):
+
+1. The support plane: RANSAC over a grid subsample of the back-projected points, refined by least
+   squares on its inliers, its normal turned towards the camera. A plane is accepted only when its
+   inliers cover ``min_plane_fraction`` of the image, so that without a support in view (a
+   composite over a background with no depth) the side of a large object is not taken for one.
+2. Foreground: valid pixels between ``min_height`` and ``max_height`` above the plane (with no
+   plane: every valid pixel).
+3. Depth edges: a pixel whose depth exceeds a 4-neighbour's by more than ``edge_abs`` metres or
+   ``edge_rel`` times its depth lies on the far side of an occluding contour and is cut, so that an
+   object and what it hides fall apart.
+4. Connected components (4-connected) of what is left with at least ``min_pixels`` pixels; the cut
+   pixels are given back to the neighbouring segment of the nearest depth.
+
+Each segment is one proposal; a classifier on its crop (classifier.py) says which category it is,
+or background (distractors, room clutter, merged or broken segments).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from pipelines.config import SegmentConfig
+
+
+class Plane:
+    """A plane n . p + d = 0 in the camera frame, |n| = 1, the camera on its positive side (d > 0)."""
+
+    def __init__(self, normal: np.ndarray, offset: float):
+        self.normal = np.asarray(normal, np.float64).reshape(3)
+        self.offset = float(offset)
+
+    def height(self, points: np.ndarray) -> np.ndarray:
+        """Signed distances (...,) of points (..., 3) from the plane, positive on the camera's side."""
+        return points @ self.normal + self.offset
+
+
+@dataclass
+class Segments:
+    """The proposals of one frame."""
+
+    masks: np.ndarray  # (N, H, W) bool, largest first
+    plane: Plane | None  # the support, or None where none was found
+
+
+def back_project(depth: np.ndarray, K: tuple[float, float, float, float]) -> np.ndarray:
+    """(H, W, 3) camera-frame points of a depth image (zeros where depth is 0)."""
+    depth = np.asarray(depth, np.float32)
+    if depth.ndim != 2:
+        raise ValueError(f"depth must be (H, W), got {depth.shape}")
+    fx, fy, cx, cy = K
+    H, W = depth.shape
+    u = (np.arange(W, dtype=np.float32) - cx) / fx
+    v = (np.arange(H, dtype=np.float32) - cy) / fy
+    return np.stack([depth * u[None, :], depth * v[:, None], depth], -1)
+
+
+def fit_plane(points: np.ndarray, threshold: float, iters: int, rng: np.random.Generator
+              ) -> tuple[Plane | None, np.ndarray]:
+    """RANSAC plane of points (M, 3) with ``iters`` triplets, refined on its inliers; (plane, inlier mask)."""
+    points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be (M, 3), got {points.shape}")
+    M = len(points)
+    if M < 3:
+        return None, np.zeros(M, bool)
+    tri = points[rng.integers(0, M, size=(iters, 3))]  # (I, 3, 3)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (I, 3)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-9
+    if not ok.any():
+        return None, np.zeros(M, bool)
+    n, tri = n[ok] / norm[ok, None], tri[ok]
+    d = -(n * tri[:, 0]).sum(1)  # (I,)
+    counts = (np.abs(points @ n.T + d) < threshold).sum(0)  # (I,)
+    best = int(np.argmax(counts))
+    inl = np.abs(points @ n[best] + d[best]) < threshold
+    for _ in range(2):  # least squares on the inliers, then their inliers again
+        c = points[inl].mean(0)
+        normal = np.linalg.svd(points[inl] - c, full_matrices=False)[2][-1]
+        off = -float(normal @ c)
+        inl = np.abs(points @ normal + off) < threshold
+        if inl.sum() < 3:
+            return None, inl
+    if off < 0:  # the camera (the origin) on the positive side
+        normal, off = -normal, -off
+    return Plane(normal, off), inl
+
+
+def _far_side_edges(z: np.ndarray, valid: np.ndarray, edge_abs: float, edge_rel: float) -> np.ndarray:
+    """(H, W) bool: pixels deeper than a valid 4-neighbour by more than the edge threshold."""
+    tau = np.maximum(edge_abs, edge_rel * z)
+    edge = np.zeros(z.shape, bool)
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        nb = np.roll(z, (dy, dx), (0, 1))
+        nb_valid = np.roll(valid, (dy, dx), (0, 1))
+        edge |= nb_valid & (z - nb > tau)
+    edge[0, :] = edge[-1, :] = False  # np.roll wraps around the border
+    edge[:, 0] = edge[:, -1] = False
+    return edge & valid
+
+
+def depth_segments(depth: np.ndarray, K: tuple[float, float, float, float], params: SegmentConfig | None = None,
+                   rng: np.random.Generator | None = None) -> Segments:
+    """The proposals of a depth image (H, W) in metres (0: no reading) with intrinsics K; see the module doc."""
+    p = params or SegmentConfig()
+    depth = np.asarray(depth, np.float32)
+    if depth.ndim != 2:
+        raise ValueError(f"depth must be (H, W) metres, got {depth.shape}")
+    rng = rng if rng is not None else np.random.default_rng(0)
+    H, W = depth.shape
+    valid = depth > 0
+    pts = back_project(depth, K)  # (H, W, 3)
+    step = 4
+    sub = pts[::step, ::step][valid[::step, ::step]]  # (M, 3)
+    plane, inl = fit_plane(sub, p.plane_threshold, p.plane_iters, rng) if len(sub) >= 3 else (None, None)
+    if plane is not None and inl.sum() * step * step < p.min_plane_fraction * H * W:
+        plane = None
+    if plane is not None:
+        h = plane.height(pts)  # (H, W)
+        fg = valid & (h > p.min_height) & (h < p.max_height)
+    else:
+        fg = valid.copy()
+    cut = _far_side_edges(depth, valid, p.edge_abs, p.edge_rel) & fg
+    core = fg & ~cut
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(core.astype(np.uint8), connectivity=4)
+    keep = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= p.min_pixels]
+    keep.sort(key=lambda i: -stats[i, cv2.CC_STAT_AREA])
+    keep = keep[: p.max_segments]
+    remap = np.zeros(n, np.int32)
+    remap[keep] = np.arange(1, len(keep) + 1)
+    lab = remap[labels]  # (H, W) 0 = none, 1.. = segment
+    # the cut pixels join the 4-neighbouring segment of the nearest depth, if within the edge threshold
+    best = np.full((H, W), np.inf, np.float32)
+    give = np.zeros((H, W), np.int32)
+    tau = np.maximum(p.edge_abs, p.edge_rel * depth)
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        nl = np.roll(lab, (dy, dx), (0, 1))
+        dz = np.abs(depth - np.roll(depth, (dy, dx), (0, 1)))
+        take = cut & (nl > 0) & (dz < best) & (dz <= tau)
+        best[take], give[take] = dz[take], nl[take]
+    lab = np.where(cut & (give > 0), give, lab)
+    masks = np.stack([lab == k for k in range(1, len(keep) + 1)]) if keep else np.zeros((0, H, W), bool)
+    return Segments(masks, plane)
