@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 from datagen.categories import CATEGORIES
-from pipelines.detection.segments import Plane, back_project
+from pipelines.detection.segments import Plane
 
 MARGIN = 0.15
 DEPTH_UNIT = 0.1
@@ -66,7 +66,7 @@ def geometry(points: np.ndarray, plane: Plane | None, area_m2: float) -> np.ndar
     """(N_GEOMETRY,) features of one segment's points (M, 3), metres; see the module doc."""
     c = points - points.mean(0)
     ev = np.linalg.eigvalsh(c.T @ c / max(len(points), 1))[::-1]  # descending
-    extents = 4.0 * np.sqrt(np.clip(ev, 0.0, None))  # about the side of a uniform box
+    extents = np.sqrt(12.0 * np.clip(ev, 0.0, None))  # the sides of a uniform box with these moments
     if plane is not None:
         h = plane.height(points)
         heights, flag = (float(np.percentile(h, 98)), float(np.median(h))), 1.0
@@ -89,22 +89,23 @@ def segment_inputs(rgb: np.ndarray, depth: np.ndarray, K: tuple[float, float, fl
     geo = np.zeros((N, N_GEOMETRY), np.float32)
     if N == 0:
         return SegmentInputs(images, geo)
-    pts = back_project(depth, K)
-    fx, fy = K[0], K[1]
+    fx, fy, cx, cy = K
     for k, m in enumerate(masks):
-        sel = m & (depth > 0)
+        x0, y0, side = crop_box(m)
+        win = _crop(m, x0, y0, side)  # (side, side) bool: the mask inside its crop
+        c_dep = _crop(depth, x0, y0, side)
+        sel = win & (c_dep > 0)
         if not sel.any():
             continue
-        x0, y0, side = crop_box(m)
-        z_med = float(np.median(depth[sel]))
+        z = c_dep[sel]
+        z_med = float(np.median(z))
         c_rgb = cv2.resize(_crop(rgb, x0, y0, side), (crop, crop), interpolation=cv2.INTER_AREA)
-        c_mask = cv2.resize(_crop(m.astype(np.uint8), x0, y0, side), (crop, crop), interpolation=cv2.INTER_NEAREST)
-        c_dep = cv2.resize(_crop(depth, x0, y0, side), (crop, crop), interpolation=cv2.INTER_NEAREST)
-        rel = np.where(c_dep > 0, np.clip((c_dep - z_med) / DEPTH_UNIT, -1.0, 1.0), 0.0)
         images[k, :3] = c_rgb.transpose(2, 0, 1).astype(np.float32) / 255.0 - 0.5
-        images[k, 3] = c_mask
-        images[k, 4] = rel
-        p = pts[sel]
+        images[k, 3] = cv2.resize(win.astype(np.uint8), (crop, crop), interpolation=cv2.INTER_NEAREST)
+        c_dep = cv2.resize(c_dep, (crop, crop), interpolation=cv2.INTER_NEAREST)
+        images[k, 4] = np.where(c_dep > 0, np.clip((c_dep - z_med) / DEPTH_UNIT, -1.0, 1.0), 0.0)
+        v, u = np.nonzero(sel)
+        p = np.stack([(u + x0 - cx) / fx * z, (v + y0 - cy) / fy * z, z], 1)  # (M, 3) camera frame
         if len(p) > 2000:  # the principal axes of a subsample are as good
             p = p[:: len(p) // 2000 + 1]
         geo[k] = geometry(p, plane, float(sel.sum()) * (z_med / fx) * (z_med / fy))

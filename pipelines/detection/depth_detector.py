@@ -161,6 +161,7 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
         state = read_detector_checkpoint(last, expect=dc)[0]
         net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])  # the dropout masks go on as in one run
         start, step, history = state["epoch"] + 1, int(state["step"]), list(state["history"])
         truncate_log(log_path, start, LOG_FIELDS)
     elif log_path.is_file():
@@ -228,7 +229,7 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
         state = {"version": 1, "kind": "detector", "detector_kind": "depth", "epoch": epoch, "step": step,
                  "num_classes": NUM_CLASSES, "config": to_dict(cfg), "model_config": to_dict(dc),
                  "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
-                 "optimizer": opt.state_dict(), "history": history, "collect_seconds": round(collect_s, 2)}
+                 "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "history": history, "collect_seconds": round(collect_s, 2)}
         atomic_write(last, lambda p, state=state: torch.save(state, p))
         append_log(log_path, row, LOG_FIELDS)
         if progress:

@@ -30,6 +30,8 @@ import numpy as np
 
 from pipelines.config import SegmentConfig
 
+SCORE_POINTS = 2000  # RANSAC scores its hypotheses on this many points
+
 
 class Plane:
     """A plane n . p + d = 0 in the camera frame, |n| = 1, the camera on its positive side (d > 0)."""
@@ -80,7 +82,8 @@ def fit_plane(points: np.ndarray, threshold: float, iters: int, rng: np.random.G
         return None, np.zeros(M, bool)
     n, tri = n[ok] / norm[ok, None], tri[ok]
     d = -(n * tri[:, 0]).sum(1)  # (I,)
-    counts = (np.abs(points @ n.T + d) < threshold).sum(0)  # (I,)
+    score = points[rng.integers(0, M, size=SCORE_POINTS)] if M > SCORE_POINTS else points  # hypotheses scored
+    counts = (np.abs(score @ n.T + d) < threshold).sum(0)  # (I,) on a subsample, refined on all below
     best = int(np.argmax(counts))
     inl = np.abs(points @ n[best] + d[best]) < threshold
     for _ in range(2):  # least squares on the inliers, then their inliers again

@@ -1,0 +1,139 @@
+"""The depth detector's parts on synthetic depth: the support plane, the segments cut at depth edges, the
+labels against a loop reference, the classifier's inputs and network, and the schedule set by the steps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pipelines.config import DetectorConfig, SegmentConfig
+from pipelines.detection.classifier import N_CHANNELS, N_GEOMETRY, NUM_CLASSES, CropClassifier, geometry, segment_inputs
+from pipelines.detection.depth_detector import label_segments
+from pipelines.detection.segments import Plane, back_project, depth_segments, fit_plane
+from pipelines.detection.train import lr_at
+
+K = (300.0, 300.0, 159.5, 119.5)
+H, W = 240, 320
+
+
+def _ray_depth(n: np.ndarray, d: float) -> np.ndarray:
+    """(H, W) depth of the plane n . p + d = 0 along each pixel's ray (0 where the ray misses it)."""
+    fx, fy, cx, cy = K
+    u, v = np.meshgrid((np.arange(W) - cx) / fx, (np.arange(H) - cy) / fy)
+    rays = np.stack([u, v, np.ones_like(u)], -1)  # (H, W, 3), z = 1
+    t = -d / (rays @ n)
+    return np.where(t > 0, t, 0.0).astype(np.float32)
+
+
+def _scene() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A tilted table 0.8 m away and two boxes on it as depth steps: A in front of B, overlapping it in the image.
+    Returns depth (H, W) and the masks of A and B."""
+    n = np.array([0.0, -0.8, -0.6])  # the table's normal, towards the camera (up and back)
+    n /= np.linalg.norm(n)
+    depth = _ray_depth(n, 0.8)
+    a = np.zeros((H, W), bool)
+    b = np.zeros((H, W), bool)
+    b[60:140, 150:250] = True  # the box behind
+    a[90:170, 80:190] = True  # the box in front, overlapping B's left part
+    b &= ~a
+    depth[b] = 0.70
+    depth[a] = 0.60
+    return depth, a, b
+
+
+def test_fit_plane_recovers_a_tilted_plane_among_outliers():
+    rng = np.random.default_rng(0)
+    n = np.array([0.1, -0.7, -0.7])
+    n /= np.linalg.norm(n)
+    pts = rng.uniform(-1, 1, (3000, 3))
+    pts -= (pts @ n + 0.9)[:, None] * n  # onto n . p + 0.9 = 0
+    pts += rng.normal(0, 0.001, pts.shape)
+    out = rng.uniform(-1, 1, (1000, 3)) + [0, 0, 1]
+    plane, inl = fit_plane(np.concatenate([pts, out]), 0.005, 200, rng)
+    assert plane is not None and plane.offset > 0
+    assert abs(abs(plane.normal @ n) - 1) < 1e-4 and abs(plane.offset - 0.9) < 2e-3
+    assert inl[:3000].mean() > 0.99 and inl[3000:].mean() < 0.05
+    assert np.allclose(plane.height(pts), 0, atol=0.005)
+
+
+def test_segments_split_an_occluder_from_what_it_hides_and_drop_the_table():
+    depth, a, b = _scene()
+    seg = depth_segments(depth, K, SegmentConfig(), np.random.default_rng(0))
+    assert seg.plane is not None
+    assert len(seg.masks) == 2
+    ious = [[(m & g).sum() / (m | g).sum() for g in (a, b)] for m in seg.masks]
+    assert sorted(max(r) for r in ious)[0] > 0.97  # each box found whole (the far box's cut rim given back)
+    assert not (seg.masks[0] & seg.masks[1]).any()
+
+
+def test_without_a_support_every_valid_pixel_is_foreground():
+    depth = np.zeros((H, W), np.float32)  # objects over a background with no depth (a composite)
+    depth[50:100, 50:120] = 0.5
+    depth[150:200, 200:260] = 0.7
+    seg = depth_segments(depth, K, SegmentConfig(), np.random.default_rng(0))
+    assert seg.plane is None and len(seg.masks) == 2
+    assert seg.masks.sum() == 50 * 70 + 50 * 60
+
+
+def test_small_segments_are_dropped():
+    depth, a, b = _scene()
+    depth[10:15, 10:15] = 0.5  # 25 pixels
+    seg = depth_segments(depth, K, SegmentConfig(min_pixels=100), np.random.default_rng(0))
+    assert len(seg.masks) == 2
+
+
+def test_label_segments_against_a_loop_reference():
+    rng = np.random.default_rng(1)
+    segs = rng.random((7, 20, 30)) < 0.3
+    gts = np.concatenate([segs[:3] ^ (rng.random((3, 20, 30)) < 0.05), rng.random((2, 20, 30)) < 0.3])
+    classes = np.array([2, 5, 1, 3, 6])
+    ref = []
+    for s in segs:
+        ious = [(s & g).sum() / (s | g).sum() for g in gts]
+        k = int(np.argmax(ious))
+        ref.append(classes[k] if ious[k] >= 0.5 else 0)
+    assert label_segments(segs, gts, classes).tolist() == ref
+    assert label_segments(segs, gts[:0], classes[:0]).tolist() == [0] * 7
+
+
+def test_geometry_of_a_box_gives_its_sides_and_height():
+    rng = np.random.default_rng(2)
+    sides = np.array([0.3, 0.2, 0.1])
+    pts = (rng.random((20000, 3)) - 0.5) * sides + [0, 0, 0.8]
+    plane = Plane([0.0, 0.0, -1.0], 0.85)  # z = 0.85 behind the box: heights 0 .. 0.1
+    g = geometry(pts, plane, 0.06)
+    assert g.shape == (N_GEOMETRY,)
+    assert np.allclose(np.exp(g[:3]) - 1e-3, sides, rtol=0.03)
+    assert abs(np.exp(g[3]) - 1e-3 - 0.098) < 0.003 and abs(np.exp(g[4]) - 1e-3 - 0.05) < 0.003
+    assert g[-1] == 1.0 and geometry(pts, None, 0.06)[-1] == 0.0
+
+
+def test_segment_inputs_and_classifier_shapes_and_gradients():
+    depth, a, b = _scene()
+    rgb = np.random.default_rng(3).integers(0, 255, (H, W, 3), dtype=np.uint8)
+    seg = depth_segments(depth, K, SegmentConfig(), np.random.default_rng(0))
+    x = segment_inputs(rgb, depth, K, seg.masks, seg.plane, 48)
+    assert x.images.shape == (2, N_CHANNELS, 48, 48) and x.geometry.shape == (2, N_GEOMETRY)
+    assert np.isfinite(x.images).all() and np.isfinite(x.geometry).all()
+    assert set(np.unique(x.images[:, 3])) <= {0.0, 1.0} and x.images[:, 3].mean() > 0.3  # the mask channel
+    assert np.abs(x.images[:, 4]).max() <= 1.0
+    net = CropClassifier(8)
+    logits = net(torch.from_numpy(x.images), torch.from_numpy(x.geometry))
+    assert logits.shape == (2, NUM_CLASSES)
+    logits.sum().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
+    with pytest.raises(ValueError, match="masks must be"):
+        segment_inputs(rgb, depth, K, seg.masks[:, :10], seg.plane, 48)
+    assert back_project(depth, K).shape == (H, W, 3)
+
+
+def test_cosine_schedule_warms_up_for_its_fraction_and_ends_at_zero():
+    dc = DetectorConfig(kind="depth", schedule="cosine", lr=1e-3, warmup_fraction=0.1)
+    total = 200
+    lrs = [lr_at(dc, s, 0, total) for s in range(total)]
+    assert lrs[0] == pytest.approx(1e-3 / 20) and lrs[19] == pytest.approx(1e-3)
+    assert all(x >= y for x, y in zip(lrs[19:], lrs[20:]))
+    assert lr_at(dc, total, 0, total) == pytest.approx(0.0, abs=1e-12)
+    step = DetectorConfig(warmup_iters=10, lr=1e-3, lr_step_epochs=2, lr_gamma=0.1)
+    assert lr_at(step, 100, 3, total) == pytest.approx(1e-4)
