@@ -229,7 +229,8 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
         state = {"version": 1, "kind": "detector", "detector_kind": "depth", "epoch": epoch, "step": step,
                  "num_classes": NUM_CLASSES, "config": to_dict(cfg), "model_config": to_dict(dc),
                  "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
-                 "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "history": history, "collect_seconds": round(collect_s, 2)}
+                 "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "history": history,
+                 "collect_seconds": round(collect_s, 2)}
         atomic_write(last, lambda p, state=state: torch.save(state, p))
         append_log(log_path, row, LOG_FIELDS)
         if progress:
