@@ -1,7 +1,7 @@
-# The demo (`make demo`): the whole job on this 2-core CPU in under 20 minutes. 24 procedural
-# instances per category for training and 6 unseen ones for evaluation, 600 + 100 CAMERA-style
-# frames, the lite 6D-ViT and a Mask R-CNN trained for fixed wall-clock budgets (8 + 5 minutes). `datagen render` reads only the
-# `data:` section. Paths are relative to the working directory.
+# The demo (`make demo`): 24 procedural instances per category for training and 6 unseen ones for
+# evaluation, 600 + 100 CAMERA-style frames, the lite 6D-ViT and the depth detector, each trained for a
+# fixed number of steps. `datagen render` reads only the `data:` section. Paths are relative to the
+# working directory.
 name: default
 dataset: data/default
 meshes: {train: 24, val: 6, seed: 0}
@@ -12,7 +12,7 @@ priors: {source: build, per_category: 24, iterations: 30}
 # accuracy in a 7-minute pair (BENCHMARKS.md, "Accuracy per CPU-hour").
 model: {rgb: pixelformer, point: pointformer, variant: lite, img_size: 64, n_pts: 256, nv_prior: 256}
 train:
-  epochs: 40
+  epochs: 7
   batch_size: 32
   # SPD's code's deformation weight (0.01), not the paper's 1.0: under 1.0 the mean-L2 penalty holds the
   # deformation at |D| ~ 5e-4 (the reconstruction is the prior); at 0.01 it deforms, and a 7-minute pair
@@ -27,31 +27,22 @@ train:
   instance_cache: true
   workers: 0
   val_frames: 20
-  # the run ends at the step that reaches the budget (the quick validations inside it); with the
-  # detector's 5 minutes the demo stays under 20 minutes from nothing: 8.5 took 20.2 (BENCHMARKS.md)
-  time_budget_min: 8
-# The detection stage (the paper scores poses on Mask R-CNN detections): torchvision's Mask R-CNN, a CPU-sized
-# ResNet-18-FPN with 128 FPN channels at 320 x 240 (frames halved), anchors halved to match, fewer RoIs than
-# torchvision's defaults, from scratch for a 5-minute budget (about 250 steps of batch 4 with bf16 autocast).
-# AdamW 3e-4: the setting measured from scratch here (mask AP50 19.7 % after 150 steps; SGD not tried on CPU).
+  # 7 x 100 steps: the same run on any machine (time_budget_min, in minutes, would end it by the clock instead)
+  time_budget_min: 0
+# The detector: depth segments above the support plane, each classified from its RGB-D crop
+# (pipelines/detection/depth_detector.py; BENCHMARKS.md, "Detection"). 4 x 130 steps of 64 crops, fp32.
 detector:
-  backbone: resnet18
-  width: 320
-  height: 240
-  fpn_channels: 128
-  anchor_sizes: [16, 32, 64, 128, 256]
-  epochs: 100                   # the budget ends training first
-  batch_size: 4
-  iters_per_epoch: 50
+  kind: depth
+  crop: 64                      # px, the classifier's input side
+  classifier_width: 32
+  epochs: 4
+  iters_per_epoch: 130
+  batch_size: 64
   optimizer: adamw
-  lr: 3.0e-4
+  lr: 2.0e-3
   weight_decay: 1.0e-4
-  warmup_iters: 100
-  lr_step_epochs: 100
-  workers: 1
-  rpn_post_nms_train: 500
-  box_batch_per_image: 128
-  time_budget_min: 5
+  schedule: cosine              # warm-up over 5 % of the steps, then a cosine decay that ends with them
+  workers: 2                    # processes that cut the training frames into samples
   min_score: 0.5
 # scale_check: Umeyama's scale checked against the depth image (pipelines/scale_check.py; not in the paper).
 # An 8-minute network cannot yet tell camera and mug orientations apart, its NOCS estimate of them collapses
