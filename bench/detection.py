@@ -1,7 +1,7 @@
-"""The detector benchmark: the CPU Mask R-CNN of configs/bench.yaml trained for its budget, COCO AP on
-the unseen instances, and a pose checkpoint scored with ground-truth masks and on those detections.
+"""The detector benchmark: the detector of configs/bench.yaml trained for its steps, COCO AP on the unseen
+instances, and a pose checkpoint scored with ground-truth masks and on those detections.
 
-    .venv/bin/python bench/detection.py                                  # 60 min, runs/bench-detector
+    .venv/bin/python bench/detection.py                                  # runs/bench-detector
     .venv/bin/python bench/detection.py --pose-run runs/bench-6dvit      # + both pose tables of that run
     .venv/bin/python bench/detection.py --report-only                    # tables of finished runs
 
@@ -48,7 +48,7 @@ def _run(args: list[str], log: Path) -> None:
 def tables(det_dir: Path, pose_run: Path | None) -> tuple[list[str], dict]:
     coco = json.loads((det_dir / "coco_metrics.json").read_text())
     lines = [f"Detector: {coco['detector']}, {coco['train_minutes']:.1f} min of training ({coco['train_images']} "
-             f"images, {coco['train_epochs']} epochs); {coco['frames']} frames of unseen instances, "
+             f"{coco.get('train_unit', 'images')}, {coco['train_epochs']} epochs); {coco['frames']} frames of unseen instances, "
              f"{coco['frames_per_s']} frames/s.", "",
              "| COCO AP (%) | AP | AP50 | AP75 | " + " | ".join(CATS) + " (AP50) |",
              "|---" * (4 + len(CATS)) + "|"]

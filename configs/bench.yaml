@@ -27,27 +27,20 @@ train:
   threads: 1
   val_frames: 30
   time_budget_min: 60
-# The detector benchmark (BENCHMARKS.md): the demo's CPU Mask R-CNN for 60 minutes on both cores, about
-# 3000 steps of batch 4; the learning rate drops x 0.1 after 2400 steps (epoch 12 of 200 steps).
+# The detector benchmark (bench/detection.py): the demo's depth detector on the 3000 training frames,
+# 8 x 650 steps of 64 crops (about 5 passes over the samples), fp32.
 detector:
-  backbone: resnet18
-  width: 320
-  height: 240
-  fpn_channels: 128
-  anchor_sizes: [16, 32, 64, 128, 256]
-  epochs: 100
-  batch_size: 4
-  iters_per_epoch: 200
+  kind: depth
+  crop: 64
+  classifier_width: 32
+  epochs: 8
+  iters_per_epoch: 650
+  batch_size: 64
   optimizer: adamw
-  lr: 3.0e-4
+  lr: 2.0e-3
   weight_decay: 1.0e-4
-  warmup_iters: 100
-  lr_step_epochs: 12
-  lr_gamma: 0.1
-  workers: 1
-  rpn_post_nms_train: 500
-  box_batch_per_image: 128
-  time_budget_min: 60
+  schedule: cosine
+  workers: 2
   min_score: 0.5
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
        refine: true, refine_span_deg: {laptop: 90}}

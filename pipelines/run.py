@@ -225,7 +225,8 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
                        detector=det.name,
                        train_epochs=len(state.get("history", [])),
                        train_minutes=round(history_minutes(state.get("history", [])), 2),
-                       train_images=int(sum(h.get("steps", 0) for h in state.get("history", [])) * dc.batch_size))
+                       train_images=int(sum(h.get("steps", 0) for h in state.get("history", [])) * dc.batch_size),
+                       train_unit="images" if dc.kind == "maskrcnn" else "crops")
         atomic_write_text(tmp / "coco_metrics.json", json.dumps(metrics, indent=1) + "\n")
     _swap_in(ensure_dir(tmp), out)
     return metrics

@@ -1,0 +1,152 @@
+"""A run folder's detector and poses on unseen frames of other looks: new layouts of the unseen instances with
+depth-sensor noise, over the room and over photographs.
+
+    .venv/bin/python bench/other_look.py --run runs/default [--frames 100] [--backgrounds DIR]
+
+Looks (each a val split of the run's own config with another data seed, ``data.noise.enabled``):
+- ``noisy-room``: the synthetic room, depth noise on;
+- ``noisy-photo``: CAMERA-style compositing over photographs (``background: images``; the colour
+  photographs that scikit-image ships, ``pip install scikit-image``, or ``--backgrounds DIR`` of your
+  own), depth noise on. The photographs have no depth, so the written depth is the objects' alone.
+
+For each look: ``datagen render``; ``pipeline detect`` with the run's detector checkpoint (COCO AP);
+``pipeline predict --run`` with the run's detector and again with the ground-truth masks
+(``--masks``, bench/gt_detections.py); ``pipeline evaluate-results`` on both. Prints the share of
+objects found (detections matched to an instance at mask IoU >= 0.5, over the instances), mask AP50 and
+the pose mAP of both, and appends a row per look to BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bench.record import append_row, load_note  # noqa: E402
+
+PHOTOS = ("astronaut", "chelsea", "coffee", "motorcycle_left", "motorcycle_right", "rocket", "grass", "gravel",
+          "hubble_deep_field", "ihc", "retina", "color")
+SEED = 7  # other layouts and views than the run's own val split (seed 0)
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def _call(args: list[str], log: Path) -> None:
+    print("$", " ".join(args), f">> {log}", flush=True)
+    with log.open("a") as fh:
+        code = subprocess.call(args, stdout=fh, stderr=subprocess.STDOUT, cwd=REPO)
+    if code:
+        sys.exit(f"bench/other_look.py: `{' '.join(args[:2])}` failed (exit {code}); see {log}")
+
+
+def photo_folder(out: Path) -> Path:
+    """The colour photographs of scikit-image's data folder, copied into ``out``."""
+    try:
+        import skimage.data
+    except ImportError:
+        sys.exit("bench/other_look.py: the photographs come from scikit-image (pip install scikit-image), "
+                 "or give --backgrounds DIR")
+    import cv2
+
+    out.mkdir(parents=True, exist_ok=True)
+    for name in PHOTOS:
+        img = getattr(skimage.data, name)()
+        if img.ndim == 3 and img.shape[2] == 3:
+            cv2.imwrite(str(out / f"{name}.png"), img[:, :, ::-1])
+    return out
+
+
+def look_config(run: Path, look: str, frames: int, backgrounds: Path | None, out: Path) -> Path:
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    data = cfg["data"]
+    data["seed"] = SEED
+    data["splits"] = {"val": {"frames": frames, "instances": "val"}}
+    data["noise"] = dict(data.get("noise") or {}, enabled=True)
+    data["background"] = {"mode": "images", "images": str(backgrounds)} if look == "noisy-photo" else {"mode": "room"}
+    cfg["dataset"] = str(out / "frames")
+    cfg["name"] = f"{cfg['name']}-{look}"
+    path = out / "config.yaml"
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return path
+
+
+def objects_found(frames: Path, detections: Path) -> tuple[int, int]:
+    """(instances matched by a detection of score >= min_score with mask IoU >= 0.5, instances) of a split."""
+    from pipelines.dataset import detections_path, open_source, read_detections
+    from pipelines.detection.data import frame_instances
+
+    source = open_source(frames, "val")
+    hit = total = 0
+    for p in source.prefixes:
+        inst = frame_instances(str(source.root / p))
+        det = read_detections(detections_path(detections, p))
+        masks = det["masks"].transpose(2, 0, 1)
+        for m in inst.masks:
+            total += 1
+            if len(masks):
+                iou = (masks & m).sum((1, 2)) / np.maximum((masks | m).sum((1, 2)), 1)
+                hit += bool(iou.max() >= 0.5)
+    return hit, total
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", default="runs/default", help="a run folder of pipeline run train-eval")
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--backgrounds", help="a folder of background images (default: scikit-image's photographs)")
+    ap.add_argument("--out", default="runs/other-look")
+    ap.add_argument("--looks", default="noisy-room,noisy-photo")
+    ap.add_argument("--no-record", action="store_true")
+    args = ap.parse_args()
+    run, root = REPO / args.run, REPO / args.out
+    bin_ = REPO / ".venv" / "bin"
+    bgs = Path(args.backgrounds) if args.backgrounds else photo_folder(root / "photos")
+    rows = []
+    for look in args.looks.split(","):
+        out = root / look
+        log = out / "bench.log"
+        cfg = look_config(run, look, args.frames, bgs, out)
+        frames = out / "frames"
+        _call([str(bin_ / "datagen"), "render", "--config", str(cfg), "--out", str(frames)], log)
+        _call([str(bin_ / "pipeline"), "detect", "--config", str(cfg), "--checkpoint",
+               str(run / "checkpoints" / "detector_last.pt"), "--split", "val", "--out", str(out / "detections")], log)
+        coco = json.loads((out / "detections" / "coco_metrics.json").read_text())
+        hit, total = objects_found(frames, out / "detections")
+        _call([str(bin_ / "python"), "bench/gt_detections.py", "--root", str(frames), "--split", "val", "--out",
+               str(out / "gt_masks")], log)
+        pose = {}
+        for how, extra in (("detector", []), ("gt masks", ["--masks", str(out / "gt_masks")])):
+            pred = out / f"predict_{how.replace(' ', '_')}"
+            shutil.rmtree(pred, ignore_errors=True)
+            _call([str(bin_ / "pipeline"), "predict", "--run", str(run), "--input", str(frames / "val"),
+                   "--intrinsics", str(frames / "intrinsics.json"), "--out", str(pred), *extra], log)
+            _call([str(bin_ / "pipeline"), "evaluate-results", "--results", str(pred / "results"), "--out",
+                   str(pred / "metrics.json")], log)
+            pose[how] = json.loads((pred / "metrics.json").read_text())["published"]
+        row = [look, args.run, f"{hit} / {total} ({100 * hit / max(total, 1):.1f} %)", _pct(coco["segm"]["AP50"]),
+               ", ".join(f"{c} {_pct(v['AP50'])}" for c, v in coco["segm"]["per_class"].items()),
+               " / ".join(_pct(pose["detector"][k]) for k in ("3D50", "10deg5cm", "5deg5cm")),
+               " / ".join(_pct(pose["gt masks"][k]) for k in ("3D50", "10deg5cm", "5deg5cm"))]
+        rows.append(row)
+        print(" | ".join(row), flush=True)
+    if not args.no_record:
+        for row in rows:
+            append_row("other-look", ["look", "run", "objects found", "mask AP50", "mask AP50 per category",
+                                      "3D50 / 10°5cm / 5°5cm, run's detector", "same, ground-truth masks", "load"],
+                       [*row, load_note()])
+
+
+if __name__ == "__main__":
+    main()
