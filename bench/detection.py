@@ -47,8 +47,9 @@ def _run(args: list[str], log: Path) -> None:
 
 def tables(det_dir: Path, pose_run: Path | None) -> tuple[list[str], dict]:
     coco = json.loads((det_dir / "coco_metrics.json").read_text())
+    unit = coco.get("train_unit", "images")
     lines = [f"Detector: {coco['detector']}, {coco['train_minutes']:.1f} min of training ({coco['train_images']} "
-             f"{coco.get('train_unit', 'images')}, {coco['train_epochs']} epochs); {coco['frames']} frames of unseen instances, "
+             f"{unit}, {coco['train_epochs']} epochs); {coco['frames']} frames of unseen instances, "
              f"{coco['frames_per_s']} frames/s.", "",
              "| COCO AP (%) | AP | AP50 | AP75 | " + " | ".join(CATS) + " (AP50) |",
              "|---" * (4 + len(CATS)) + "|"]

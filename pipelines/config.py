@@ -171,6 +171,8 @@ class SegmentConfig:
     edge_rel: float = 0.02
     min_pixels: int = 100  # smaller segments are dropped
     max_segments: int = 40  # per frame, the largest kept
+    merge_step: float = 0.05  # m: touching segments with at most this depth step also give their union (0: none)
+    max_unions: int = 20  # per frame, the pairs with the longest common border
 
     def __post_init__(self) -> None:
         p = "detector.segments."
@@ -181,6 +183,8 @@ class SegmentConfig:
             raise ValueError(f"{p}plane_threshold and {p}edge_abs must be > 0 and {p}edge_rel >= 0")
         if not 0 <= self.min_plane_fraction <= 1:
             raise ValueError(f"{p}min_plane_fraction must be in [0, 1], got {self.min_plane_fraction}")
+        if self.merge_step < 0 or self.max_unions < 0:
+            raise ValueError(f"{p}merge_step and {p}max_unions must be >= 0")
         for key in ("plane_iters", "min_pixels", "max_segments"):
             if getattr(self, key) < 1:
                 raise ValueError(f"{p}{key} must be at least 1, got {getattr(self, key)}")

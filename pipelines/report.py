@@ -165,8 +165,9 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_ima
         f"- Priors: {run['priors']}.",
     ]
     if det is not None:
+        unit = det.get("train_unit", "images")
         lines.append(f"- Detector: {det['detector']}, trained {det['train_minutes']:.1f} min ({det['train_images']} "
-                     f"{det.get('train_unit', 'images')}, {det['train_epochs']} epochs); detections with score >= {det['min_score']} feed the "
+                     f"{unit}, {det['train_epochs']} epochs); detections with score >= {det['min_score']} feed the "
                      f"pose network; {det['frames_per_s']} frames/s.")
     if wd is not None:
         lines.append(f"- On detections ({wd['detections']}): {wd['instances']} detected instances, "

@@ -15,9 +15,11 @@ left-right flip and a brightness / contrast change of the colour channels, drawn
 seeded by (seed, epoch). It runs in fp32, and its length is a count of steps, so the classifier
 is the same on any machine; ``time_budget_min`` still ends it at the step that reaches it.
 
-Detections: every segment of a frame gives one detection per category whose probability is at
-least 0.05 (its mask, its box, that probability as the score), the ``max_detections`` most
-probable kept, as Mask R-CNN gives one per class above its threshold.
+Detections: every proposal of a frame (segment or union) gives one detection per category whose
+probability is at least 0.05 (its mask, its box, that probability as the score), as Mask R-CNN gives
+one per class above its threshold; of two of the same category whose masks lie mostly in each other
+(a union and its part) the more probable is kept (``suppress_contained``); then the
+``max_detections`` most probable.
 
 Checkpoint: ``<run>/checkpoints/detector_last.pt`` (kind ``detector``, ``detector_kind`` ``depth``:
 classifier and optimiser state, epoch, step, history, the resolved config), written atomically
@@ -280,13 +282,29 @@ class DepthDetector:
         probs = logits.float().softmax(1)[:, 1:].cpu().numpy()  # (N, 6)
         seg_i, cls = np.nonzero(probs >= MIN_SCORE)
         scores = probs[seg_i, cls]
-        order = np.argsort(-scores, kind="stable")[: self.dc.max_detections]
+        order = np.argsort(-scores, kind="stable")
         seg_i, cls, scores = seg_i[order], cls[order], scores[order]
+        keep = suppress_contained(seg.masks, seg_i, cls)[: self.dc.max_detections]
+        seg_i, cls, scores = seg_i[keep], cls[keep], scores[keep]
         if not len(seg_i):
             return empty
         masks = seg.masks[seg_i]
         return FrameDetections(prefix, masks_to_boxes(masks).astype(np.float64), (cls + 1).astype(np.int64),
                                scores.astype(np.float32), masks)
+
+
+def suppress_contained(masks: np.ndarray, seg_i: np.ndarray, cls: np.ndarray, overlap: float = 0.5) -> np.ndarray:
+    """Indices of the detections kept, in order: a detection (proposal ``seg_i``, class ``cls``, sorted by score)
+    is dropped when more than ``overlap`` of the smaller of its mask and a kept one's of the same class lies in
+    both (a part of a union, or a union around a better detection)."""
+    flat = masks.reshape(len(masks), -1).astype(np.float32)
+    inter = flat @ flat.T  # (P, P) pixels in common
+    area = np.diag(inter)
+    kept: list[int] = []
+    for d, (i, c) in enumerate(zip(seg_i, cls)):
+        if all(cls[k] != c or inter[i, seg_i[k]] <= overlap * min(area[i], area[seg_i[k]]) for k in kept):
+            kept.append(d)
+    return np.asarray(kept, np.int64)
 
 
 def build_depth_detector(state: dict, dc: DetectorConfig, path) -> DepthDetector:

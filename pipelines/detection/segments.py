@@ -16,6 +16,10 @@ Method (a table-top segmentation, as robots segment unseen objects on a support)
    object and what it hides fall apart.
 4. Connected components (4-connected) of what is left with at least ``min_pixels`` pixels; the cut
    pixels are given back to the neighbouring segment of the nearest depth.
+5. Unions: two segments that touch in the image, with a depth step of at most ``merge_step``
+   between them along their common border, also give their union as a proposal. One object that
+   its own parts hide in places (an open laptop: its base in front of the lid's hinge) is then one
+   proposal too; the classifier calls a union of two objects background.
 
 Each segment is one proposal; a classifier on its crop (classifier.py) says which category it is,
 or background (distractors, room clutter, merged or broken segments).
@@ -49,8 +53,9 @@ class Plane:
 class Segments:
     """The proposals of one frame."""
 
-    masks: np.ndarray  # (N, H, W) bool, largest first
+    masks: np.ndarray  # (N, H, W) bool: the segments, largest first, then the unions of touching pairs
     plane: Plane | None  # the support, or None where none was found
+    n_single: int = 0  # masks[:n_single] are segments, masks[n_single:] unions
 
 
 def back_project(depth: np.ndarray, K: tuple[float, float, float, float]) -> np.ndarray:
@@ -83,8 +88,9 @@ def fit_plane(points: np.ndarray, threshold: float, iters: int, rng: np.random.G
     n, tri = n[ok] / norm[ok, None], tri[ok]
     d = -(n * tri[:, 0]).sum(1)  # (I,)
     score = points[rng.integers(0, M, size=SCORE_POINTS)] if M > SCORE_POINTS else points  # hypotheses scored
-    counts = (np.abs(score @ n.T + d) < threshold).sum(0)  # (I,) on a subsample, refined on all below
-    best = int(np.argmax(counts))
+    counts = (np.abs(score @ n.T + d) < threshold).sum(0)  # (I,) on a subsample
+    top = np.argsort(-counts)[:8]  # the best few scored again on every point
+    best = int(top[np.argmax((np.abs(points @ n[top].T + d[top]) < threshold).sum(0))])
     inl = np.abs(points @ n[best] + d[best]) < threshold
     for _ in range(2):  # least squares on the inliers, then their inliers again
         c = points[inl].mean(0)
@@ -152,4 +158,24 @@ def depth_segments(depth: np.ndarray, K: tuple[float, float, float, float], para
         best[take], give[take] = dz[take], nl[take]
     lab = np.where(cut & (give > 0), give, lab)
     masks = np.stack([lab == k for k in range(1, len(keep) + 1)]) if keep else np.zeros((0, H, W), bool)
-    return Segments(masks, plane)
+    unions = touching_unions(masks, depth, p.merge_step, p.max_unions) if p.merge_step > 0 else masks[:0]
+    return Segments(np.concatenate([masks, unions]), plane, len(masks))
+
+
+def touching_unions(masks: np.ndarray, depth: np.ndarray, max_step: float, max_unions: int) -> np.ndarray:
+    """(U, H, W) unions of the pairs of masks (N, H, W) that touch (within 2 px) with a median depth step of at
+    most ``max_step`` metres across their common border, the longest borders first."""
+    kernel = np.ones((5, 5), np.uint8)
+    grown = [cv2.dilate(m.astype(np.uint8), kernel).astype(bool) for m in masks]
+    pairs = []
+    for i in range(len(masks)):
+        for j in range(i + 1, len(masks)):
+            a, b = grown[i] & masks[j], grown[j] & masks[i]  # j's border pixels near i, and i's near j
+            za, zb = depth[a & (depth > 0)], depth[b & (depth > 0)]
+            if len(za) < 5 or len(zb) < 5:
+                continue
+            if abs(float(np.median(za)) - float(np.median(zb))) <= max_step:
+                pairs.append((-(len(za) + len(zb)), i, j))
+    pairs.sort()
+    out = [masks[i] | masks[j] for _, i, j in pairs[:max_unions]]
+    return np.stack(out) if out else np.zeros((0, *depth.shape), bool)

@@ -137,3 +137,36 @@ def test_cosine_schedule_warms_up_for_its_fraction_and_ends_at_zero():
     assert lr_at(dc, total, 0, total) == pytest.approx(0.0, abs=1e-12)
     step = DetectorConfig(warmup_iters=10, lr=1e-3, lr_step_epochs=2, lr_gamma=0.1)
     assert lr_at(step, 100, 3, total) == pytest.approx(1e-4)
+
+
+def test_touching_segments_with_a_small_step_also_give_their_union():
+    """A lid standing behind the base it is hinged to (a 2 cm step): two segments and their union; a box 10 cm
+    in front of another: two segments and no union."""
+    n = np.array([0.0, -0.8, -0.6])
+    depth = _ray_depth(n / np.linalg.norm(n), 0.8)
+    base, lid = np.zeros((H, W), bool), np.zeros((H, W), bool)
+    base[120:180, 80:240] = True
+    lid[60:120, 80:240] = True
+    depth[base], depth[lid] = 0.60, 0.62
+    seg = depth_segments(depth, K, SegmentConfig(), np.random.default_rng(0))
+    assert seg.n_single == 2 and len(seg.masks) == 3
+    assert (seg.masks[2] == (base | lid)).mean() > 0.99
+    depth[lid] = 0.70
+    seg = depth_segments(depth, K, SegmentConfig(), np.random.default_rng(0))
+    assert seg.n_single == 2 and len(seg.masks) == 2
+    assert len(depth_segments(depth, K, SegmentConfig(merge_step=0.2), np.random.default_rng(0)).masks) == 3
+
+
+def test_a_part_of_a_union_of_the_same_class_is_suppressed():
+    from pipelines.detection.depth_detector import suppress_contained
+
+    masks = np.zeros((4, 10, 10), bool)
+    masks[0, :5] = True  # a part
+    masks[1, 5:] = True  # the other part
+    masks[2] = masks[0] | masks[1]  # their union
+    masks[3, :, :2] = True  # another object, overlapping both parts a little
+    # detections sorted by score: (proposal, class)
+    seg_i = np.array([2, 0, 1, 0, 3])
+    cls = np.array([4, 4, 4, 1, 4])
+    assert suppress_contained(masks, seg_i, cls).tolist() == [0, 3]  # the parts of class 4 and the small box go
+    assert suppress_contained(masks, np.array([0, 1]), np.array([4, 4])).tolist() == [0, 1]  # disjoint: both stay
