@@ -108,6 +108,8 @@ def main() -> None:
     ap.add_argument("--backgrounds", help="a folder of background images (default: scikit-image's photographs)")
     ap.add_argument("--out", default="runs/other-look")
     ap.add_argument("--looks", default="noisy-room,noisy-photo")
+    ap.add_argument("--detector-only", action="store_true",
+                    help="COCO AP and objects found only (a run folder of pipeline train-detector: no pose network)")
     ap.add_argument("--no-record", action="store_true")
     args = ap.parse_args()
     run, root = REPO / args.run, REPO / args.out
@@ -126,8 +128,9 @@ def main() -> None:
         hit, total = objects_found(frames, out / "detections")
         _call([str(bin_ / "python"), "bench/gt_detections.py", "--root", str(frames), "--split", "val", "--out",
                str(out / "gt_masks")], log)
-        pose = {}
-        for how, extra in (("detector", []), ("gt masks", ["--masks", str(out / "gt_masks")])):
+        pose = {"detector": {}, "gt masks": {}}
+        hows = (("detector", []), ("gt masks", ["--masks", str(out / "gt_masks")]))
+        for how, extra in () if args.detector_only else hows:
             pred = out / f"predict_{how.replace(' ', '_')}"
             shutil.rmtree(pred, ignore_errors=True)
             _call([str(bin_ / "pipeline"), "predict", "--run", str(run), "--input", str(frames / "val"),
@@ -137,8 +140,8 @@ def main() -> None:
             pose[how] = json.loads((pred / "metrics.json").read_text())["published"]
         row = [look, args.run, f"{hit} / {total} ({100 * hit / max(total, 1):.1f} %)", _pct(coco["segm"]["AP50"]),
                ", ".join(f"{c} {_pct(v['AP50'])}" for c, v in coco["segm"]["per_class"].items()),
-               " / ".join(_pct(pose["detector"][k]) for k in ("3D50", "10deg5cm", "5deg5cm")),
-               " / ".join(_pct(pose["gt masks"][k]) for k in ("3D50", "10deg5cm", "5deg5cm"))]
+               " / ".join(_pct(pose["detector"].get(k)) for k in ("3D50", "10deg5cm", "5deg5cm")),
+               " / ".join(_pct(pose["gt masks"].get(k)) for k in ("3D50", "10deg5cm", "5deg5cm"))]
         rows.append(row)
         print(" | ".join(row), flush=True)
     if not args.no_record:
