@@ -63,6 +63,7 @@ class Samples:
     images: np.ndarray  # (N, 5, S, S) float16
     geometry: np.ndarray  # (N, G) float32
     labels: np.ndarray  # (N,) int64, 0 = background
+    skipped: int = 0  # frames that failed to load
 
 
 def read_rgbd(prefix: str) -> tuple[np.ndarray, np.ndarray]:
@@ -127,7 +128,7 @@ def collect(sources: list[FrameSource], dc: DetectorConfig, workers: int = 0, pr
     if not good:
         raise UserError("the detector's training frames gave no samples (no segment and no instance)")
     return Samples(np.concatenate([p[0] for p in good]), np.concatenate([p[1] for p in good]),
-                   np.concatenate([p[2] for p in good]))
+                   np.concatenate([p[2] for p in good]), sum(p is None for p in parts))
 
 
 def total_steps(dc: DetectorConfig, n_samples: int) -> tuple[int, int]:
@@ -185,7 +186,8 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
     if progress:
         counts = np.bincount(data.labels, minlength=NUM_CLASSES)
         print(f"detector: {len(data.labels)} samples from the training frames in {collect_s:.0f} s "
-              f"(background {counts[0]}, categories {counts[1:].tolist()})", flush=True)
+              f"(background {counts[0]}, categories {counts[1:].tolist()}; {data.skipped} frames failed to load)",
+              flush=True)
     images, geo, labels = torch.from_numpy(data.images), torch.from_numpy(data.geometry), torch.from_numpy(data.labels)
     per_epoch, total = total_steps(dc, len(labels))
     t_run = time.perf_counter()
@@ -232,7 +234,7 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
                  "num_classes": NUM_CLASSES, "config": to_dict(cfg), "model_config": to_dict(dc),
                  "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
                  "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "history": history,
-                 "collect_seconds": round(collect_s, 2)}
+                 "collect_seconds": round(collect_s, 2), "frames_skipped": data.skipped}
         atomic_write(last, lambda p, state=state: torch.save(state, p))
         append_log(log_path, row, LOG_FIELDS)
         if progress:
