@@ -17,7 +17,7 @@ test-all: setup
 	$(PY) -m pytest tests -m ''
 
 lint: setup
-	$(VENV)/bin/ruff check datagen model pipelines tests bench
+	$(VENV)/bin/ruff check common datagen model pipelines tests bench
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from datagen.fileio import atomic_write  # noqa: E402
+from common.fileio import atomic_write  # noqa: E402
 
 
 def _tile(path: Path, width: int) -> np.ndarray:

@@ -18,8 +18,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from common.errors import UserError
 from datagen.distractors import Material, check_dims, random_colour
-from datagen.errors import UserError
 
 # local y (up in the NOCS / primitive convention) -> world z; local z -> world -y
 R_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])

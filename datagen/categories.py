@@ -7,7 +7,7 @@ kept so that ``_meta.txt`` lines look like CAMERA's (``inst_id class_id synset m
 
 from __future__ import annotations
 
-from datagen.errors import UserError
+from common.errors import UserError
 
 CATEGORIES: tuple[str, ...] = ("bottle", "bowl", "camera", "can", "laptop", "mug")
 CLASS_IDS: dict[str, int] = {name: i + 1 for i, name in enumerate(CATEGORIES)}

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from datagen.errors import run_cli
+from common.errors import run_cli
 
 
 def _positive(text: str) -> int:

@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from common.configtools import from_dict, read_yaml_mapping
+from common.errors import UserError
 from datagen.categories import SPLITS
-from datagen.configtools import from_dict, read_yaml_mapping
-from datagen.errors import UserError
 
 
 def _range(name: str, value: tuple[float, float], lo: float | None = None, hi: float | None = None,

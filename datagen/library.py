@@ -32,9 +32,9 @@ import numpy as np
 import trimesh
 from PIL import Image
 
+from common.errors import UserError
+from common.fileio import atomic_pickle, ensure_dir
 from datagen.categories import CATEGORIES, CLASS_IDS, SPLITS, SYNSETS, check_category, check_split
-from datagen.errors import UserError
-from datagen.fileio import atomic_pickle, ensure_dir
 from datagen.shapes.base import Part, Shape, normalise
 
 LIBRARY_VERSION = "2"

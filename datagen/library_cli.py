@@ -6,9 +6,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from common.errors import UserError
+from common.fileio import ensure_dir
 from datagen.categories import CATEGORIES, check_category, check_split
-from datagen.errors import UserError
-from datagen.fileio import ensure_dir
 from datagen.library import generate_instance, is_complete, write_instance, write_obj_models
 
 

@@ -34,8 +34,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from datagen.errors import UserError
-from datagen.fileio import ensure_dir
+from common.errors import UserError
+from common.fileio import ensure_dir
 
 FORMAT = "datagen-nocs/2"  # dataset.json's format: 2 = mug labels in SPD's mug frame (1: plain NOCS frame)
 FRAMES_PER_FOLDER = 10

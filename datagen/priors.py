@@ -28,9 +28,9 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
+from common.errors import UserError
+from common.fileio import atomic_write
 from datagen.categories import CATEGORIES
-from datagen.errors import UserError
-from datagen.fileio import atomic_write
 
 PRIOR_SHAPE = (len(CATEGORIES), 1024, 3)
 

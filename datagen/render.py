@@ -71,9 +71,9 @@ import pyrender.renderer as _pyrender_renderer  # noqa: E402
 import pyrender.shader_program  # noqa: E402
 from OpenGL import GL  # noqa: E402
 
+from common.errors import UserError  # noqa: E402
 from datagen.backgrounds import Prop  # noqa: E402
 from datagen.distractors import Material, primitive_mesh  # noqa: E402
-from datagen.errors import UserError  # noqa: E402
 from datagen.scene import Intrinsics, Layout, ModelGeometry, PlacedObject, View, projected_box  # noqa: E402
 
 GL_T_CV = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV camera axes -> OpenGL camera axes (an involution)

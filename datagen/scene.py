@@ -30,10 +30,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.errors import UserError
 from datagen.backgrounds import R_UP, Prop, rigid, rot_z, sample_room
 from datagen.categories import CATEGORIES, SPLITS
 from datagen.distractors import CAN_LIE, DistractorSpec, primitive_mesh, sample_distractor
-from datagen.errors import UserError
 
 log = logging.getLogger(__name__)
 

@@ -19,7 +19,7 @@ import os
 from collections.abc import Mapping
 from typing import NamedTuple
 
-from datagen.errors import UserError
+from common.errors import UserError
 from datagen.nocs_io import FRAMES_PER_FOLDER
 
 SLURM_ID, SLURM_COUNT = "SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT"

@@ -42,12 +42,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from common.configtools import config_hash, to_dict
+from common.errors import UserError
+from common.fileio import atomic_pickle, atomic_write_text, ensure_dir
 from datagen import nocs_io
 from datagen.categories import SPLITS
-from datagen.configtools import config_hash, to_dict
 from datagen.dataset_config import DatasetConfig, load_dataset_config
-from datagen.errors import UserError
-from datagen.fileio import atomic_pickle, atomic_write_text, ensure_dir
 from datagen.labels import make_labels
 from datagen.library import MeshLibrary
 from datagen.scene import STREAM_NOISE, Intrinsics, Layout, frame_rng, layout_index, sample_layout, sample_view

@@ -30,9 +30,9 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.errors import UserError
 from datagen import nocs_io
 from datagen.dataset_config import DatasetConfig
-from datagen.errors import UserError
 from datagen.sharding import shard_of
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from datagen.errors import run_cli
+from common.errors import run_cli
 
 
 def _model_summary(args: argparse.Namespace) -> None:
@@ -42,7 +42,7 @@ def _run_train_eval(args: argparse.Namespace) -> None:
 def _train(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from datagen.configtools import save_config
+    from common.configtools import save_config
     from pipelines import distributed as ddp
     from pipelines.config import load_pipeline_config
     from pipelines.run import ensure_meshes, ensure_priors, make_validator
@@ -88,8 +88,8 @@ def _eval(args: argparse.Namespace) -> None:
 def _train_detector(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from datagen.configtools import save_config
-    from datagen.errors import UserError
+    from common.configtools import save_config
+    from common.errors import UserError
     from pipelines import distributed as ddp
     from pipelines.config import load_pipeline_config
     from pipelines.detection.train import train_detector
@@ -115,7 +115,7 @@ def _detect(args: argparse.Namespace) -> None:
     import dataclasses
     from pathlib import Path
 
-    from datagen.errors import UserError
+    from common.errors import UserError
     from pipelines.config import load_pipeline_config
     from pipelines.run import run_detector
     from pipelines.train import resolve_source
@@ -148,7 +148,7 @@ def _predict(args: argparse.Namespace) -> None:
     print(s.table())
     print(f"wrote {args.out}")
     if s.failed and not s.frames:
-        from datagen.errors import UserError
+        from common.errors import UserError
 
         raise UserError(f"no frame could be processed ({len(s.failed)} failed, reasons above)")
 

@@ -25,10 +25,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from common.configtools import apply_overrides, from_dict, read_yaml_mapping
+from common.errors import UserError
 from datagen.categories import CATEGORIES
-from datagen.configtools import apply_overrides, from_dict, read_yaml_mapping
 from datagen.dataset_config import DatasetConfig, dataset_config_from_dict
-from datagen.errors import UserError
 from model.losses import LossWeights
 from model.registry import ModelConfig
 

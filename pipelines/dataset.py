@@ -43,8 +43,8 @@ import cv2
 import numpy as np
 import torch
 
+from common.errors import UserError
 from datagen.categories import CATEGORIES
-from datagen.errors import UserError
 from datagen.labels import to_mug_frame
 from datagen.nocs_io import FORMAT, decode_coord, read_color, read_coord_bgr, read_depth, read_label, read_mask
 from pipelines.instance_choice import instance_order, weights_or_none

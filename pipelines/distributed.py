@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
-from datagen.errors import UserError
+from common.errors import UserError
 
 
 @dataclass(frozen=True)

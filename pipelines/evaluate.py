@@ -20,9 +20,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from common.errors import UserError
+from common.fileio import atomic_pickle, atomic_write_text
 from datagen.categories import CATEGORIES
-from datagen.errors import UserError
-from datagen.fileio import atomic_pickle, atomic_write_text
 from pipelines.metrics import NOCSMetrics, check_result, evaluate
 
 

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from datagen.errors import UserError
+from common.errors import UserError
 from pipelines.dataset import Crop, FrameSource, Instance, decode_instance, read_frame, worker_init
 
 RECIPE_VERSION = 2  # bump when what an Instance holds, or how it is decoded, changes

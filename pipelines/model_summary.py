@@ -15,7 +15,7 @@ import time
 
 import torch
 
-from datagen.errors import UserError
+from common.errors import UserError
 from model.registry import (
     POINT_BACKBONES,
     RGB_BACKBONES,

@@ -35,9 +35,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from common.errors import UserError
+from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from datagen.categories import CATEGORIES
-from datagen.errors import UserError
-from datagen.fileio import atomic_write, atomic_write_text, ensure_dir
 from datagen.nocs_io import decode_depth
 from pipelines.dataset import crop_inputs, detections_path, read_detections
 from pipelines.drawing import CATEGORY_COLORS, box_corners, draw_pose, project

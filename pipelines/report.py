@@ -18,8 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from common.fileio import atomic_write, atomic_write_text  # noqa: E402
 from datagen.categories import CATEGORIES  # noqa: E402
-from datagen.fileio import atomic_write, atomic_write_text  # noqa: E402
 from pipelines.metrics import NOCSMetrics  # noqa: E402
 from pipelines.refine import TURNED_DEG  # noqa: E402
 

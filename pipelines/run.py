@@ -33,9 +33,9 @@ import cv2
 import numpy as np
 import torch
 
-from datagen.configtools import config_hash, save_config, to_dict
-from datagen.errors import UserError
-from datagen.fileio import atomic_write, atomic_write_text, ensure_dir
+from common.configtools import config_hash, save_config, to_dict
+from common.errors import UserError
+from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from pipelines.config import PipelineConfig, load_pipeline_config
 
 

@@ -36,9 +36,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from datagen.configtools import from_dict, to_dict
-from datagen.errors import UserError
-from datagen.fileio import atomic_write, atomic_write_text, ensure_dir
+from common.configtools import from_dict, to_dict
+from common.errors import UserError
+from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from model.registry import ModelConfig, build_model
 from pipelines import distributed as ddp
 from pipelines.config import PipelineConfig, SourceConfig

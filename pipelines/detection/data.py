@@ -20,8 +20,8 @@ import cv2
 import numpy as np
 import torch
 
+from common.errors import UserError
 from datagen.categories import CATEGORIES
-from datagen.errors import UserError
 from datagen.nocs_io import read_color, read_mask, read_meta
 from pipelines.config import DetectorConfig
 from pipelines.dataset import FrameSource, color_jitter

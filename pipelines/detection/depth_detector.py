@@ -37,9 +37,9 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from datagen.configtools import to_dict
-from datagen.errors import UserError
-from datagen.fileio import atomic_write, ensure_dir
+from common.configtools import to_dict
+from common.errors import UserError
+from common.fileio import atomic_write, ensure_dir
 from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig, PipelineConfig
 from pipelines.dataset import FrameSource

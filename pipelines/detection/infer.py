@@ -21,8 +21,8 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from datagen.errors import UserError
-from datagen.fileio import atomic_pickle, ensure_dir
+from common.errors import UserError
+from common.fileio import atomic_pickle, ensure_dir
 from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig
 from pipelines.dataset import FrameSource, detections_path, spread_subset

@@ -26,8 +26,8 @@ import torch
 from torch import nn
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
+from common.errors import UserError
 from datagen.categories import CATEGORIES
-from datagen.errors import UserError
 from pipelines.config import DetectorConfig
 
 NUM_CLASSES = len(CATEGORIES) + 1  # + background

@@ -24,9 +24,9 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from datagen.configtools import from_dict, to_dict
-from datagen.errors import UserError
-from datagen.fileio import atomic_write, ensure_dir
+from common.configtools import from_dict, to_dict
+from common.errors import UserError
+from common.fileio import atomic_write, ensure_dir
 from pipelines import distributed as ddp
 from pipelines.config import DetectorConfig, PipelineConfig
 from pipelines.dataset import worker_init

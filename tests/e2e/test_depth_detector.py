@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datagen.errors import UserError
+from common.errors import UserError
 from pipelines.config import load_pipeline_config
 from tests.e2e.conftest import write_config
 
@@ -114,7 +114,7 @@ def test_predict_finds_objects_with_the_depth_detector(depth_run, tiny_world, tm
     import json
     import shutil
 
-    from datagen.configtools import save_config
+    from common.configtools import save_config
     from pipelines.dataset import open_source
     from pipelines.predict_frames import predict_frames
     from pipelines.run import ensure_priors

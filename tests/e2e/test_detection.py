@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from datagen.errors import UserError
+from common.errors import UserError
 from pipelines.config import load_pipeline_config
 from pipelines.run import ensure_priors
 from tests.e2e.conftest import TINY, write_config

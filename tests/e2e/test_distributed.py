@@ -11,7 +11,7 @@ import sys
 import pytest
 import torch
 
-from datagen.errors import UserError
+from common.errors import UserError
 from pipelines import distributed as ddp
 from pipelines.config import load_pipeline_config
 from pipelines.run import ensure_priors

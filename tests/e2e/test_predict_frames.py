@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from datagen.errors import UserError
+from common.errors import UserError
 from pipelines.config import load_pipeline_config
 from pipelines.run import ensure_priors
 from tests.e2e.conftest import write_config
@@ -20,7 +20,7 @@ from tests.e2e.conftest import write_config
 @pytest.fixture(scope="module")
 def run_folder(tiny_world, tmp_path_factory):
     """A run folder as train-eval leaves it: config.yaml, priors.npy, pose and detector checkpoints."""
-    from datagen.configtools import save_config
+    from common.configtools import save_config
     from pipelines.detection.train import train_detector
     from pipelines.train import train
 
@@ -89,7 +89,7 @@ def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_inpu
     within the checkpoint's training sizes, and refines the poses as eval does."""
     import dataclasses
 
-    from datagen.configtools import save_config
+    from common.configtools import save_config
     from pipelines.predict import predict
     from pipelines.predict_frames import predict_frames
     from pipelines.size_prior import checkpoint_size_range

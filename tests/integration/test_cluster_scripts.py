@@ -10,7 +10,7 @@ from pathlib import Path
 
 import yaml
 
-from datagen.configtools import to_dict
+from common.configtools import to_dict
 
 REPO = Path(__file__).resolve().parents[2]
 CLUSTER = REPO / "tools" / "cluster"

@@ -7,10 +7,10 @@ import dataclasses
 import pytest
 import yaml
 
+from common.configtools import to_dict
+from common.errors import UserError
 from datagen.cli import main
-from datagen.configtools import to_dict
 from datagen.dataset_config import BackgroundConfig, SplitConfig
-from datagen.errors import UserError
 from datagen.shards import render_shard
 
 

@@ -12,8 +12,8 @@ import time
 
 import yaml
 
+from common.configtools import to_dict
 from datagen import nocs_io
-from datagen.configtools import to_dict
 from datagen.sharding import owned_frames
 from datagen.shards import render_shard
 

@@ -8,8 +8,8 @@ import shutil
 import pytest
 import yaml
 
+from common.configtools import to_dict
 from datagen import cli as datagen_cli
-from datagen.configtools import to_dict
 from datagen.shards import render_shard
 from datagen.verify import png_problem, verify_dataset
 

@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from datagen.configtools import apply_overrides, config_hash, from_dict, load_config, save_config, to_dict
-from datagen.errors import UserError
+from common.configtools import apply_overrides, config_hash, from_dict, load_config, save_config, to_dict
+from common.errors import UserError
 
 
 @dataclass(frozen=True)

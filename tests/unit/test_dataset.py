@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.errors import UserError
 from datagen.categories import CATEGORIES
-from datagen.errors import UserError
 from pipelines.dataset import (
     IMAGENET_MEAN,
     IMAGENET_STD,
@@ -187,7 +187,7 @@ def test_too_few_pixels_gives_none():
 
 
 def test_fit_priors_keeps_or_subsamples_points():
-    from datagen.errors import UserError
+    from common.errors import UserError
     from pipelines.run import fit_priors
 
     priors = np.random.default_rng(3).random((6, 1024, 3)).astype(np.float32)

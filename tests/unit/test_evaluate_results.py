@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.errors import UserError
 from datagen.categories import CATEGORIES
-from datagen.errors import UserError
 from pipelines.evaluate import evaluate_results, load_results, write_results
 from pipelines.metrics import SUMMARY_KEYS
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datagen.errors import UserError
+from common.errors import UserError
 from pipelines.config import CategoryWeights, load_pipeline_config
 from pipelines.instance_choice import instance_order, weights_or_none
 

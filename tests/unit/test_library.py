@@ -7,8 +7,8 @@ import pickle
 import numpy as np
 import pytest
 
+from common.errors import UserError
 from datagen.categories import CATEGORIES
-from datagen.errors import UserError
 from datagen.library import (
     MeshLibrary,
     farthest_point_sampling,

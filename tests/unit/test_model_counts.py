@@ -8,8 +8,8 @@ import typing
 import pytest
 import torch
 
-from datagen.configtools import from_dict
-from datagen.errors import UserError
+from common.configtools import from_dict
+from common.errors import UserError
 from model.registry import ModelConfig, build_model, count_parameters
 
 

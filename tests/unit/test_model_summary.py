@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from datagen.errors import UserError
+from common.errors import UserError
 from pipelines.model_summary import print_model_summary
 
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from common.errors import UserError
 from datagen import nocs_io
-from datagen.errors import UserError
 
 
 def _frame(h=24, w=32, seed=0) -> nocs_io.FrameData:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.errors import UserError
 from datagen.categories import CATEGORIES
-from datagen.errors import UserError
 from datagen.priors import (
     PRIOR_SHAPE,
     build_priors,

@@ -159,7 +159,7 @@ def test_refine_contract() -> None:
 
 
 def test_the_config_gives_each_category_its_span() -> None:
-    from datagen.errors import UserError
+    from common.errors import UserError
     from pipelines.config import load_pipeline_config
     from tests.conftest import REPO
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
+from common.errors import UserError
 from datagen.categories import CLASS_IDS, SYNSETS
 from datagen.dataset_config import dataset_config_from_dict
 from datagen.distractors import primitive_mesh
-from datagen.errors import UserError
 from datagen.library import InstanceMeta
 from datagen.scene import (
     Intrinsics,

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from common.errors import UserError
 from datagen.dataset_config import DatasetConfig, dataset_config_from_dict, load_dataset_config
-from datagen.errors import UserError
 
 REPO = Path(__file__).resolve().parents[2]
 

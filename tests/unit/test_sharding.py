@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from datagen.errors import UserError
+from common.errors import UserError
 from datagen.sharding import owned_frames, resolve_shard, shard_from_env, shard_of
 
 

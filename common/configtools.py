@@ -21,7 +21,7 @@ from typing import Any, TypeVar
 
 import yaml
 
-from datagen.errors import UserError
+from common.errors import UserError
 
 T = TypeVar("T")
 
@@ -186,6 +186,6 @@ def config_hash(cfg: Any) -> str:
 
 def save_config(cfg: Any, path: str | Path) -> None:
     """Writes the resolved config as YAML, atomically."""
-    from datagen.fileio import atomic_write_text
+    from common.fileio import atomic_write_text
 
     atomic_write_text(Path(path), yaml.safe_dump(to_dict(cfg), sort_keys=False))

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from datagen.errors import UserError
+from common.errors import UserError
 
 
 def ensure_dir(path: str | Path) -> Path:
