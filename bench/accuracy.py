@@ -55,8 +55,8 @@ def prepare(config: str, overrides: list[str]) -> None:
     ensure_dataset(cfg, workers=os.cpu_count() or 1)
     stage(f"frames ready in {time.perf_counter() - t:.0f} s: {cfg.dataset_root}")
     if cfg.train.instance_cache:  # once, with every core, not twice at once inside the timed runs
-        from pipelines.instance_cache import ensure_cache
-        from pipelines.train import train_sources
+        from pipelines.data.instance_cache import ensure_cache
+        from pipelines.training.loop import train_sources
 
         t = time.perf_counter()
         ensure_cache(train_sources(cfg), cfg.model.img_size, cfg.train.cache_dir, workers=os.cpu_count() or 1)
@@ -123,8 +123,8 @@ def pose_error_table(runs: dict[str, dict]) -> str:
     """Median rotation / translation error and predicted / true scale per category (GT masks: pairs in order)."""
     import numpy as np
 
-    from pipelines.evaluate import load_results
-    from pipelines.metrics import pose_errors
+    from pipelines.evaluation.metrics import pose_errors
+    from pipelines.evaluation.results import load_results
 
     out = ["| network | " + " | ".join(f"{c}" for c in CATS) + " |", "|---|" + "---|" * len(CATS)]
     for net, r in runs.items():
@@ -156,9 +156,9 @@ def nocs_error_table(runs: dict[str, dict], n: int = 192) -> str:
 
     from model.outputs import nocs_estimate
     from pipelines.config import SourceConfig, load_pipeline_config
-    from pipelines.dataset import TrainDataset, collate
+    from pipelines.data.samples import TrainDataset, collate
     from pipelines.run import ensure_priors
-    from pipelines.train import load_model, resolve_source
+    from pipelines.training.loop import load_model, resolve_source
 
     out = ["| network | frames | " + " | ".join(CATS) + " | mean | zero |", "|---|---|" + "---|" * (len(CATS) + 2)]
     for net, r in runs.items():

@@ -35,7 +35,7 @@ def main() -> None:
     from pipelines.detection.data import DetectionDataset, collate
     from pipelines.detection.model import build_detector, use_autocast
     from pipelines.detection.train import _optimizer
-    from pipelines.train import train_sources
+    from pipelines.training.loop import train_sources
 
     cfg = load_pipeline_config(args.config, args.set)
     dc = cfg.detector

@@ -28,9 +28,9 @@ from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.record import append_row, load_note  # noqa: E402
-from pipelines.evaluate import evaluate_results, load_results, write_results  # noqa: E402
-from pipelines.metrics import evaluate  # noqa: E402
-from pipelines.pose import recover_pose, umeyama  # noqa: E402
+from pipelines.evaluation.metrics import evaluate  # noqa: E402
+from pipelines.evaluation.results import evaluate_results, load_results, write_results  # noqa: E402
+from pipelines.pose.umeyama_ransac import recover_pose, umeyama  # noqa: E402
 
 
 def _instance(rng: np.random.Generator, n: int = 1024, outliers: float = 0.3):

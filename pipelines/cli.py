@@ -23,7 +23,7 @@ def _model_summary(args: argparse.Namespace) -> None:
 
 
 def _evaluate_results(args: argparse.Namespace) -> None:
-    from pipelines.evaluate import evaluate_results
+    from pipelines.evaluation.results import evaluate_results
 
     summary = evaluate_results(args.results, args.out)
     keys = list(summary["published"])
@@ -43,10 +43,10 @@ def _train(args: argparse.Namespace) -> None:
     from pathlib import Path
 
     from common.configtools import save_config
-    from pipelines import distributed as ddp
     from pipelines.config import load_pipeline_config
     from pipelines.run import ensure_meshes, ensure_priors, make_validator
-    from pipelines.train import resolve_device, train
+    from pipelines.training import distributed as ddp
+    from pipelines.training.loop import resolve_device, train
 
     cfg = load_pipeline_config(args.config, args.set)
     run_dir = Path(args.out or Path("runs") / cfg.name)
@@ -90,10 +90,10 @@ def _train_detector(args: argparse.Namespace) -> None:
 
     from common.configtools import save_config
     from common.errors import UserError
-    from pipelines import distributed as ddp
     from pipelines.config import load_pipeline_config
     from pipelines.detection.train import train_detector
-    from pipelines.train import resolve_device
+    from pipelines.training import distributed as ddp
+    from pipelines.training.loop import resolve_device
 
     cfg = load_pipeline_config(args.config, args.set)
     if cfg.detector is None:
@@ -118,7 +118,7 @@ def _detect(args: argparse.Namespace) -> None:
     from common.errors import UserError
     from pipelines.config import load_pipeline_config
     from pipelines.run import run_detector
-    from pipelines.train import resolve_source
+    from pipelines.training.loop import resolve_source
 
     cfg = load_pipeline_config(args.config, args.set)
     if cfg.detector is None:
@@ -137,7 +137,7 @@ def _detect(args: argparse.Namespace) -> None:
 
 
 def _predict(args: argparse.Namespace) -> None:
-    from pipelines.predict_frames import predict_frames
+    from pipelines.predict.user_frames import predict_frames
 
     flags = (args.fx, args.fy, args.cx, args.cy)
     s = predict_frames(args.run, args.input, args.out, intrinsics=args.intrinsics, flags=flags, depth=args.depth,

@@ -99,15 +99,15 @@ def ensure_dataset(cfg: PipelineConfig, workers: int) -> None:
 
 
 def _eval_source(cfg: PipelineConfig):
-    from pipelines.train import resolve_source
+    from pipelines.training.loop import resolve_source
 
     return resolve_source(cfg.eval.source, cfg)
 
 
 def make_validator(cfg: PipelineConfig, priors: np.ndarray):
     """Quick validation: 5°5cm, 10°5cm and 3D50 on the first ``train.val_frames`` eval frames."""
-    from pipelines.metrics import evaluate
-    from pipelines.predict import predict
+    from pipelines.evaluation.metrics import evaluate
+    from pipelines.evaluation.predictions import predict
 
     source = _eval_source(cfg)
 
@@ -148,14 +148,14 @@ def run_train_eval(config: str | Path, out: str | Path | None = None, workers: i
     if done.get("config_hash") == chash and (run_dir / "checkpoints" / "last.pt").is_file():
         stage("train: complete, skipped")
     else:
-        from pipelines.train import train
+        from pipelines.training.loop import train
 
         stage(f"train: {cfg.model.rgb} + {cfg.model.point} ({cfg.model.variant}), {cfg.train.epochs} epochs")
         t0 = time.perf_counter()
         res = train(cfg, run_dir, priors, resume=True, validate=make_validator(cfg, priors), progress=progress)
         minutes = done.get("minutes", 0.0) + (time.perf_counter() - t0) / 60
         # a checkpoint trained elsewhere (torchrun): this call found it finished; its epochs' time is the record
-        from pipelines.train import history_minutes, read_checkpoint
+        from pipelines.training.loop import history_minutes, read_checkpoint
 
         epochs_min = history_minutes(read_checkpoint(res.checkpoint)["history"])
         done = {"config_hash": chash, "epochs": res.epochs, "stopped_by_budget": res.stopped_by_budget,
@@ -206,7 +206,7 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
     from pipelines.detection.data import FRAME_FILES, frame_instances
     from pipelines.detection.infer import detect_source
     from pipelines.detection.train import open_detector
-    from pipelines.train import history_minutes, resolve_device
+    from pipelines.training.loop import history_minutes, resolve_device
 
     out = Path(out)
     # the architecture must match the config; thresholds, precision and device are the config's
@@ -233,7 +233,7 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
 
 def _predict_partial(res_dir: Path, **kwargs):
     """Runs predict into a fresh ``.<name>.partial`` folder beside ``res_dir``; returns (summary, folder)."""
-    from pipelines.predict import predict
+    from pipelines.evaluation.predictions import predict
 
     tmp = res_dir.with_name("." + res_dir.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -250,8 +250,8 @@ def _size_range(cfg: PipelineConfig, state: dict, ckpt: Path) -> tuple[np.ndarra
     """The category sizes the scale check keeps to, and where they come from: none where ``eval.size_range``
     is false, else the checkpoint's, else (a checkpoint from before they were stored) the config's training
     labels, else none."""
-    from pipelines.size_prior import checkpoint_size_range, training_size_range
-    from pipelines.train import train_sources
+    from pipelines.pose.size_prior import checkpoint_size_range, training_size_range
+    from pipelines.training.loop import train_sources
 
     if not cfg.eval.size_range:
         return None, "no size range: eval.size_range is false"
@@ -274,12 +274,12 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     """
     from datagen.nocs_io import read_color
     from model.registry import count_parameters
-    from pipelines.drawing import draw_detections, draw_results
-    from pipelines.error_split import as_json, error_split
-    from pipelines.evaluate import load_results, metrics_json
-    from pipelines.metrics import evaluate
-    from pipelines.report import plot_curves, write_metrics, write_report_md
-    from pipelines.train import history_minutes, load_model, resolve_device
+    from pipelines.evaluation.drawing import draw_detections, draw_results
+    from pipelines.evaluation.error_split import as_json, error_split
+    from pipelines.evaluation.metrics import evaluate
+    from pipelines.evaluation.report import plot_curves, write_metrics, write_report_md
+    from pipelines.evaluation.results import load_results, metrics_json
+    from pipelines.training.loop import history_minutes, load_model, resolve_device
 
     source = _eval_source(cfg)
     n_frames = len(source.prefixes) if not cfg.eval.max_frames else min(cfg.eval.max_frames, len(source.prefixes))
@@ -291,7 +291,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         check_detections_folder(det_dir, source, n_frames)  # before anything is written
     ckpt = checkpoint or run_dir / "checkpoints" / "last.pt"
     net, mcfg, state = load_model(ckpt)
-    from pipelines.train import check_priors
+    from pipelines.training.loop import check_priors
 
     check_priors(state, priors, f"checkpoint {ckpt}")
     device = resolve_device(cfg.train.device)
@@ -362,7 +362,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         images.append(_write_png(run_dir / f"boxes_{k}.png", img))
     masks = []
     if det_dir is not None:
-        from pipelines.dataset import detections_path, read_detections
+        from pipelines.data.samples import detections_path, read_detections
 
         for k, r in enumerate(results[: cfg.eval.box_images]):
             prefix = r["image_path"]

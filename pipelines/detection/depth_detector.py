@@ -42,7 +42,7 @@ from common.errors import UserError
 from common.fileio import atomic_write, ensure_dir
 from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig, PipelineConfig
-from pipelines.dataset import FrameSource
+from pipelines.data.samples import FrameSource
 from pipelines.detection.classifier import NUM_CLASSES, CropClassifier, segment_inputs
 from pipelines.detection.data import check_frames, frame_instances, masks_to_boxes
 from pipelines.detection.infer import FrameDetections
@@ -149,7 +149,7 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
                          log_path: Path, resume: bool = True, progress: bool = True):
     """Trains the crop classifier of ``cfg.detector`` (kind depth); returns pipelines.train.TrainResult."""
     from pipelines.detection.train import lr_at, read_detector_checkpoint
-    from pipelines.train import TrainResult, append_log, history_minutes, truncate_log
+    from pipelines.training.loop import TrainResult, append_log, history_minutes, truncate_log
 
     dc = cfg.detector
     ensure_dir(last.parent)

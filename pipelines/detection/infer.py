@@ -25,10 +25,10 @@ from common.errors import UserError
 from common.fileio import atomic_pickle, ensure_dir
 from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig
-from pipelines.dataset import FrameSource, detections_path, spread_subset
+from pipelines.data.samples import FrameSource, detections_path, spread_subset
 from pipelines.detection.data import scale_image, to_tensor
 from pipelines.detection.model import use_autocast
-from pipelines.train import autocast_dtype
+from pipelines.training.loop import autocast_dtype
 
 
 @dataclass

@@ -27,12 +27,12 @@ from tqdm import tqdm
 from common.configtools import from_dict, to_dict
 from common.errors import UserError
 from common.fileio import atomic_write, ensure_dir
-from pipelines import distributed as ddp
 from pipelines.config import DetectorConfig, PipelineConfig
-from pipelines.dataset import worker_init
+from pipelines.data.samples import worker_init
 from pipelines.detection.data import DetectionDataset, check_frames, collate
 from pipelines.detection.model import NUM_CLASSES, build_detector, use_autocast
-from pipelines.train import (
+from pipelines.training import distributed as ddp
+from pipelines.training.loop import (
     TrainResult,
     append_log,
     autocast_dtype,

@@ -12,10 +12,10 @@ import pytest
 import torch
 
 from common.errors import UserError
-from pipelines import distributed as ddp
 from pipelines.config import load_pipeline_config
 from pipelines.run import ensure_priors
-from pipelines.train import read_checkpoint, train
+from pipelines.training import distributed as ddp
+from pipelines.training.loop import read_checkpoint, train
 from tests.e2e.conftest import write_config
 
 
@@ -49,8 +49,8 @@ def test_the_global_batch_gradient_is_the_mean_of_the_ranks_gradients(tiny_world
     """What DDP's gradient averaging relies on: the pose losses are means over samples, with no coupling
     between the samples of a batch (6D-ViT normalises per sample), so the gradient of a batch of 4 is the
     mean of the gradients of its halves."""
-    from pipelines.dataset import TrainDataset, collate
-    from pipelines.train import _forward_losses, train_sources
+    from pipelines.data.samples import TrainDataset, collate
+    from pipelines.training.loop import _forward_losses, train_sources
 
     cfg = load_pipeline_config(write_config(tiny_world, model={"img_size": 32, "n_pts": 64}))
     priors, _ = ensure_priors(cfg)

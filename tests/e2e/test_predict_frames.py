@@ -22,7 +22,7 @@ def run_folder(tiny_world, tmp_path_factory):
     """A run folder as train-eval leaves it: config.yaml, priors.npy, pose and detector checkpoints."""
     from common.configtools import save_config
     from pipelines.detection.train import train_detector
-    from pipelines.train import train
+    from pipelines.training.loop import train
 
     cfg = load_pipeline_config(write_config(tiny_world, model={"img_size": 32, "n_pts": 64},
                                             train={"epochs": 1, "iters_per_epoch": 1, "batch_size": 2,
@@ -39,7 +39,7 @@ def run_folder(tiny_world, tmp_path_factory):
 @pytest.fixture()
 def plain_input(run_folder, tmp_path):
     """The val frames as plain input: colour, depth and intrinsics.json only; GT masks as a detections folder."""
-    from pipelines.dataset import detections_path, open_source
+    from pipelines.data.samples import detections_path, open_source
     from tests.e2e.test_detection import _gt_detections
 
     cfg, _, _ = run_folder
@@ -57,9 +57,9 @@ def plain_input(run_folder, tmp_path):
 
 
 def test_poses_equal_those_of_eval_for_the_same_checkpoint_and_masks(run_folder, plain_input, tmp_path):
-    from pipelines.predict import predict
-    from pipelines.predict_frames import predict_frames
-    from pipelines.train import load_model
+    from pipelines.evaluation.predictions import predict
+    from pipelines.predict.user_frames import predict_frames
+    from pipelines.training.loop import load_model
 
     cfg, run, priors = run_folder
     source, inp, masks = plain_input
@@ -90,10 +90,10 @@ def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_inpu
     import dataclasses
 
     from common.configtools import save_config
-    from pipelines.predict import predict
-    from pipelines.predict_frames import predict_frames
-    from pipelines.size_prior import checkpoint_size_range
-    from pipelines.train import load_model
+    from pipelines.evaluation.predictions import predict
+    from pipelines.pose.size_prior import checkpoint_size_range
+    from pipelines.predict.user_frames import predict_frames
+    from pipelines.training.loop import load_model
 
     cfg, run, priors = run_folder
     source, inp, masks = plain_input
@@ -119,7 +119,7 @@ def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_inpu
 
 
 def test_the_runs_detector_and_a_frame_without_detections(run_folder, plain_input, tmp_path):
-    from pipelines.predict_frames import predict_frames
+    from pipelines.predict.user_frames import predict_frames
 
     cfg, run, _ = run_folder
     source, inp, masks = plain_input
@@ -131,7 +131,7 @@ def test_the_runs_detector_and_a_frame_without_detections(run_folder, plain_inpu
 
 
 def _expect_failure(run, inp, out, match, **kw):
-    from pipelines.predict_frames import predict_frames
+    from pipelines.predict.user_frames import predict_frames
 
     s = predict_frames(run, inp, out, progress=False, **kw)
     assert len(s.failed) == 1 and s.frames == 2, s.failed  # the bad frame fails, the other two go on
@@ -156,7 +156,7 @@ def test_bad_frames_fail_alone_with_one_line_each(run_folder, plain_input, tmp_p
 
 
 def test_bad_intrinsics_and_run_folders_are_one_clear_error(run_folder, plain_input, tmp_path):
-    from pipelines.predict_frames import predict_frames
+    from pipelines.predict.user_frames import predict_frames
 
     cfg, run, _ = run_folder
     source, inp, masks = plain_input
@@ -198,7 +198,7 @@ def test_cli_prints_the_summary_and_one_line_errors(run_folder, plain_input, tmp
 
 def test_one_image_with_its_depth_and_a_depth_scale(run_folder, plain_input, tmp_path):
     """--input one colour image + --depth; depth stored in half-millimetres read back with --depth-scale 0.5."""
-    from pipelines.predict_frames import predict_frames
+    from pipelines.predict.user_frames import predict_frames
 
     cfg, run, _ = run_folder
     source, inp, masks = plain_input

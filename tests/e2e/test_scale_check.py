@@ -10,9 +10,9 @@ from tests.e2e.conftest import ground_truth_items
 
 def _ratios(tiny_world, shrink: float) -> tuple[np.ndarray, np.ndarray]:
     """Umeyama's scale over the true one, before and after the check, with the GT NOCS scaled by ``shrink``."""
-    from pipelines.dataset import read_frame
-    from pipelines.pose import recover_pose
-    from pipelines.scale_check import FrameDepth, check_scale
+    from pipelines.data.samples import read_frame
+    from pipelines.pose.scale_check import FrameDepth, check_scale
+    from pipelines.pose.umeyama_ransac import recover_pose
 
     before, after = [], []
     rng = np.random.default_rng(0)
@@ -53,8 +53,8 @@ def test_training_size_range_spans_the_instances_the_labels_show(tiny_world) -> 
     from datagen.categories import CATEGORIES
     from datagen.nocs_io import read_label
     from pipelines.config import load_pipeline_config
-    from pipelines.size_prior import admissible, check_size_range, training_size_range
-    from pipelines.train import train_sources
+    from pipelines.pose.size_prior import admissible, check_size_range, training_size_range
+    from pipelines.training.loop import train_sources
     from tests.e2e.conftest import write_config
 
     cfg = load_pipeline_config(write_config(tiny_world))
@@ -88,9 +88,9 @@ def test_training_size_range_spans_the_instances_the_labels_show(tiny_world) -> 
 
 def test_eval_of_a_checkpoint_without_sizes_reads_them_from_the_training_labels(tiny_world, tmp_path) -> None:
     from pipelines.config import load_pipeline_config
+    from pipelines.pose.size_prior import training_size_range
     from pipelines.run import _size_range
-    from pipelines.size_prior import training_size_range
-    from pipelines.train import train_sources
+    from pipelines.training.loop import train_sources
     from tests.e2e.conftest import write_config
 
     cfg = load_pipeline_config(write_config(tiny_world))

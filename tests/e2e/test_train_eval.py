@@ -14,7 +14,7 @@ import torch
 from common.errors import UserError
 from pipelines.config import load_pipeline_config
 from pipelines.run import ensure_priors
-from pipelines.train import load_model, read_checkpoint, train
+from pipelines.training.loop import load_model, read_checkpoint, train
 from tests.e2e.conftest import TINY, ground_truth_items, write_config
 
 REPORT_FILES = ("config.yaml", "metrics.json", "report.md", "ap_iou.png", "ap_rotation.png", "ap_translation.png",
@@ -65,8 +65,8 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
             f"with ground-truth masks, {wd['scales_corrected']} of {wd['instances']} on detections.") in \
         (run / "report.md").read_text()
     # the checkpoint carries its training sizes (pipelines/size_prior.py), for pipeline predict on a user's frames
-    from pipelines.size_prior import checkpoint_size_range, training_size_range
-    from pipelines.train import train_sources
+    from pipelines.pose.size_prior import checkpoint_size_range, training_size_range
+    from pipelines.training.loop import train_sources
 
     stored = checkpoint_size_range(read_checkpoint(run / "checkpoints" / "last.pt"), "last.pt")
     np.testing.assert_array_equal(stored, training_size_range(train_sources(load_pipeline_config(cfg_path))))
@@ -174,7 +174,7 @@ def test_checkpoint_of_another_architecture_is_one_clear_error(tiny_world, tmp_p
 
 
 def test_missing_or_empty_data_folder_is_one_clear_error(tmp_path):
-    from pipelines.dataset import open_source
+    from pipelines.data.samples import open_source
 
     with pytest.raises(UserError, match="data folder not found"):
         open_source(tmp_path / "none", "train")
@@ -215,9 +215,9 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
     import pickle
 
     from datagen.nocs_io import read_label, read_mask
-    from pipelines.dataset import detections_path, open_source
-    from pipelines.metrics import evaluate
-    from pipelines.predict import predict
+    from pipelines.data.samples import detections_path, open_source
+    from pipelines.evaluation.metrics import evaluate
+    from pipelines.evaluation.predictions import predict
 
     over = {"train": {"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
             "model": {"img_size": 32, "n_pts": 64}}
@@ -248,9 +248,9 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
 
 def test_ground_truth_nocs_round_trip_scores_perfectly(tiny_world):
     """render -> decode coord and depth -> back-project -> Umeyama pose -> NOCS metrics: AP 1 everywhere."""
-    from pipelines.metrics import evaluate
-    from pipelines.pose import recover_pose
-    from pipelines.predict import gt_pose
+    from pipelines.evaluation.metrics import evaluate
+    from pipelines.evaluation.predictions import gt_pose
+    from pipelines.pose.umeyama_ransac import recover_pose
 
     results = []
     rng = np.random.default_rng(0)
@@ -311,7 +311,7 @@ def test_camera25_layout_reads_like_the_rendered_frames(tiny_world, tmp_path):
 
     import cv2
 
-    from pipelines.dataset import EvalDataset, open_source
+    from pipelines.data.samples import EvalDataset, open_source
 
     cfg = load_pipeline_config(write_config(tiny_world))
     priors, _ = ensure_priors(cfg)
@@ -369,7 +369,7 @@ def test_a_checkpoint_scored_with_other_priors_is_one_clear_error(tiny_world):
 
 def test_learning_rate_schedules():
     from pipelines.config import TrainConfig
-    from pipelines.train import lr_at
+    from pipelines.training.loop import lr_at
 
     step = TrainConfig(lr=1e-3, lr_step_epochs=4, lr_gamma=0.5)
     assert [lr_at(step, e, 0, 0.0) for e in (0, 3, 4, 9)] == [1e-3, 1e-3, 5e-4, 2.5e-4]

@@ -7,7 +7,7 @@ import pytest
 
 from common.errors import UserError
 from datagen.categories import CATEGORIES
-from pipelines.dataset import (
+from pipelines.data.samples import (
     IMAGENET_MEAN,
     IMAGENET_STD,
     Frame,

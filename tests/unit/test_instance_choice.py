@@ -9,7 +9,7 @@ import pytest
 
 from common.errors import UserError
 from pipelines.config import CategoryWeights, load_pipeline_config
-from pipelines.instance_choice import instance_order, weights_or_none
+from pipelines.data.instance_choice import instance_order, weights_or_none
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "tiny.yaml"
 

@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from datagen.categories import CATEGORIES, CLASS_IDS
-from pipelines.metrics import (
+from pipelines.evaluation.metrics import (
     DEGREE_THRESHOLDS,
     IOU_THRESHOLDS,
     SHIFT_THRESHOLDS,

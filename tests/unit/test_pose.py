@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipelines.pose import (
+from pipelines.pose.umeyama_ransac import (
     MIN_POINTS,
     model_size,
     ransac_umeyama,

@@ -6,8 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipelines.pose import PoseEstimate, similarity_matrix
-from pipelines.refine import (
+from pipelines.pose.refine import (
     MIN_POINTS,
     heading_hypotheses,
     kabsch_batched,
@@ -15,7 +14,8 @@ from pipelines.refine import (
     rotation_change,
     y_rotations,
 )
-from pipelines.scale_check import FrameDepth, seen_through
+from pipelines.pose.scale_check import FrameDepth, seen_through
+from pipelines.pose.umeyama_ransac import PoseEstimate, similarity_matrix
 
 K = (500.0, 500.0, 32.0, 24.0)
 
@@ -174,7 +174,7 @@ def test_the_config_gives_each_category_its_span() -> None:
 
 
 def test_estimate_poses_wants_a_span_for_each_category() -> None:
-    from pipelines.predict import estimate_poses
+    from pipelines.evaluation.predictions import estimate_poses
 
     with pytest.raises(ValueError, match="spans of the 6 categories, got 5"):
         estimate_poses(None, [], 1, np.random.default_rng(0), spans=(180.0,) * 5)  # checked before the network runs

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipelines.pose import PoseEstimate, similarity_matrix
-from pipelines.scale_check import (
+from pipelines.pose.scale_check import (
     COVERAGE_WEIGHT,
     RIM_PX,
     UNEXPLAINED_FRACTION,
@@ -15,6 +14,7 @@ from pipelines.scale_check import (
     check_scale,
     scale_costs,
 )
+from pipelines.pose.umeyama_ransac import PoseEstimate, similarity_matrix
 
 K = (500.0, 500.0, 32.0, 24.0)
 SCENE_K = (500.0, 500.0, 160.0, 120.0)
@@ -112,7 +112,7 @@ def test_failed_estimates_pass_through_and_bad_shapes_raise() -> None:
 
 
 def test_scale_grid_keeps_to_the_bounds() -> None:
-    from pipelines.scale_check import K_GRID, STEP, scale_grid
+    from pipelines.pose.scale_check import K_GRID, STEP, scale_grid
 
     assert scale_grid(None, 0.3) is K_GRID
     d = 0.3  # Umeyama's box diagonal
@@ -133,7 +133,7 @@ def test_scale_grid_keeps_to_the_bounds() -> None:
 
 
 def test_choose_scale_takes_the_typical_size_only_where_the_depth_cannot_decide() -> None:
-    from pipelines.scale_check import FLAT_COST, NO_FIT_COST, choose_scale
+    from pipelines.pose.scale_check import FLAT_COST, NO_FIT_COST, choose_scale
 
     ks = np.exp(0.04 * np.arange(-10, 11))
     fits = np.abs(np.log(ks / ks[3]))  # a clear minimum at ks[3]

@@ -40,10 +40,10 @@ from common.configtools import from_dict, to_dict
 from common.errors import UserError
 from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from model.registry import ModelConfig, build_model
-from pipelines import distributed as ddp
 from pipelines.config import PipelineConfig, SourceConfig
-from pipelines.dataset import FrameSource, TrainDataset, collate, open_source, worker_init
-from pipelines.size_prior import training_size_range
+from pipelines.data.samples import FrameSource, TrainDataset, collate, open_source, worker_init
+from pipelines.pose.size_prior import training_size_range
+from pipelines.training import distributed as ddp
 
 CHECKPOINT_VERSION = 1
 LOG_FIELDS = ("epoch", "loss", "cd", "cor", "deform", "spar", "ce", "lr", "steps", "seconds", "samples_per_s",
@@ -266,7 +266,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     length = tc.iters_per_epoch * tc.batch_size if tc.iters_per_epoch else n_items
     cache = None
     if tc.instance_cache:  # rank 0 builds it, the others open it
-        from pipelines.instance_cache import ensure_cache
+        from pipelines.data.instance_cache import ensure_cache
 
         if main:
             cache = ensure_cache(sources, cfg.model.img_size, tc.cache_dir, tc.workers, progress)

@@ -55,9 +55,9 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipelines.metrics import pose_errors
-from pipelines.pose import PoseEstimate, similarity_matrix, umeyama_batched
-from pipelines.scale_check import FrameDepth, seen_through
+from pipelines.evaluation.metrics import pose_errors
+from pipelines.pose.scale_check import FrameDepth, seen_through
+from pipelines.pose.umeyama_ransac import PoseEstimate, similarity_matrix, umeyama_batched
 
 HEADINGS = 12  # start headings, 30 degrees apart
 ITERATIONS = 25

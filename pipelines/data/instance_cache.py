@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from common.errors import UserError
-from pipelines.dataset import Crop, FrameSource, Instance, decode_instance, read_frame, worker_init
+from pipelines.data.samples import Crop, FrameSource, Instance, decode_instance, read_frame, worker_init
 
 RECIPE_VERSION = 2  # bump when what an Instance holds, or how it is decoded, changes
 _FILES = ("color.png", "depth.png", "mask.png", "coord.png", "label.pkl")

@@ -52,7 +52,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipelines.pose import PoseEstimate, similarity_matrix, unique_valid_rows
+from pipelines.pose.umeyama_ransac import PoseEstimate, similarity_matrix, unique_valid_rows
 
 MARGIN_M = 0.05
 VIOLATION_TOLERANCE = 0.05

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from datagen.categories import CATEGORIES
-from pipelines.metrics import check_result, is_symmetric, pose_errors
+from pipelines.evaluation.metrics import check_result, is_symmetric, pose_errors
 
 FAILURE_RATIO = 2.0
 MIN_BOX_IOU = 0.5

@@ -23,7 +23,7 @@ from typing import Any
 from common.errors import UserError
 from common.fileio import atomic_pickle, atomic_write_text
 from datagen.categories import CATEGORIES
-from pipelines.metrics import NOCSMetrics, check_result, evaluate
+from pipelines.evaluation.metrics import NOCSMetrics, check_result, evaluate
 
 
 def _load_one(path: Path) -> dict[str, Any]:

@@ -23,8 +23,8 @@ import numpy as np
 
 from datagen.categories import CATEGORIES
 from datagen.nocs_io import read_label
-from pipelines.dataset import FrameSource, check_label
-from pipelines.pose import model_size
+from pipelines.data.samples import FrameSource, check_label
+from pipelines.pose.umeyama_ransac import model_size
 
 SIZE_MARGIN = 1.25  # unseen instances may be this much smaller or larger than the training range
 MAX_FRAMES = 2000  # labels read per source (evenly spaced): CAMERA25 has 275k frames, a few hundred models

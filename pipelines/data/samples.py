@@ -47,7 +47,7 @@ from common.errors import UserError
 from datagen.categories import CATEGORIES
 from datagen.labels import to_mug_frame
 from datagen.nocs_io import FORMAT, decode_coord, read_color, read_coord_bgr, read_depth, read_label, read_mask
-from pipelines.instance_choice import instance_order, weights_or_none
+from pipelines.data.instance_choice import instance_order, weights_or_none
 
 CAMERA_K = (577.5, 577.5, 319.5, 239.5)
 REAL_K = (591.0125, 590.16775, 322.525, 244.11084)
@@ -448,7 +448,7 @@ class TrainDataset(torch.utils.data.Dataset):
             if cache.info["img_size"] != img_size:
                 raise ValueError(f"the instance cache holds {cache.info['img_size']} px crops, not {img_size}")
             # item -> the cache's frame row (a weighted source's copies share their rows)
-            from pipelines.instance_cache import frames_of
+            from pipelines.data.instance_cache import frames_of
 
             row = {(s.name, str(s.root), p): k for k, (s, p) in enumerate(frames_of(sources))}
             if len(cache.frames) != len(row):

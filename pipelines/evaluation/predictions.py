@@ -23,7 +23,7 @@ import torch
 from tqdm import tqdm
 
 from datagen.categories import CATEGORIES
-from pipelines.dataset import (
+from pipelines.data.samples import (
     SYMMETRIC_IDS,
     EvalDataset,
     Frame,
@@ -32,12 +32,12 @@ from pipelines.dataset import (
     detections_path,
     read_detections,
 )
-from pipelines.evaluate import write_results
-from pipelines.metrics import chamfer_distance
-from pipelines.pose import PoseEstimate, model_size, recover_pose
-from pipelines.refine import TURNED_DEG, refine_pose, rotation_change
-from pipelines.scale_check import FrameDepth, check_scale
-from pipelines.size_prior import admissible
+from pipelines.evaluation.metrics import chamfer_distance
+from pipelines.evaluation.results import write_results
+from pipelines.pose.refine import TURNED_DEG, refine_pose, rotation_change
+from pipelines.pose.scale_check import FrameDepth, check_scale
+from pipelines.pose.size_prior import admissible
+from pipelines.pose.umeyama_ransac import PoseEstimate, model_size, recover_pose
 
 
 @dataclass

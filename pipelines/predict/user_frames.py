@@ -39,11 +39,11 @@ from common.errors import UserError
 from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from datagen.categories import CATEGORIES
 from datagen.nocs_io import decode_depth
-from pipelines.dataset import crop_inputs, detections_path, read_detections
-from pipelines.drawing import CATEGORY_COLORS, box_corners, draw_pose, project
-from pipelines.evaluate import write_results
-from pipelines.predict import StageTimes, estimate_poses
-from pipelines.scale_check import FrameDepth
+from pipelines.data.samples import crop_inputs, detections_path, read_detections
+from pipelines.evaluation.drawing import CATEGORY_COLORS, box_corners, draw_pose, project
+from pipelines.evaluation.predictions import StageTimes, estimate_poses
+from pipelines.evaluation.results import write_results
+from pipelines.pose.scale_check import FrameDepth
 
 
 @dataclass(frozen=True)
@@ -193,7 +193,7 @@ def _instances(det: dict, min_score: float) -> list[tuple[int, float, np.ndarray
 def _ground_truth(prefix: Path, n_models: dict) -> dict:
     """gt_* of the NOCS results layout from a _label.pkl beside the frame (empty without one)."""
     from datagen.nocs_io import read_label
-    from pipelines.pose import model_size
+    from pipelines.pose.umeyama_ransac import model_size
 
     lab_path = Path(f"{prefix}_label.pkl")
     if not lab_path.is_file():
@@ -242,7 +242,7 @@ def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
     """The networks, configs and priors of a train-eval run folder."""
     from pipelines.config import load_pipeline_config
     from pipelines.detection.train import checkpoint_path, open_detector
-    from pipelines.train import load_model, resolve_device
+    from pipelines.training.loop import load_model, resolve_device
 
     run = Path(run)
     if not (run / "config.yaml").is_file():
@@ -263,7 +263,7 @@ def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
         from pipelines.run import ensure_priors
 
         priors, _ = ensure_priors(cfg)
-    from pipelines.train import check_priors
+    from pipelines.training.loop import check_priors
 
     check_priors(state, priors, f"checkpoint {ckpt}")
     if priors.shape != (len(CATEGORIES), mcfg.nv_prior, 3):
@@ -277,7 +277,7 @@ def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
         det, _ = open_detector(dpath, expect=cfg.detector, thresholds=cfg.detector)
         dc = det.dc
         det = det.to(dev)
-    from pipelines.size_prior import checkpoint_size_range
+    from pipelines.pose.size_prior import checkpoint_size_range
 
     return RunModels(cfg, net, mcfg, priors, det, dc, checkpoint_size_range(state, f"checkpoint {ckpt}"))
 
