@@ -156,7 +156,7 @@ def nocs_error_table(runs: dict[str, dict], n: int = 192) -> str:
 
     from model.outputs import nocs_estimate
     from pipelines.config import SourceConfig, load_pipeline_config
-    from pipelines.data.samples import TrainDataset, collate
+    from pipelines.data.datasets import TrainDataset, collate
     from pipelines.run import ensure_priors
     from pipelines.training.loop import load_model, resolve_source
 

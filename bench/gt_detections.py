@@ -18,7 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common.fileio import atomic_write_bytes  # noqa: E402
-from pipelines.data.samples import detections_path, open_source  # noqa: E402
+from pipelines.data.frames import detections_path, open_source  # noqa: E402
 from pipelines.detection.data import frame_instances  # noqa: E402
 
 

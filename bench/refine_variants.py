@@ -26,7 +26,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipelines.config import HeadingSpans, load_pipeline_config  # noqa: E402
-from pipelines.data.samples import EvalDataset  # noqa: E402
+from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.evaluation.metrics import evaluate, is_symmetric, pose_errors  # noqa: E402
 from pipelines.evaluation.predictions import estimate_poses, gt_pose  # noqa: E402
 from pipelines.pose.refine import refine_pose  # noqa: E402

@@ -362,7 +362,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         images.append(_write_png(run_dir / f"boxes_{k}.png", img))
     masks = []
     if det_dir is not None:
-        from pipelines.data.samples import detections_path, read_detections
+        from pipelines.data.frames import detections_path, read_detections
 
         for k, r in enumerate(results[: cfg.eval.box_images]):
             prefix = r["image_path"]

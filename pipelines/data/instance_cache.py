@@ -2,10 +2,10 @@
 
 Without it, each training sample decodes its frame's four PNGs and label and crops one instance,
 on the same two cores that train the network. The cache holds, for every frame of the training
-sources, its labelled instances with at least 64 valid pixels as ``dataset.Instance`` records: the
+sources, its labelled instances with at least 64 valid pixels as ``samples.Instance`` records: the
 crop window, the crop resized to ``img_size`` (uint8), the valid pixels' crop indices, depths and
 raw coord values, and the label (category, model, s, R, t). A sample then costs a random subset,
-colour jitter of a small crop and a few vector operations (``dataset.instance_sample``); it is the
+colour jitter of a small crop and a few vector operations (``samples.instance_sample``); it is the
 same sample, bit for bit, as the one built from the files with the same seed.
 
 Key. ``<cache_dir>/instances-<key>/`` with key = SHA-256 of RECIPE_VERSION, img_size and, per
@@ -36,21 +36,12 @@ import numpy as np
 import torch
 
 from common.errors import UserError
-from pipelines.data.samples import Crop, FrameSource, Instance, decode_instance, read_frame, worker_init
+from pipelines.data.datasets import worker_init
+from pipelines.data.frames import FrameSource, frames_of, read_frame
+from pipelines.data.samples import Crop, Instance, decode_instance
 
 RECIPE_VERSION = 2  # bump when what an Instance holds, or how it is decoded, changes
 _FILES = ("color.png", "depth.png", "mask.png", "coord.png", "label.pkl")
-
-
-def frames_of(sources: list[FrameSource]) -> list[tuple[FrameSource, str]]:
-    """The distinct (source, prefix) pairs of the training sources (a weighted source is listed several times)."""
-    seen, out = set(), []
-    for s in sources:
-        if s.name + str(s.root) in seen:
-            continue
-        seen.add(s.name + str(s.root))
-        out += [(s, p) for p in s.prefixes]
-    return out
 
 
 def cache_key(sources: list[FrameSource], img_size: int) -> str:

@@ -24,7 +24,8 @@ from common.errors import UserError
 from datagen.categories import CATEGORIES
 from datagen.nocs_io import read_color, read_mask, read_meta
 from pipelines.config import DetectorConfig
-from pipelines.data.samples import FrameSource, color_jitter
+from pipelines.data.frames import FrameSource
+from pipelines.data.samples import color_jitter
 from pipelines.detection.model import input_scale
 
 FRAME_FILES = ("color.png", "mask.png", "meta.txt")

@@ -42,7 +42,7 @@ from common.errors import UserError
 from common.fileio import atomic_write, ensure_dir
 from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig, PipelineConfig
-from pipelines.data.samples import FrameSource
+from pipelines.data.frames import FrameSource
 from pipelines.detection.classifier import NUM_CLASSES, CropClassifier, segment_inputs
 from pipelines.detection.data import check_frames, frame_instances, masks_to_boxes
 from pipelines.detection.infer import FrameDetections

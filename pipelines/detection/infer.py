@@ -25,7 +25,7 @@ from common.errors import UserError
 from common.fileio import atomic_pickle, ensure_dir
 from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig
-from pipelines.data.samples import FrameSource, detections_path, spread_subset
+from pipelines.data.frames import FrameSource, detections_path, spread_subset
 from pipelines.detection.data import scale_image, to_tensor
 from pipelines.detection.model import use_autocast
 from pipelines.training.loop import autocast_dtype

@@ -28,7 +28,7 @@ from common.configtools import from_dict, to_dict
 from common.errors import UserError
 from common.fileio import atomic_write, ensure_dir
 from pipelines.config import DetectorConfig, PipelineConfig
-from pipelines.data.samples import worker_init
+from pipelines.data.datasets import worker_init
 from pipelines.detection.data import DetectionDataset, check_frames, collate
 from pipelines.detection.model import NUM_CLASSES, build_detector, use_autocast
 from pipelines.training import distributed as ddp

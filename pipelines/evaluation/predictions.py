@@ -23,15 +23,9 @@ import torch
 from tqdm import tqdm
 
 from datagen.categories import CATEGORIES
-from pipelines.data.samples import (
-    SYMMETRIC_IDS,
-    EvalDataset,
-    Frame,
-    FrameSource,
-    crop_inputs,
-    detections_path,
-    read_detections,
-)
+from pipelines.data.datasets import EvalDataset
+from pipelines.data.frames import Frame, FrameSource, detections_path, read_detections
+from pipelines.data.samples import SYMMETRIC_IDS, crop_inputs
 from pipelines.evaluation.metrics import chamfer_distance
 from pipelines.evaluation.results import write_results
 from pipelines.pose.refine import TURNED_DEG, refine_pose, rotation_change

@@ -23,7 +23,7 @@ import numpy as np
 
 from datagen.categories import CATEGORIES
 from datagen.nocs_io import read_label
-from pipelines.data.samples import FrameSource, check_label
+from pipelines.data.frames import FrameSource, check_label
 from pipelines.pose.umeyama_ransac import model_size
 
 SIZE_MARGIN = 1.25  # unseen instances may be this much smaller or larger than the training range

@@ -39,7 +39,8 @@ from common.errors import UserError
 from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from datagen.categories import CATEGORIES
 from datagen.nocs_io import decode_depth
-from pipelines.data.samples import crop_inputs, detections_path, read_detections
+from pipelines.data.frames import detections_path, read_detections
+from pipelines.data.samples import crop_inputs
 from pipelines.evaluation.drawing import CATEGORY_COLORS, box_corners, draw_pose, project
 from pipelines.evaluation.predictions import StageTimes, estimate_poses
 from pipelines.evaluation.results import write_results

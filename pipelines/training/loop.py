@@ -41,7 +41,8 @@ from common.errors import UserError
 from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from model.registry import ModelConfig, build_model
 from pipelines.config import PipelineConfig, SourceConfig
-from pipelines.data.samples import FrameSource, TrainDataset, collate, open_source, worker_init
+from pipelines.data.datasets import TrainDataset, collate, worker_init
+from pipelines.data.frames import FrameSource, open_source
 from pipelines.pose.size_prior import training_size_range
 from pipelines.training import distributed as ddp
 

@@ -27,7 +27,8 @@ def ground_truth_items(folder: Path, img_size: int = 64, n_pts: int = 256):
     """(source, item) for every frame of both splits of the tiny world in ``folder``: ``EvalDataset``
     items, ground-truth samples included."""
     from pipelines.config import load_pipeline_config
-    from pipelines.data.samples import EvalDataset, open_source
+    from pipelines.data.datasets import EvalDataset
+    from pipelines.data.frames import open_source
     from pipelines.run import ensure_priors
 
     cfg = load_pipeline_config(write_config(folder))

@@ -31,7 +31,7 @@ def depth_run(tiny_world, tmp_path_factory):
 def test_segments_of_rendered_frames_cover_the_objects(tiny_world):
     """Every category instance of the tiny frames with >= 200 visible pixels is one segment (mask IoU >= 0.5)."""
     from datagen.nocs_io import read_depth
-    from pipelines.data.samples import open_source
+    from pipelines.data.frames import open_source
     from pipelines.detection.data import frame_instances
     from pipelines.detection.segments import depth_segments
 
@@ -53,7 +53,7 @@ def test_segments_of_rendered_frames_cover_the_objects(tiny_world):
 
 
 def test_trains_by_steps_and_writes_detections_and_coco_ap(depth_run, tmp_path):
-    from pipelines.data.samples import detections_path, read_detections
+    from pipelines.data.frames import detections_path, read_detections
     from pipelines.run import _eval_source, run_detector
 
     cfg, run, res = depth_run
@@ -115,7 +115,7 @@ def test_predict_finds_objects_with_the_depth_detector(depth_run, tiny_world, tm
     import shutil
 
     from common.configtools import save_config
-    from pipelines.data.samples import open_source
+    from pipelines.data.frames import open_source
     from pipelines.predict.user_frames import predict_frames
     from pipelines.run import ensure_priors
     from pipelines.training.loop import train

@@ -34,7 +34,7 @@ def _gt_detections(source, prefix: str) -> dict:
 
 
 def test_detector_trains_and_writes_detections_the_reader_accepts(trained, tmp_path):
-    from pipelines.data.samples import detections_path, read_detections
+    from pipelines.data.frames import detections_path, read_detections
     from pipelines.run import _eval_source, run_detector
 
     cfg, run, res = trained
@@ -64,7 +64,7 @@ def test_ground_truth_as_detections_scores_like_ground_truth_masks(tiny_world, t
     """GT masks, classes and score 1 given as detections: the same poses and metrics as the GT-mask mode,
     and COCO box and mask AP 1.0."""
     from model.registry import build_model
-    from pipelines.data.samples import detections_path
+    from pipelines.data.frames import detections_path
     from pipelines.detection.coco import coco_metrics
     from pipelines.detection.data import frame_instances
     from pipelines.detection.infer import FrameDetections
@@ -137,7 +137,7 @@ def test_detector_checkpoint_of_another_backbone_or_class_count_is_one_clear_err
 
 
 def test_bad_detections_are_one_clear_error_and_nothing_is_written(trained, tiny_world, tmp_path):
-    from pipelines.data.samples import detections_path
+    from pipelines.data.frames import detections_path
     from pipelines.run import _eval_source, evaluate_run
 
     cfg, run, res = trained
@@ -244,7 +244,7 @@ def test_detect_cli_writes_the_files_and_prints_coco_ap(trained, tiny_world, tmp
 def test_frame_detections_in_spds_layout(tiny_world):
     """FrameDetections (x1, y1, x2, y2 boxes, (N, H, W) masks) -> SPD's rois [y1, x1, y2, x2], masks (H, W, N),
     filtered by score: the ground truth's own boxes come back as its rois."""
-    from pipelines.data.samples import open_source
+    from pipelines.data.frames import open_source
     from pipelines.detection.data import frame_instances, masks_to_boxes
     from pipelines.detection.infer import FrameDetections
 

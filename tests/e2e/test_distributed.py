@@ -49,7 +49,7 @@ def test_the_global_batch_gradient_is_the_mean_of_the_ranks_gradients(tiny_world
     """What DDP's gradient averaging relies on: the pose losses are means over samples, with no coupling
     between the samples of a batch (6D-ViT normalises per sample), so the gradient of a batch of 4 is the
     mean of the gradients of its halves."""
-    from pipelines.data.samples import TrainDataset, collate
+    from pipelines.data.datasets import TrainDataset, collate
     from pipelines.training.loop import _forward_losses, train_sources
 
     cfg = load_pipeline_config(write_config(tiny_world, model={"img_size": 32, "n_pts": 64}))

@@ -9,8 +9,8 @@ import numpy as np
 import torch
 
 from pipelines.config import load_pipeline_config
+from pipelines.data.datasets import TrainDataset
 from pipelines.data.instance_cache import cache_key, ensure_cache
-from pipelines.data.samples import TrainDataset
 from pipelines.run import ensure_priors
 from pipelines.training.loop import read_checkpoint, train, train_sources
 from tests.e2e.conftest import write_config

@@ -39,7 +39,7 @@ def run_folder(tiny_world, tmp_path_factory):
 @pytest.fixture()
 def plain_input(run_folder, tmp_path):
     """The val frames as plain input: colour, depth and intrinsics.json only; GT masks as a detections folder."""
-    from pipelines.data.samples import detections_path, open_source
+    from pipelines.data.frames import detections_path, open_source
     from tests.e2e.test_detection import _gt_detections
 
     cfg, _, _ = run_folder

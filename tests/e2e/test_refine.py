@@ -14,7 +14,7 @@ def _errors(tiny_world, turn_deg: float) -> np.ndarray:
     """Rotation errors (degrees) after refining the true pose of every camera, laptop and handle-visible mug,
     turned by ``turn_deg`` about the model's y axis, with the instance's own model."""
     from datagen.categories import CATEGORIES
-    from pipelines.data.samples import read_frame
+    from pipelines.data.frames import read_frame
     from pipelines.pose.refine import refine_pose, rotation_change
     from pipelines.pose.scale_check import FrameDepth
     from pipelines.pose.umeyama_ransac import PoseEstimate, model_size, similarity_matrix

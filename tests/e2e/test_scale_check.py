@@ -10,7 +10,7 @@ from tests.e2e.conftest import ground_truth_items
 
 def _ratios(tiny_world, shrink: float) -> tuple[np.ndarray, np.ndarray]:
     """Umeyama's scale over the true one, before and after the check, with the GT NOCS scaled by ``shrink``."""
-    from pipelines.data.samples import read_frame
+    from pipelines.data.frames import read_frame
     from pipelines.pose.scale_check import FrameDepth, check_scale
     from pipelines.pose.umeyama_ransac import recover_pose
 

@@ -174,7 +174,7 @@ def test_checkpoint_of_another_architecture_is_one_clear_error(tiny_world, tmp_p
 
 
 def test_missing_or_empty_data_folder_is_one_clear_error(tmp_path):
-    from pipelines.data.samples import open_source
+    from pipelines.data.frames import open_source
 
     with pytest.raises(UserError, match="data folder not found"):
         open_source(tmp_path / "none", "train")
@@ -215,7 +215,7 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
     import pickle
 
     from datagen.nocs_io import read_label, read_mask
-    from pipelines.data.samples import detections_path, open_source
+    from pipelines.data.frames import detections_path, open_source
     from pipelines.evaluation.metrics import evaluate
     from pipelines.evaluation.predictions import predict
 
@@ -311,7 +311,8 @@ def test_camera25_layout_reads_like_the_rendered_frames(tiny_world, tmp_path):
 
     import cv2
 
-    from pipelines.data.samples import EvalDataset, open_source
+    from pipelines.data.datasets import EvalDataset
+    from pipelines.data.frames import open_source
 
     cfg = load_pipeline_config(write_config(tiny_world))
     priors, _ = ensure_priors(cfg)

@@ -92,7 +92,7 @@ def test_a_dataset_of_the_old_label_format_is_refused_by_render_and_loader(tmp_p
     """Format 1 labelled mugs in the plain NOCS frame: neither a re-render nor a loader may mix it in."""
     import json
 
-    from pipelines.data.samples import open_source
+    from pipelines.data.frames import open_source
 
     cfg = dataclasses.replace(tiny_config, splits={"val": SplitConfig(frames=1, instances="val")})
     out = tmp_path / "o"

@@ -7,13 +7,11 @@ import pytest
 
 from common.errors import UserError
 from datagen.categories import CATEGORIES
+from pipelines.data.frames import Frame, FrameSource, check_label
 from pipelines.data.samples import (
     IMAGENET_MEAN,
     IMAGENET_STD,
-    Frame,
-    FrameSource,
     build_sample,
-    check_label,
     remap_choose,
     sample_choose,
     square_crop,

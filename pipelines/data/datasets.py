@@ -1,0 +1,158 @@
+"""The torch datasets of SPD's samples: training (one random instance of each frame) and evaluation
+(every ground-truth instance of each frame), and their collate.
+
+Randomness: each sample draws from ``np.random.default_rng((seed, epoch, index))``, so a sample is
+the same whatever the number of DataLoader workers and whichever worker builds it.
+A frame that fails to load yields ``None``; ``collate`` drops those and counts them.
+"""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from common.errors import UserError
+from datagen.categories import CATEGORIES
+from pipelines.data.frames import FrameSource, frames_of, read_frame, spread_subset
+from pipelines.data.instance_choice import instance_order, weights_or_none
+from pipelines.data.samples import build_sample, instance_sample
+
+
+# ---------------------------------------------------------------------------------------------
+# torch datasets
+
+
+class TrainDataset(torch.utils.data.Dataset):
+    """Training samples from one or more sources: one random instance of each listed frame.
+
+    category_weights: one positive weight per category for the choice of the instance within a frame
+    (``instance_choice.instance_order``); None or equal weights: uniform, SPD's.
+
+    cache: an ``instance_cache.InstanceCache`` of the same sources and img_size; samples are then
+    drawn from it instead of the files, and are the same samples.
+
+    hidden_mugs_symmetric: a mug whose handle is hidden gets the canonical rotation about y, as the
+    symmetric classes do (its NOCS target is otherwise ambiguous up to that rotation).
+    """
+
+    def __init__(self, sources: list[FrameSource], priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
+                 augment: bool = True, seed: int = 0, length: int | None = None, cache=None,
+                 category_weights: tuple[float, ...] | None = None, hidden_mugs_symmetric: bool = False):
+        if priors.shape[0] != len(CATEGORIES) or priors.ndim != 3 or priors.shape[2] != 3:
+            raise ValueError(f"priors must be (6, Nc, 3), got {priors.shape}")
+        self.category_weights = weights_or_none(category_weights, len(CATEGORIES))  # None: uniform
+        if img_size % 32:
+            raise ValueError(f"img_size must be a multiple of 32, got {img_size}")
+        self.items = [(s, p) for s in sources for p in s.prefixes]
+        if not self.items:
+            raise UserError("no training frames")
+        self.priors, self.img_size, self.n_pts, self.augment = priors, img_size, n_pts, augment
+        self.seed, self.epoch = seed, 0
+        self.hidden_mugs_symmetric = hidden_mugs_symmetric
+        self.length = length or len(self.items)
+        self.cache = cache
+        if cache is not None:
+            if cache.info["img_size"] != img_size:
+                raise ValueError(f"the instance cache holds {cache.info['img_size']} px crops, not {img_size}")
+            # item -> the cache's frame row (a weighted source's copies share their rows)
+            row = {(s.name, str(s.root), p): k for k, (s, p) in enumerate(frames_of(sources))}
+            if len(cache.frames) != len(row):
+                raise ValueError(f"the instance cache has {len(cache.frames)} frames, the sources {len(row)}")
+            self.rows = [row[(s.name, str(s.root), p)] for s, p in self.items]
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, index: int) -> dict | None:
+        rng = np.random.default_rng((self.seed, self.epoch, index))
+        item = index % len(self.items) if self.length == len(self.items) else int(rng.integers(len(self.items)))
+        source, prefix = self.items[item]
+        try:
+            if self.cache is not None:
+                got = self.cache.frame(self.rows[item])
+                if got is None:
+                    return None
+                stored, n = got
+                cats = {} if self.category_weights is None else \
+                    {i: int(self.cache.arrays["category"][r]) for i, r in stored.items()}
+                for idx in instance_order(rng, cats, n, self.category_weights):  # the first valid one, as below
+                    if int(idx) in stored:
+                        inst = self.cache.instance(stored[int(idx)])
+                        return instance_sample(inst, source, self.priors, self.n_pts, rng, self.augment,
+                                               self.hidden_mugs_symmetric)
+                return None
+            frame = read_frame(str(source.root / prefix))
+            cats = {} if self.category_weights is None else \
+                {i: int(c) - 1 for i, c in enumerate(np.asarray(frame.label["class_ids"]).reshape(-1))}
+            for idx in instance_order(rng, cats, len(frame.label["instance_ids"]), self.category_weights):
+                # the first instance with enough valid pixels
+                sample = build_sample(frame, int(idx), source, self.priors, self.img_size, self.n_pts, rng,
+                                      self.augment, self.hidden_mugs_symmetric)
+                if sample is not None:
+                    return sample
+        except (UserError, OSError, ValueError, KeyError, pickle.UnpicklingError, EOFError):
+            return None
+        return None
+
+
+@dataclass(frozen=True)
+class EvalItem:
+    frame: int  # index into the source's prefixes
+    instance: int  # index into the frame's label
+
+
+class EvalDataset(torch.utils.data.Dataset):
+    """Deterministic samples of every ground-truth instance of every frame (ground-truth masks).
+
+    With ``gt_samples`` False only the decoded frame and its label are returned (detection input).
+    """
+
+    def __init__(self, source: FrameSource, priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
+                 max_frames: int | None = None, gt_samples: bool = True):
+        self.source, self.priors, self.img_size, self.n_pts = source, priors, img_size, n_pts
+        self.gt_samples = gt_samples
+        self.frames = spread_subset(len(source.prefixes), max_frames)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, k: int) -> dict | None:
+        """All samples of the k-th selected frame plus the frame's ground truth for the results file."""
+        f = int(self.frames[k])
+        prefix = str(self.source.root / self.source.prefixes[f])
+        try:
+            frame = read_frame(prefix)
+        except (UserError, OSError, ValueError, pickle.UnpicklingError, EOFError):
+            return None
+        lab = frame.label
+        samples, kept = [], []
+        for i in range(len(lab["instance_ids"]) if self.gt_samples else 0):
+            smp = build_sample(frame, i, self.source, self.priors, self.img_size, self.n_pts, None, False)
+            if smp is not None:
+                samples.append(smp)
+                kept.append(i)
+        return {"frame": f, "prefix": prefix, "data": frame, "label": lab, "kept": kept, "samples": samples}
+
+
+def collate(batch: list[dict | None]) -> dict[str, Any]:
+    """Stacks samples into tensors, dropping the None of frames that failed; counts them."""
+    good = [b for b in batch if b is not None]
+    out: dict[str, Any] = {"n_skipped": len(batch) - len(good)}
+    if good:
+        for key in good[0]:
+            out[key] = torch.from_numpy(np.stack([b[key] for b in good]))
+    return out
+
+
+def worker_init(worker_id: int) -> None:
+    """Keeps each DataLoader worker single-threaded (samples carry their own seeds)."""
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
