@@ -22,7 +22,6 @@ from pipelines.data.frames import FrameSource, frames_of, read_frame, spread_sub
 from pipelines.data.instance_choice import instance_order, weights_or_none
 from pipelines.data.samples import build_sample, instance_sample
 
-
 # ---------------------------------------------------------------------------------------------
 # torch datasets
 

@@ -1,5 +1,5 @@
 """Training the pose network.
 
-loop.py (the loop: schedule, checkpoints, resume, logs, validation), distributed.py (data-parallel
-under torchrun).
+loop.py (the loop: checkpoints, resume, logs, validation, the time budget), schedule.py (the
+learning-rate schedule), distributed.py (data-parallel under torchrun).
 """

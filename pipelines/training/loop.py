@@ -1,11 +1,6 @@
 """The training loop: Adam with a step or cosine schedule, a checkpoint every epoch, resume, logs, validation.
 
-Schedule (``lr_at``): ``step`` is the paper's, lr * gamma ** (epoch // lr_step_epochs); ``cosine``
-falls from lr to lr * final_lr_ratio along the run's progress, which is the time spent over the
-time budget when there is one (so a short run ends annealed, whatever the machine's speed; then
-the lr of a step depends on the clock and a resumed run is not bit-identical) and the step count
-over epochs * steps per epoch otherwise. Either may start with a linear warm-up over
-``warmup_iters`` steps from lr / 100. Under torchrun rank 0's clock decides for every rank.
+Schedule: ``schedule.lr_at`` sets each step's learning rate (step or cosine, with a warm-up).
 
 Checkpoints (``<run>/checkpoints/last.pt``) hold the model, optimiser and scheduler states, the
 RNG states, the epoch and the resolved config, so that ``--resume`` continues where a run
@@ -27,7 +22,6 @@ and what rank 0 alone does); ``train.batch_size`` is the global batch.
 from __future__ import annotations
 
 import csv
-import math
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -45,6 +39,7 @@ from pipelines.data.datasets import TrainDataset, collate, worker_init
 from pipelines.data.frames import FrameSource, open_source
 from pipelines.pose.size_prior import training_size_range
 from pipelines.training import distributed as ddp
+from pipelines.training.schedule import lr_at
 
 CHECKPOINT_VERSION = 1
 LOG_FIELDS = ("epoch", "loss", "cd", "cor", "deform", "spar", "ce", "lr", "steps", "seconds", "samples_per_s",
@@ -203,17 +198,6 @@ def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
     native = any(getattr(torch.cpu, f, lambda: False)() for f in
                  ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
     return torch.bfloat16 if native else None
-
-
-def lr_at(tc, epoch: int, step: int, progress: float) -> float:
-    """The learning rate of global step ``step`` (0-based) in ``epoch``; progress in [0, 1] (cosine)."""
-    if tc.schedule == "cosine":
-        f = tc.final_lr_ratio + (1 - tc.final_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
-    else:
-        f = tc.lr_gamma ** (epoch // tc.lr_step_epochs)
-    if tc.warmup_iters and step < tc.warmup_iters:
-        f *= 0.01 + 0.99 * step / tc.warmup_iters
-    return tc.lr * f
 
 
 def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: bool = False,

@@ -370,7 +370,7 @@ def test_a_checkpoint_scored_with_other_priors_is_one_clear_error(tiny_world):
 
 def test_learning_rate_schedules():
     from pipelines.config import TrainConfig
-    from pipelines.training.loop import lr_at
+    from pipelines.training.schedule import lr_at
 
     step = TrainConfig(lr=1e-3, lr_step_epochs=4, lr_gamma=0.5)
     assert [lr_at(step, e, 0, 0.0) for e in (0, 3, 4, 9)] == [1e-3, 1e-3, 5e-4, 2.5e-4]
