@@ -2,5 +2,7 @@
 SPD's layout, and COCO box / mask AP. The paper scores poses on such detections.
 
 model.py (the network), data.py (frames -> instance targets), train.py (the loop), infer.py
-(detections files), coco.py (COCO metrics).
+(detections files), coco.py (COCO metrics); depth_detector.py (the depth detector: segments.py's
+depth segments classified by classifier.py); checkpoint.py (reading a detector checkpoint),
+schedule.py (the learning-rate schedule).
 """

@@ -16,7 +16,6 @@ resolved config; written atomically) and ``<run>/detector_log.csv`` (one row per
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import time
 from pathlib import Path
@@ -24,19 +23,20 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from common.configtools import from_dict, to_dict
+from common.configtools import to_dict
 from common.errors import UserError
 from common.fileio import atomic_write, ensure_dir
 from pipelines.config import DetectorConfig, PipelineConfig
 from pipelines.data.datasets import worker_init
+from pipelines.detection.checkpoint import ARCH_KEYS, read_detector_checkpoint
 from pipelines.detection.data import DetectionDataset, check_frames, collate
 from pipelines.detection.model import NUM_CLASSES, build_detector, use_autocast
+from pipelines.detection.schedule import lr_at
 from pipelines.training import distributed as ddp
 from pipelines.training.loop import (
     TrainResult,
     append_log,
     autocast_dtype,
-    read_checkpoint,
     resolve_device,
     train_sources,
     truncate_log,
@@ -45,24 +45,10 @@ from pipelines.training.loop import (
 LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
 LOG_FIELDS = ("epoch", "loss", *LOSSES, "lr", "steps", "seconds", "images_per_s", "skipped", "processes")
 CHECKPOINT_NAME = "detector_last.pt"
-# what must match between a checkpoint and the config that loads it (the rest is training schedule)
-ARCH_KEYS = {"maskrcnn": ("kind", "backbone", "resolved_norm", "width", "height", "fpn_channels", "anchor_sizes"),
-             "depth": ("kind", "crop", "classifier_width")}
 
 
 def checkpoint_path(run_dir: str | Path) -> Path:
     return Path(run_dir) / "checkpoints" / CHECKPOINT_NAME
-
-
-def lr_at(dc: DetectorConfig, step: int, epoch: int, total: int) -> float:
-    """The learning rate of global step ``step`` (0-based) of ``total`` (the module doc gives the schedules)."""
-    if dc.schedule == "cosine":
-        warm = max(1, round(dc.warmup_fraction * total))
-        if step < warm:
-            return dc.lr * (step + 1) / warm
-        return dc.lr * 0.5 * (1 + math.cos(math.pi * min(step - warm, total - warm) / max(total - warm, 1)))
-    warm = 1.0 if step >= dc.warmup_iters else 1e-3 + (1 - 1e-3) * step / max(dc.warmup_iters, 1)
-    return dc.lr * warm * dc.lr_gamma ** (epoch // dc.lr_step_epochs)
 
 
 def _optimizer(net: torch.nn.Module, dc: DetectorConfig) -> torch.optim.Optimizer:
@@ -86,24 +72,6 @@ def load_detector(path: str | Path, expect: DetectorConfig | None = None
     except RuntimeError as e:
         raise UserError(f"detector checkpoint {path} does not fit its own config ({str(e).splitlines()[0]})") from None
     return net.eval(), dc, state
-
-
-def read_detector_checkpoint(path: str | Path, expect: DetectorConfig | None = None) -> tuple[dict, DetectorConfig]:
-    """A detector checkpoint's state and config, checked (kind, class count, architecture vs ``expect``)."""
-    state = read_checkpoint(path)
-    if state.get("kind") != "detector":
-        raise UserError(f"{path} is not a detector checkpoint (it holds a {state.get('kind', 'pose')} network)")
-    if state.get("num_classes") != NUM_CLASSES:
-        raise UserError(f"detector checkpoint {path} has {state.get('num_classes')} classes; this project detects "
-                        f"6 categories + background ({NUM_CLASSES})")
-    dc = from_dict(DetectorConfig, state["model_config"], f"{path}: model_config")
-    if expect is not None:
-        for key in ARCH_KEYS[dc.kind] if dc.kind == expect.kind else ("kind",):
-            if getattr(dc, key) != getattr(expect, key):
-                name = "norm" if key == "resolved_norm" else key
-                raise UserError(f"detector checkpoint {path} has detector.{name} = {getattr(dc, key)!r}, the config "
-                                f"asks for {getattr(expect, key)!r}; use a new --out folder or the same config")
-    return state, dc
 
 
 class MaskRCNNDetector:

@@ -10,8 +10,8 @@ import torch
 from pipelines.config import DetectorConfig, SegmentConfig
 from pipelines.detection.classifier import N_CHANNELS, N_GEOMETRY, NUM_CLASSES, CropClassifier, geometry, segment_inputs
 from pipelines.detection.depth_detector import label_segments
+from pipelines.detection.schedule import lr_at
 from pipelines.detection.segments import Plane, back_project, depth_segments, fit_plane
-from pipelines.detection.train import lr_at
 
 K = (300.0, 300.0, 159.5, 119.5)
 H, W = 240, 320

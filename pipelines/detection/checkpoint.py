@@ -1,0 +1,36 @@
+"""Reading a detector checkpoint, checked against the config that loads it (``ARCH_KEYS``).
+
+Both detectors' checkpoints are read here: Mask R-CNN's and the depth detector's.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from common.configtools import from_dict
+from common.errors import UserError
+from pipelines.config import DetectorConfig
+from pipelines.detection.model import NUM_CLASSES
+from pipelines.training.loop import read_checkpoint
+
+# what must match between a checkpoint and the config that loads it (the rest is training schedule)
+ARCH_KEYS = {"maskrcnn": ("kind", "backbone", "resolved_norm", "width", "height", "fpn_channels", "anchor_sizes"),
+             "depth": ("kind", "crop", "classifier_width")}
+
+
+def read_detector_checkpoint(path: str | Path, expect: DetectorConfig | None = None) -> tuple[dict, DetectorConfig]:
+    """A detector checkpoint's state and config, checked (kind, class count, architecture vs ``expect``)."""
+    state = read_checkpoint(path)
+    if state.get("kind") != "detector":
+        raise UserError(f"{path} is not a detector checkpoint (it holds a {state.get('kind', 'pose')} network)")
+    if state.get("num_classes") != NUM_CLASSES:
+        raise UserError(f"detector checkpoint {path} has {state.get('num_classes')} classes; this project detects "
+                        f"6 categories + background ({NUM_CLASSES})")
+    dc = from_dict(DetectorConfig, state["model_config"], f"{path}: model_config")
+    if expect is not None:
+        for key in ARCH_KEYS[dc.kind] if dc.kind == expect.kind else ("kind",):
+            if getattr(dc, key) != getattr(expect, key):
+                name = "norm" if key == "resolved_norm" else key
+                raise UserError(f"detector checkpoint {path} has detector.{name} = {getattr(dc, key)!r}, the config "
+                                f"asks for {getattr(expect, key)!r}; use a new --out folder or the same config")
+    return state, dc
