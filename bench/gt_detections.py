@@ -3,7 +3,7 @@
 
     .venv/bin/python bench/gt_detections.py --root data/default --split val --out /tmp/gt_masks [--frames 0 7]
 
-One ``results_<split>_<scene>_<frame>.pkl`` per frame (``pipelines.dataset.detections_path``): the
+One ``results_<split>_<scene>_<frame>.pkl`` per frame (``pipelines.data.frames.detections_path``): the
 frame's category instances (masks (H, W, K) bool, class ids, boxes [y1, x1, y2, x2], scores 1).
 """
 

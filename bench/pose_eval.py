@@ -5,7 +5,7 @@
 
 Pose: 1024 points per instance (a CAMERA-like box of NOCS points), NOCS noise 0.01 NOCS units,
 depth noise 2 mm, 30% outliers (displaced by ~5 cm), identical wrap-padding as in the data loader
-(choose indices), timed through ``pipelines.pose.recover_pose``; also the rotation / translation /
+(choose indices), timed through ``pipelines.pose.umeyama_ransac.recover_pose``; also the rotation / translation /
 scale errors so that a speed-up that breaks accuracy shows. Evaluation: ``--images`` synthetic
 results pickles (2..8 GT objects of random classes, noisy predictions, 20% missed, up to 2 false
 positives), timed as the CLI does it (load + both IoU formulas + JSON), in-process. Prints a

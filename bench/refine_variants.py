@@ -5,7 +5,7 @@
 
 The network runs once per frame (ground-truth masks, the eval recipe, the scale check within the
 checkpoint's training sizes); each variant then refines the same checked poses with
-``pipelines.refine.refine_pose`` and is scored by the NOCS protocol (published IoU). A variant is
+``pipelines.pose.refine.refine_pose`` and is scored by the NOCS protocol (published IoU). A variant is
 ``none`` (no refinement), ``default`` (the module's constants) or ``+``-joined changes of them:
 ``headingsN``, ``itersN``, ``freeX`` (FREE_WEIGHT), ``marginX`` (metres), ``capX``, ``trimX``
 (each ICP step fits the nearest fraction X of the pairs; the default fits all) and ``spanC:X/C:X``

@@ -44,14 +44,14 @@ detector:
   schedule: cosine              # warm-up over 5 % of the steps, then a cosine decay that ends with them
   workers: 2                    # processes that cut the training frames into samples
   min_score: 0.5
-# scale_check: Umeyama's scale checked against the depth image (pipelines/scale_check.py; not in the paper).
+# scale_check: Umeyama's scale checked against the depth image (pipelines/pose/scale_check.py; not in the paper).
 # An 8-minute network cannot yet tell camera and mug orientations apart, its NOCS estimate of them collapses
 # towards the model's middle and Umeyama's scale comes out about 3 x. size_range (default true) keeps the
-# checked scale within the category's training sizes, widened by a quarter (pipelines/size_prior.py). On the
+# checked scale within the category's training sizes, widened by a quarter (pipelines/pose/size_prior.py). On the
 # seed-0 demo: 208 scale failures of 575 poses without the check, 16 with the depth alone, 0 within the
 # sizes; 3D50 40.5 / 60.5 / 60.9 (BENCHMARKS.md, "Scale failures").
 # refine: each pose then refined against the observed points and the depth, a search over the heading about
-# the model's up axis and ICP with the checked scale kept (pipelines/refine.py; not in the paper). The
+# the model's up axis and ICP with the checked scale kept (pipelines/pose/refine.py; not in the paper). The
 # network learns camera and mug headings last (the lens, the handle); the points show them. On the three
 # earlier demo checkpoints (600 steps each): 3D50 54.8-58.6 -> 64.2-70.8, 10°5cm 26.3-28.3 -> 44.6-50.0
 # (BENCHMARKS.md, "The depth refinement"). refine_span_deg: the laptop's search stays within a quarter turn

@@ -1,6 +1,6 @@
 """`pipeline`: model summary, training, detection, evaluation and the end-to-end job.
 
-``train`` and ``train-detector`` also run data-parallel under torchrun (pipelines/distributed.py):
+``train`` and ``train-detector`` also run data-parallel under torchrun (pipelines/training/distributed.py):
 ``torchrun --nproc-per-node K -m pipelines.cli train --config FILE --out DIR``.
 
 Each subcommand's handler imports its module lazily so that `pipeline --help` stays fast and

@@ -81,7 +81,7 @@ class _PerCategory:
 @dataclass(frozen=True)
 class CategoryWeights(_PerCategory):
     """How often a training sample takes an instance of each category from a frame that holds several
-    (pipelines/instance_choice.py); all equal (the default): uniformly, as SPD does."""
+    (pipelines/data/instance_choice.py); all equal (the default): uniformly, as SPD does."""
 
     bottle: float = 1.0
     bowl: float = 1.0
@@ -97,7 +97,7 @@ class CategoryWeights(_PerCategory):
 @dataclass(frozen=True)
 class HeadingSpans(_PerCategory):
     """How far the depth refinement's heading search reaches from the network's heading, per category, in
-    degrees (pipelines/refine.py): 180 (the default) tries all 12 start headings, 90 the seven within a quarter
+    degrees (pipelines/pose/refine.py): 180 (the default) tries all 12 start headings, 90 the seven within a quarter
     turn, 0 the network's alone."""
 
     bottle: float = 180.0
@@ -137,7 +137,7 @@ class TrainConfig:
     val_frames: int = 20  # frames of the eval split scored after each epoch (0: none)
     time_budget_min: float = 0.0  # stop at the step that reaches this budget, the epoch cut short (0: no budget)
     sources: tuple[SourceConfig, ...] = ()
-    # decode and crop every training instance once (pipelines/instance_cache.py; the same samples, less CPU);
+    # decode and crop every training instance once (pipelines/data/instance_cache.py; the same samples, less CPU);
     # it takes about img_size^2 * 3 bytes plus 9 bytes per valid pixel per instance on disk
     instance_cache: bool = False
     cache_dir: str = "cache"  # where instance caches live (keyed by content; relative to the working directory)
@@ -279,17 +279,17 @@ class EvalConfig:
     batch_size: int = 16
     seed: int = 0  # RANSAC
     box_images: int = 6  # frames drawn with GT (green) and predicted (red) boxes in the report
-    # check each Umeyama scale against the depth image and correct gross errors (pipelines/scale_check.py);
+    # check each Umeyama scale against the depth image and correct gross errors (pipelines/pose/scale_check.py);
     # not in SPD or 6D-ViT, whose pose is Umeyama + RANSAC alone
     scale_check: bool = False
     # with the scale check: keep each scale to the category's training sizes, widened by a quarter either way
-    # (pipelines/size_prior.py; the range travels in the checkpoint); false: the depth alone decides
+    # (pipelines/pose/size_prior.py; the range travels in the checkpoint); false: the depth alone decides
     size_range: bool = True
     # after the scale check, refine each rotation and translation against the observed points and the depth:
-    # a search over the heading about the model's up axis, then ICP with the scale kept (pipelines/refine.py);
+    # a search over the heading about the model's up axis, then ICP with the scale kept (pipelines/pose/refine.py);
     # not in SPD or 6D-ViT
     refine: bool = False
-    # how far from the network's heading, in degrees, each category's heading search reaches (pipelines/refine.py)
+    # how far from the network's heading, in degrees, each category's heading search reaches (pipelines/pose/refine.py)
     refine_span_deg: HeadingSpans = field(default_factory=HeadingSpans)
 
     def __post_init__(self) -> None:

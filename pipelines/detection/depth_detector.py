@@ -147,7 +147,7 @@ def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
 
 def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list[FrameSource], last: Path,
                          log_path: Path, resume: bool = True, progress: bool = True):
-    """Trains the crop classifier of ``cfg.detector`` (kind depth); returns pipelines.train.TrainResult."""
+    """Trains the crop classifier of ``cfg.detector`` (kind depth); returns pipelines.training.loop.TrainResult."""
     from pipelines.detection.checkpoint import read_detector_checkpoint
     from pipelines.detection.schedule import lr_at
     from pipelines.training.loop import TrainResult, append_log, history_minutes, truncate_log

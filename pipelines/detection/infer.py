@@ -1,6 +1,6 @@
 """Detector -> one detections file per frame in SPD's layout (what ``eval.masks: detections`` reads).
 
-A file ``results_<split>_<scene>_<frame>.pkl`` (``pipelines.dataset.detections_path``) is a pickled
+A file ``results_<split>_<scene>_<frame>.pkl`` (``pipelines.data.frames.detections_path``) is a pickled
 dict (protocol 2): ``rois`` (N, 4) int32 [y1, x1, y2, x2] (y2, x2 exclusive), ``class_ids`` (N,)
 int32 1..6, ``scores`` (N,) float32, ``masks`` (H, W, N) bool at the frame's size, and
 ``image_path`` (the frame prefix). Only detections with score >= ``detector.min_score`` are kept

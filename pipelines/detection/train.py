@@ -5,7 +5,7 @@ Schedule: linear warm-up over ``warmup_iters`` steps from lr / 1000, then lr * g
 lr_step_epochs). Precision: bfloat16 autocast inside the network's blocks where the hardware has it
 (``precision: auto``; model.use_autocast says which and why), weights and optimiser in fp32.
 
-Under torchrun it runs data-parallel as the pose network does (pipelines/distributed.py):
+Under torchrun it runs data-parallel as the pose network does (pipelines/training/distributed.py):
 ``detector.batch_size`` is the global batch, rank 0 alone writes; the gradient is the mean of the
 ranks' (Mask R-CNN's losses are means over each batch's sampled anchors and RoIs).
 

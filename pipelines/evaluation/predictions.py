@@ -92,9 +92,9 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
 
     A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
     With ``depth`` (the samples' frame's depth and intrinsics): if ``scale_check``, each Umeyama scale
-    is checked against the depth (``pipelines.scale_check``), among the sizes ``size_range`` (6, 2)
-    admits for the sample's category (``pipelines.size_prior``) where it is given; then if ``refine``,
-    each pose is refined against the sample's points and the depth (``pipelines.refine``), its heading
+    is checked against the depth (``pipelines.pose.scale_check``), among the sizes ``size_range`` (6, 2)
+    admits for the sample's category (``pipelines.pose.size_prior``) where it is given; then if ``refine``,
+    each pose is refined against the sample's points and the depth (``pipelines.pose.refine``), its heading
     search reaching ``spans[category]`` degrees (six, category order; None: all headings).
     """
     if batch_size < 1:
@@ -141,9 +141,9 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
     results in SPD's layout), from the detected masks, classes and scores (the paper's setting;
     no reconstruction Chamfer then, as detections have no GT model). ``scale_check`` checks each
-    Umeyama scale against the frame's depth (``pipelines.scale_check``; not in the paper), within
-    the category sizes of ``size_range`` (6, 2) where given (``pipelines.size_prior``). ``refine``
-    then refines each pose against the frame's depth (``pipelines.refine``; not in the paper), the heading
+    Umeyama scale against the frame's depth (``pipelines.pose.scale_check``; not in the paper), within
+    the category sizes of ``size_range`` (6, 2) where given (``pipelines.pose.size_prior``). ``refine``
+    then refines each pose against the frame's depth (``pipelines.pose.refine``; not in the paper), the heading
     search of each category reaching its ``spans`` degrees (``estimate_poses``).
     """
     t0 = time.perf_counter()

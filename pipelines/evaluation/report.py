@@ -101,7 +101,7 @@ def _failures(errors: dict) -> tuple[int, int]:
 
 
 def _error_rows(data: dict[str, Any]) -> list[str]:
-    """The error split (pipelines/error_split.py): medians per category and the scale failures."""
+    """The error split (pipelines/evaluation/error_split.py): medians per category and the scale failures."""
     blocks = [("ground-truth masks", data.get("errors"))]
     if data.get("with_detections") is not None:
         blocks.insert(0, ("detections", data["with_detections"].get("errors")))
@@ -131,16 +131,17 @@ def _pose_recovery(run: dict[str, Any], wd: dict[str, Any] | None) -> str:
     text = "Umeyama + RANSAC"
     if run.get("scale_check"):
         sizes = f"; {run['size_range']}" if run.get("size_range") else ""
-        text += (f", each scale checked against the depth image (pipelines/scale_check.py, not in the paper{sizes}): "
-                 f"{run['scales_corrected']} of {run['eval_instances']} corrected with ground-truth masks")
+        text += (f", each scale checked against the depth image (pipelines/pose/scale_check.py, not in the "
+                 f"paper{sizes}): {run['scales_corrected']} of {run['eval_instances']} corrected with "
+                 f"ground-truth masks")
         if wd is not None:
             text += f", {wd['scales_corrected']} of {wd['instances']} on detections"
     if run.get("refine"):
         turned = f"{run.get('poses_turned', 0)} of {run['eval_instances']} turned by more than {TURNED_DEG:.0f}°"
         spans = {c: v for c, v in (run.get("refine_span_deg") or {}).items() if v < 180}
         spans = "".join(f"; {c}'s search within {v:g}° of the network's heading" for c, v in spans.items())
-        text += (f"; then each pose refined against the depth, a heading search and ICP (pipelines/refine.py, not in "
-                 f"the paper{spans}): {turned} with ground-truth masks")
+        text += (f"; then each pose refined against the depth, a heading search and ICP (pipelines/pose/refine.py, "
+                 f"not in the paper{spans}): {turned} with ground-truth masks")
         if wd is not None:
             text += f", {wd.get('poses_turned', 0)} of {wd['instances']} on detections"
     return text

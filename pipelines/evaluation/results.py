@@ -9,7 +9,7 @@ metres), ``gt_scales`` (N, 3) (model extents, NOCS units), ``gt_handle_visibilit
 
 The JSON written by :func:`evaluate_results` holds fractions in [0, 1] (not percentages):
 ``{"published": {key: AP}, "corrected": {key: AP}, "per_class": {class: {key: AP (published)}},
-"images": n}`` with the keys of ``pipelines.metrics.SUMMARY_KEYS``.
+"images": n}`` with the keys of ``pipelines.evaluation.metrics.SUMMARY_KEYS``.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def write_results(path: str | Path, result: Mapping[str, Any]) -> None:
 
 
 def metrics_json(metrics: Mapping[str, NOCSMetrics]) -> dict[str, Any]:
-    """{"published", "corrected", "per_class", "images"} from :func:`pipelines.metrics.evaluate`'s output."""
+    """{"published", "corrected", "per_class", "images"} from :func:`pipelines.evaluation.metrics.evaluate`'s output."""
     pub = metrics["published"]
     return {"published": pub.summary(), "corrected": metrics["corrected"].summary(),
             "per_class": {c: pub.summary(c) for c in CATEGORIES}, "images": int(pub.n_images)}

@@ -2,7 +2,7 @@
 
 Not part of SPD or 6D-ViT, which recover the pose by Umeyama + RANSAC alone; ``eval.refine`` turns
 it on (the CPU configs do, the paper config does not). It runs after the depth scale check
-(``pipelines.scale_check``) and keeps that scale.
+(``pipelines.pose.scale_check``) and keeps that scale.
 
 Why. The network learns a camera's and a mug's up axis early and their heading late: the heading
 lies in a small part, the lens or the handle (BENCHMARKS.md, "Where camera and mug fail"). Where it

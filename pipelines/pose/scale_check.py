@@ -26,7 +26,7 @@ placed model is X_k = mean(observed) + k s R (model - mean(NOCS)). Each k costs
 
 The k of least cost wins (ties to the smaller |log k|, so a consistent pose keeps k = 1).
 
-With the category's size range (``pipelines.size_prior``: the training instances' box diagonals,
+With the category's size range (``pipelines.pose.size_prior``: the training instances' box diagonals,
 widened by a quarter either way), k is searched over the 4 % steps whose box lies in that range
 instead of the fixed grid. Where the depth cannot decide, the range's geometric middle is taken:
 no k fits (least cost above NO_FIT_COST: the rotation is wrong, or the object is cut by the
@@ -161,7 +161,7 @@ def choose_scale(ks: np.ndarray, cost: np.ndarray, typical: float | None = None)
 def check_scale(est: PoseEstimate, nocs: np.ndarray, points: np.ndarray, choose: np.ndarray, model: np.ndarray,
                 frame: FrameDepth, margin: float = MARGIN_M, ks: np.ndarray = K_GRID,
                 size_bounds: tuple[float, float] | None = None) -> PoseEstimate:
-    """``est`` (from ``pose.recover_pose`` on the same nocs, points and choose) with its scale and
+    """``est`` (from ``umeyama_ransac.recover_pose`` on the same nocs, points and choose) with its scale and
     translation re-chosen against the frame's depth; the rotation and size are kept.
 
     nocs, points (N, 3) and choose (N,) as for ``recover_pose`` (repeated indices count once);

@@ -1,6 +1,6 @@
 """Category size ranges: the metric sizes of a category's training instances, a prior on a pose's scale.
 
-Not part of SPD or 6D-ViT. The depth check (``pipelines.scale_check``) re-chooses Umeyama's scale
+Not part of SPD or 6D-ViT. The depth check (``pipelines.pose.scale_check``) re-chooses Umeyama's scale
 against the depth image; where the object is cut by the image border or its rotation is wrong, no
 scale is consistent with the depth and the check's least cost can be a box a quarter or five times
 the object's size. The training split says what sizes a category has: a mug is not 60 cm across.
@@ -9,7 +9,7 @@ The check then searches only the scales whose box lies within the category's ran
 
 Size of an instance: its metric box diagonal ``s |2 max |p||``, with s the label's scale and p the
 points of its object model in the prior's frame (mugs in SPD's mug frame), the quantity
-``pose.model_size`` and the error split's size ratio measure. A range is (6, 2) [smallest, largest]
+``umeyama_ransac.model_size`` and the error split's size ratio measure. A range is (6, 2) [smallest, largest]
 metres, one row per category (``datagen.categories.CATEGORIES`` order), nan where the training
 frames show none of a category. It is computed when training starts and stored in the checkpoint,
 so that evaluation and ``pipeline predict`` on a user's frames have it without the training data.

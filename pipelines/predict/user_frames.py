@@ -236,7 +236,7 @@ class RunModels(NamedTuple):
     priors: np.ndarray  # (6, nv_prior, 3), the run's own
     detector: Any  # a detector of train.open_detector (Mask R-CNN or depth), or None with --masks
     dc: Any  # its DetectorConfig (the run config's thresholds), or None
-    size_range: np.ndarray | None  # (6, 2) the training sizes the scale check keeps to (pipelines.size_prior)
+    size_range: np.ndarray | None  # (6, 2) the training sizes the scale check keeps to (pipelines.pose.size_prior)
 
 
 def load_run(run: str | Path, device: str, detector: bool) -> RunModels:

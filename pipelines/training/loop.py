@@ -15,7 +15,7 @@ The budget counts earlier invocations' epochs too; a resumed run that has spent 
 Logs: ``<run>/train_log.csv`` (one row per epoch: losses, lr, time, skipped frames, processes,
 quick validation 5°5cm / 10°5cm on a fixed subset of the eval split).
 
-Under torchrun the same loop runs data-parallel (pipelines/distributed.py says what a batch means
+Under torchrun the same loop runs data-parallel (pipelines/training/distributed.py says what a batch means
 and what rank 0 alone does); ``train.batch_size`` is the global batch.
 """
 
@@ -88,7 +88,7 @@ def check_priors(state: dict, priors: np.ndarray, what: str) -> None:
 def save_checkpoint(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer, sched: Any, epoch: int,
                     cfg: PipelineConfig, history: list[dict], priors: np.ndarray | None = None,
                     size_range: np.ndarray | None = None) -> None:
-    """The training state; ``size_range`` (6, 2) the training instances' sizes (``pipelines.size_prior``)."""
+    """The training state; ``size_range`` (6, 2) the training instances' sizes (``pipelines.pose.size_prior``)."""
     state = {
         "version": CHECKPOINT_VERSION, "epoch": epoch, "config": to_dict(cfg), "model_config": to_dict(cfg.model),
         "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
@@ -205,7 +205,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     """Trains ``cfg.model``; returns the last checkpoint, the epochs done and whether the budget stopped it.
 
     ``validate(net, epoch, size_range) -> dict`` (optional) scores the quick validation subset (rank 0
-    only); ``size_range`` is the training sizes this run stores in its checkpoint (``pipelines.size_prior``).
+    only); ``size_range`` is the training sizes this run stores in its checkpoint (``pipelines.pose.size_prior``).
     """
     run_dir = Path(run_dir)
     last = run_dir / "checkpoints" / "last.pt"

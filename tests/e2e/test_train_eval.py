@@ -60,11 +60,11 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
     run_facts, wd = metrics["run"], metrics["with_detections"]
     assert run_facts["scale_check"] is True and 0 <= run_facts["scales_corrected"] <= run_facts["eval_instances"]
     assert run_facts["size_range"] == "within the checkpoint's training sizes"
-    assert (f"each scale checked against the depth image (pipelines/scale_check.py, not in the paper; within the "
+    assert (f"each scale checked against the depth image (pipelines/pose/scale_check.py, not in the paper; within the "
             f"checkpoint's training sizes): {run_facts['scales_corrected']} of {run_facts['eval_instances']} corrected "
             f"with ground-truth masks, {wd['scales_corrected']} of {wd['instances']} on detections.") in \
         (run / "report.md").read_text()
-    # the checkpoint carries its training sizes (pipelines/size_prior.py), for pipeline predict on a user's frames
+    # the checkpoint carries its training sizes (pipelines/pose/size_prior.py), for pipeline predict on a user's frames
     from pipelines.pose.size_prior import checkpoint_size_range, training_size_range
     from pipelines.training.loop import train_sources
 
@@ -81,8 +81,8 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
     assert facts["size_range"] == "no size range: eval.size_range is false"
     assert facts["refine"] is True and 0 <= facts["poses_turned"] <= facts["eval_instances"]
     assert facts["refine_span_deg"] == {"bottle": 180, "bowl": 180, "camera": 180, "can": 180, "laptop": 90, "mug": 180}
-    assert (f"; then each pose refined against the depth, a heading search and ICP (pipelines/refine.py, not in the "
-            f"paper; laptop's search within 90° of the network's heading): {facts['poses_turned']} of "
+    assert (f"; then each pose refined against the depth, a heading search and ICP (pipelines/pose/refine.py, not in "
+            f"the paper; laptop's search within 90° of the network's heading): {facts['poses_turned']} of "
             f"{facts['eval_instances']} turned by more than 15° with ground-truth masks, {wd['poses_turned']} of "
             f"{wd['instances']} on detections.") in \
         (run / "report.md").read_text()

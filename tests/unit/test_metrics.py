@@ -1,4 +1,4 @@
-"""The NOCS protocol (pipelines.metrics) against known answers and small loop-based references.
+"""The NOCS protocol (pipelines.evaluation.metrics) against known answers and small loop-based references.
 
 The references below are written from shared/spec/eval.md, one pair / threshold at a time.
 """

@@ -1,4 +1,5 @@
-"""Umeyama and SPD's RANSAC (pipelines.pose): exact recovery, reflections, outliers, the 32-point rule."""
+"""Umeyama and SPD's RANSAC (pipelines.pose.umeyama_ransac): exact recovery, reflections, outliers, the
+32-point rule."""
 
 from __future__ import annotations
 

@@ -8,7 +8,7 @@
 #
 #   sbatch tools/cluster/slurm_train.sh configs/paper.yaml runs/paper [pipeline train options, e.g. --resume]
 #
-# train.batch_size is the global batch (pipelines/distributed.py); rank 0 writes the run folder, which
+# train.batch_size is the global batch (pipelines/training/distributed.py); rank 0 writes the run folder, which
 # must be on a file system every node sees. Resubmitting with --resume continues from the last checkpoint.
 set -euo pipefail
 config=$1 out=$2
