@@ -3,7 +3,7 @@
 
     .venv/bin/python bench/gt_detections.py --root data/default --split val --out /tmp/gt_masks [--frames 0 7]
 
-One ``results_<split>_<scene>_<frame>.pkl`` per frame (``pipelines.dataset.detections_path``): the
+One ``results_<split>_<scene>_<frame>.pkl`` per frame (``pipelines.data.frames.detections_path``): the
 frame's category instances (masks (H, W, K) bool, class ids, boxes [y1, x1, y2, x2], scores 1).
 """
 
@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from datagen.fileio import atomic_write_bytes  # noqa: E402
-from pipelines.dataset import detections_path, open_source  # noqa: E402
+from common.fileio import atomic_write_bytes  # noqa: E402
+from pipelines.data.frames import detections_path, open_source  # noqa: E402
 from pipelines.detection.data import frame_instances  # noqa: E402
 
 

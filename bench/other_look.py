@@ -84,7 +84,7 @@ def look_config(run: Path, look: str, frames: int, backgrounds: Path | None, out
 
 def objects_found(frames: Path, detections: Path) -> tuple[int, int]:
     """(instances matched by a detection of score >= min_score with mask IoU >= 0.5, instances) of a split."""
-    from pipelines.dataset import detections_path, open_source, read_detections
+    from pipelines.data.frames import detections_path, open_source, read_detections
     from pipelines.detection.data import frame_instances
 
     source = open_source(frames, "val")

@@ -5,7 +5,7 @@
 
 The network runs once per frame (ground-truth masks, the eval recipe, the scale check within the
 checkpoint's training sizes); each variant then refines the same checked poses with
-``pipelines.refine.refine_pose`` and is scored by the NOCS protocol (published IoU). A variant is
+``pipelines.pose.refine.refine_pose`` and is scored by the NOCS protocol (published IoU). A variant is
 ``none`` (no refinement), ``default`` (the module's constants) or ``+``-joined changes of them:
 ``headingsN``, ``itersN``, ``freeX`` (FREE_WEIGHT), ``marginX`` (metres), ``capX``, ``trimX``
 (each ICP step fits the nearest fraction X of the pairs; the default fits all) and ``spanC:X/C:X``
@@ -26,13 +26,13 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipelines.config import HeadingSpans, load_pipeline_config  # noqa: E402
-from pipelines.dataset import EvalDataset  # noqa: E402
-from pipelines.metrics import evaluate, is_symmetric, pose_errors  # noqa: E402
-from pipelines.predict import estimate_poses, gt_pose  # noqa: E402
-from pipelines.refine import refine_pose  # noqa: E402
-from pipelines.scale_check import FrameDepth  # noqa: E402
-from pipelines.size_prior import checkpoint_size_range  # noqa: E402
-from pipelines.train import load_model, resolve_source  # noqa: E402
+from pipelines.data.datasets import EvalDataset  # noqa: E402
+from pipelines.evaluation.metrics import evaluate, is_symmetric, pose_errors  # noqa: E402
+from pipelines.evaluation.predictions import estimate_poses, gt_pose  # noqa: E402
+from pipelines.pose.refine import refine_pose  # noqa: E402
+from pipelines.pose.scale_check import FrameDepth  # noqa: E402
+from pipelines.pose.size_prior import checkpoint_size_range  # noqa: E402
+from pipelines.training.loop import load_model, resolve_source  # noqa: E402
 
 KEYS = {"headings": ("headings", int), "iters": ("iterations", int), "free": ("free_weight", float),
         "margin": ("margin", float), "cap": ("cap", float), "trim": ("trim", float),

@@ -1,6 +1,6 @@
 """`pipeline`: model summary, training, detection, evaluation and the end-to-end job.
 
-``train`` and ``train-detector`` also run data-parallel under torchrun (pipelines/distributed.py):
+``train`` and ``train-detector`` also run data-parallel under torchrun (pipelines/training/distributed.py):
 ``torchrun --nproc-per-node K -m pipelines.cli train --config FILE --out DIR``.
 
 Each subcommand's handler imports its module lazily so that `pipeline --help` stays fast and
@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from datagen.errors import run_cli
+from common.errors import run_cli
 
 
 def _model_summary(args: argparse.Namespace) -> None:
@@ -23,7 +23,7 @@ def _model_summary(args: argparse.Namespace) -> None:
 
 
 def _evaluate_results(args: argparse.Namespace) -> None:
-    from pipelines.evaluate import evaluate_results
+    from pipelines.evaluation.results import evaluate_results
 
     summary = evaluate_results(args.results, args.out)
     keys = list(summary["published"])
@@ -42,11 +42,11 @@ def _run_train_eval(args: argparse.Namespace) -> None:
 def _train(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from datagen.configtools import save_config
-    from pipelines import distributed as ddp
+    from common.configtools import save_config
     from pipelines.config import load_pipeline_config
     from pipelines.run import ensure_meshes, ensure_priors, make_validator
-    from pipelines.train import resolve_device, train
+    from pipelines.training import distributed as ddp
+    from pipelines.training.loop import resolve_device, train
 
     cfg = load_pipeline_config(args.config, args.set)
     run_dir = Path(args.out or Path("runs") / cfg.name)
@@ -88,12 +88,12 @@ def _eval(args: argparse.Namespace) -> None:
 def _train_detector(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from datagen.configtools import save_config
-    from datagen.errors import UserError
-    from pipelines import distributed as ddp
+    from common.configtools import save_config
+    from common.errors import UserError
     from pipelines.config import load_pipeline_config
     from pipelines.detection.train import train_detector
-    from pipelines.train import resolve_device
+    from pipelines.training import distributed as ddp
+    from pipelines.training.loop import resolve_device
 
     cfg = load_pipeline_config(args.config, args.set)
     if cfg.detector is None:
@@ -115,10 +115,10 @@ def _detect(args: argparse.Namespace) -> None:
     import dataclasses
     from pathlib import Path
 
-    from datagen.errors import UserError
+    from common.errors import UserError
     from pipelines.config import load_pipeline_config
     from pipelines.run import run_detector
-    from pipelines.train import resolve_source
+    from pipelines.training.loop import resolve_source
 
     cfg = load_pipeline_config(args.config, args.set)
     if cfg.detector is None:
@@ -137,7 +137,7 @@ def _detect(args: argparse.Namespace) -> None:
 
 
 def _predict(args: argparse.Namespace) -> None:
-    from pipelines.predict_frames import predict_frames
+    from pipelines.predict.user_frames import predict_frames
 
     flags = (args.fx, args.fy, args.cx, args.cy)
     s = predict_frames(args.run, args.input, args.out, intrinsics=args.intrinsics, flags=flags, depth=args.depth,
@@ -148,7 +148,7 @@ def _predict(args: argparse.Namespace) -> None:
     print(s.table())
     print(f"wrote {args.out}")
     if s.failed and not s.frames:
-        from datagen.errors import UserError
+        from common.errors import UserError
 
         raise UserError(f"no frame could be processed ({len(s.failed)} failed, reasons above)")
 

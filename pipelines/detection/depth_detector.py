@@ -39,12 +39,12 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from datagen.configtools import to_dict
-from datagen.errors import UserError
-from datagen.fileio import atomic_write, ensure_dir
+from common.configtools import to_dict
+from common.errors import UserError
+from common.fileio import atomic_write, ensure_dir
 from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig, PipelineConfig
-from pipelines.dataset import FrameSource
+from pipelines.data.frames import FrameSource
 from pipelines.detection.classifier import NUM_CLASSES, CropClassifier, segment_inputs
 from pipelines.detection.data import check_frames, frame_instances, masks_to_boxes
 from pipelines.detection.infer import FrameDetections
@@ -150,9 +150,10 @@ def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
 
 def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list[FrameSource], last: Path,
                          log_path: Path, resume: bool = True, progress: bool = True):
-    """Trains the crop classifier of ``cfg.detector`` (kind depth); returns pipelines.train.TrainResult."""
-    from pipelines.detection.train import lr_at, read_detector_checkpoint
-    from pipelines.train import TrainResult, append_log, history_minutes, truncate_log
+    """Trains the crop classifier of ``cfg.detector`` (kind depth); returns pipelines.training.loop.TrainResult."""
+    from pipelines.detection.checkpoint import read_detector_checkpoint
+    from pipelines.detection.schedule import lr_at
+    from pipelines.training.loop import TrainResult, append_log, history_minutes, truncate_log
 
     dc = cfg.detector
     ensure_dir(last.parent)

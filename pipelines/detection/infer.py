@@ -1,6 +1,6 @@
 """Detector -> one detections file per frame in SPD's layout (what ``eval.masks: detections`` reads).
 
-A file ``results_<split>_<scene>_<frame>.pkl`` (``pipelines.dataset.detections_path``) is a pickled
+A file ``results_<split>_<scene>_<frame>.pkl`` (``pipelines.data.frames.detections_path``) is a pickled
 dict (protocol 2): ``rois`` (N, 4) int32 [y1, x1, y2, x2] (y2, x2 exclusive), ``class_ids`` (N,)
 int32 1..6, ``scores`` (N,) float32, ``masks`` (H, W, N) bool at the frame's size, and
 ``image_path`` (the frame prefix). Only detections with score >= ``detector.min_score`` are kept
@@ -21,14 +21,14 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from datagen.errors import UserError
-from datagen.fileio import atomic_pickle, ensure_dir
+from common.errors import UserError
+from common.fileio import atomic_pickle, ensure_dir
 from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig
-from pipelines.dataset import FrameSource, detections_path, spread_subset
+from pipelines.data.frames import FrameSource, detections_path, spread_subset
 from pipelines.detection.data import scale_image, to_tensor
 from pipelines.detection.model import use_autocast
-from pipelines.train import autocast_dtype
+from pipelines.training.loop import autocast_dtype
 
 
 @dataclass

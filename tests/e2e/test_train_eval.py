@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from datagen.errors import UserError
+from common.errors import UserError
 from pipelines.config import load_pipeline_config
 from pipelines.run import ensure_priors
-from pipelines.train import load_model, read_checkpoint, train
+from pipelines.training.loop import load_model, read_checkpoint, train
 from tests.e2e.conftest import TINY, ground_truth_items, write_config
 
 REPORT_FILES = ("config.yaml", "metrics.json", "report.md", "ap_iou.png", "ap_rotation.png", "ap_translation.png",
@@ -60,13 +60,13 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
     run_facts, wd = metrics["run"], metrics["with_detections"]
     assert run_facts["scale_check"] is True and 0 <= run_facts["scales_corrected"] <= run_facts["eval_instances"]
     assert run_facts["size_range"] == "within the checkpoint's training sizes"
-    assert (f"each scale checked against the depth image (pipelines/scale_check.py, not in the paper; within the "
+    assert (f"each scale checked against the depth image (pipelines/pose/scale_check.py, not in the paper; within the "
             f"checkpoint's training sizes): {run_facts['scales_corrected']} of {run_facts['eval_instances']} corrected "
             f"with ground-truth masks, {wd['scales_corrected']} of {wd['instances']} on detections.") in \
         (run / "report.md").read_text()
-    # the checkpoint carries its training sizes (pipelines/size_prior.py), for pipeline predict on a user's frames
-    from pipelines.size_prior import checkpoint_size_range, training_size_range
-    from pipelines.train import train_sources
+    # the checkpoint carries its training sizes (pipelines/pose/size_prior.py), for pipeline predict on a user's frames
+    from pipelines.pose.size_prior import checkpoint_size_range, training_size_range
+    from pipelines.training.loop import train_sources
 
     stored = checkpoint_size_range(read_checkpoint(run / "checkpoints" / "last.pt"), "last.pt")
     np.testing.assert_array_equal(stored, training_size_range(train_sources(load_pipeline_config(cfg_path))))
@@ -81,8 +81,8 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
     assert facts["size_range"] == "no size range: eval.size_range is false"
     assert facts["refine"] is True and 0 <= facts["poses_turned"] <= facts["eval_instances"]
     assert facts["refine_span_deg"] == {"bottle": 180, "bowl": 180, "camera": 180, "can": 180, "laptop": 90, "mug": 180}
-    assert (f"; then each pose refined against the depth, a heading search and ICP (pipelines/refine.py, not in the "
-            f"paper; laptop's search within 90° of the network's heading): {facts['poses_turned']} of "
+    assert (f"; then each pose refined against the depth, a heading search and ICP (pipelines/pose/refine.py, not in "
+            f"the paper; laptop's search within 90° of the network's heading): {facts['poses_turned']} of "
             f"{facts['eval_instances']} turned by more than 15° with ground-truth masks, {wd['poses_turned']} of "
             f"{wd['instances']} on detections.") in \
         (run / "report.md").read_text()
@@ -174,7 +174,7 @@ def test_checkpoint_of_another_architecture_is_one_clear_error(tiny_world, tmp_p
 
 
 def test_missing_or_empty_data_folder_is_one_clear_error(tmp_path):
-    from pipelines.dataset import open_source
+    from pipelines.data.frames import open_source
 
     with pytest.raises(UserError, match="data folder not found"):
         open_source(tmp_path / "none", "train")
@@ -215,9 +215,9 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
     import pickle
 
     from datagen.nocs_io import read_label, read_mask
-    from pipelines.dataset import detections_path, open_source
-    from pipelines.metrics import evaluate
-    from pipelines.predict import predict
+    from pipelines.data.frames import detections_path, open_source
+    from pipelines.evaluation.metrics import evaluate
+    from pipelines.evaluation.predictions import predict
 
     over = {"train": {"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
             "model": {"img_size": 32, "n_pts": 64}}
@@ -248,9 +248,9 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
 
 def test_ground_truth_nocs_round_trip_scores_perfectly(tiny_world):
     """render -> decode coord and depth -> back-project -> Umeyama pose -> NOCS metrics: AP 1 everywhere."""
-    from pipelines.metrics import evaluate
-    from pipelines.pose import recover_pose
-    from pipelines.predict import gt_pose
+    from pipelines.evaluation.metrics import evaluate
+    from pipelines.evaluation.predictions import gt_pose
+    from pipelines.pose.umeyama_ransac import recover_pose
 
     results = []
     rng = np.random.default_rng(0)
@@ -311,7 +311,8 @@ def test_camera25_layout_reads_like_the_rendered_frames(tiny_world, tmp_path):
 
     import cv2
 
-    from pipelines.dataset import EvalDataset, open_source
+    from pipelines.data.datasets import EvalDataset
+    from pipelines.data.frames import open_source
 
     cfg = load_pipeline_config(write_config(tiny_world))
     priors, _ = ensure_priors(cfg)
@@ -369,7 +370,7 @@ def test_a_checkpoint_scored_with_other_priors_is_one_clear_error(tiny_world):
 
 def test_learning_rate_schedules():
     from pipelines.config import TrainConfig
-    from pipelines.train import lr_at
+    from pipelines.training.schedule import lr_at
 
     step = TrainConfig(lr=1e-3, lr_step_epochs=4, lr_gamma=0.5)
     assert [lr_at(step, e, 0, 0.0) for e in (0, 3, 4, 9)] == [1e-3, 1e-3, 5e-4, 2.5e-4]

@@ -1,4 +1,4 @@
-"""The NOCS protocol (pipelines.metrics) against known answers and small loop-based references.
+"""The NOCS protocol (pipelines.evaluation.metrics) against known answers and small loop-based references.
 
 The references below are written from shared/spec/eval.md, one pair / threshold at a time.
 """
@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from datagen.categories import CATEGORIES, CLASS_IDS
-from pipelines.metrics import (
+from pipelines.evaluation.metrics import (
     DEGREE_THRESHOLDS,
     IOU_THRESHOLDS,
     SHIFT_THRESHOLDS,

@@ -1,4 +1,5 @@
-"""Umeyama and SPD's RANSAC (pipelines.pose): exact recovery, reflections, outliers, the 32-point rule."""
+"""Umeyama and SPD's RANSAC (pipelines.pose.umeyama_ransac): exact recovery, reflections, outliers, the
+32-point rule."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipelines.pose import (
+from pipelines.pose.umeyama_ransac import (
     MIN_POINTS,
     model_size,
     ransac_umeyama,

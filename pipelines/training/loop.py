@@ -1,11 +1,6 @@
 """The training loop: Adam with a step or cosine schedule, a checkpoint every epoch, resume, logs, validation.
 
-Schedule (``lr_at``): ``step`` is the paper's, lr * gamma ** (epoch // lr_step_epochs); ``cosine``
-falls from lr to lr * final_lr_ratio along the run's progress, which is the time spent over the
-time budget when there is one (so a short run ends annealed, whatever the machine's speed; then
-the lr of a step depends on the clock and a resumed run is not bit-identical) and the step count
-over epochs * steps per epoch otherwise. Either may start with a linear warm-up over
-``warmup_iters`` steps from lr / 100. Under torchrun rank 0's clock decides for every rank.
+Schedule: ``schedule.lr_at`` sets each step's learning rate (step or cosine, with a warm-up).
 
 Checkpoints (``<run>/checkpoints/last.pt``) hold the model, optimiser and scheduler states, the
 RNG states, the epoch and the resolved config, so that ``--resume`` continues where a run
@@ -20,14 +15,13 @@ The budget counts earlier invocations' epochs too; a resumed run that has spent 
 Logs: ``<run>/train_log.csv`` (one row per epoch: losses, lr, time, skipped frames, processes,
 quick validation 5°5cm / 10°5cm on a fixed subset of the eval split).
 
-Under torchrun the same loop runs data-parallel (pipelines/distributed.py says what a batch means
+Under torchrun the same loop runs data-parallel (pipelines/training/distributed.py says what a batch means
 and what rank 0 alone does); ``train.batch_size`` is the global batch.
 """
 
 from __future__ import annotations
 
 import csv
-import math
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -36,14 +30,16 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from datagen.configtools import from_dict, to_dict
-from datagen.errors import UserError
-from datagen.fileio import atomic_write, atomic_write_text, ensure_dir
+from common.configtools import from_dict, to_dict
+from common.errors import UserError
+from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from model.registry import ModelConfig, build_model
-from pipelines import distributed as ddp
 from pipelines.config import PipelineConfig, SourceConfig
-from pipelines.dataset import FrameSource, TrainDataset, collate, open_source, worker_init
-from pipelines.size_prior import training_size_range
+from pipelines.data.datasets import TrainDataset, collate, worker_init
+from pipelines.data.frames import FrameSource, open_source
+from pipelines.pose.size_prior import training_size_range
+from pipelines.training import distributed as ddp
+from pipelines.training.schedule import lr_at
 
 CHECKPOINT_VERSION = 1
 LOG_FIELDS = ("epoch", "loss", "cd", "cor", "deform", "spar", "ce", "lr", "steps", "seconds", "samples_per_s",
@@ -92,7 +88,7 @@ def check_priors(state: dict, priors: np.ndarray, what: str) -> None:
 def save_checkpoint(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer, sched: Any, epoch: int,
                     cfg: PipelineConfig, history: list[dict], priors: np.ndarray | None = None,
                     size_range: np.ndarray | None = None) -> None:
-    """The training state; ``size_range`` (6, 2) the training instances' sizes (``pipelines.size_prior``)."""
+    """The training state; ``size_range`` (6, 2) the training instances' sizes (``pipelines.pose.size_prior``)."""
     state = {
         "version": CHECKPOINT_VERSION, "epoch": epoch, "config": to_dict(cfg), "model_config": to_dict(cfg.model),
         "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
@@ -204,23 +200,12 @@ def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
     return torch.bfloat16 if native else None
 
 
-def lr_at(tc, epoch: int, step: int, progress: float) -> float:
-    """The learning rate of global step ``step`` (0-based) in ``epoch``; progress in [0, 1] (cosine)."""
-    if tc.schedule == "cosine":
-        f = tc.final_lr_ratio + (1 - tc.final_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
-    else:
-        f = tc.lr_gamma ** (epoch // tc.lr_step_epochs)
-    if tc.warmup_iters and step < tc.warmup_iters:
-        f *= 0.01 + 0.99 * step / tc.warmup_iters
-    return tc.lr * f
-
-
 def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: bool = False,
           validate=None, progress: bool = True) -> TrainResult:
     """Trains ``cfg.model``; returns the last checkpoint, the epochs done and whether the budget stopped it.
 
     ``validate(net, epoch, size_range) -> dict`` (optional) scores the quick validation subset (rank 0
-    only); ``size_range`` is the training sizes this run stores in its checkpoint (``pipelines.size_prior``).
+    only); ``size_range`` is the training sizes this run stores in its checkpoint (``pipelines.pose.size_prior``).
     """
     run_dir = Path(run_dir)
     last = run_dir / "checkpoints" / "last.pt"
@@ -266,7 +251,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     length = tc.iters_per_epoch * tc.batch_size if tc.iters_per_epoch else n_items
     cache = None
     if tc.instance_cache:  # rank 0 builds it, the others open it
-        from pipelines.instance_cache import ensure_cache
+        from pipelines.data.instance_cache import ensure_cache
 
         if main:
             cache = ensure_cache(sources, cfg.model.img_size, tc.cache_dir, tc.workers, progress)

@@ -23,21 +23,15 @@ import torch
 from tqdm import tqdm
 
 from datagen.categories import CATEGORIES
-from pipelines.dataset import (
-    SYMMETRIC_IDS,
-    EvalDataset,
-    Frame,
-    FrameSource,
-    crop_inputs,
-    detections_path,
-    read_detections,
-)
-from pipelines.evaluate import write_results
-from pipelines.metrics import chamfer_distance
-from pipelines.pose import PoseEstimate, model_size, recover_pose
-from pipelines.refine import TURNED_DEG, refine_pose, rotation_change
-from pipelines.scale_check import FrameDepth, check_scale
-from pipelines.size_prior import admissible
+from pipelines.data.datasets import EvalDataset
+from pipelines.data.frames import Frame, FrameSource, detections_path, read_detections
+from pipelines.data.samples import SYMMETRIC_IDS, crop_inputs
+from pipelines.evaluation.metrics import chamfer_distance
+from pipelines.evaluation.results import write_results
+from pipelines.pose.refine import TURNED_DEG, refine_pose, rotation_change
+from pipelines.pose.scale_check import FrameDepth, check_scale
+from pipelines.pose.size_prior import admissible
+from pipelines.pose.umeyama_ransac import PoseEstimate, model_size, recover_pose
 
 
 @dataclass
@@ -98,9 +92,9 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
 
     A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
     With ``depth`` (the samples' frame's depth and intrinsics): if ``scale_check``, each Umeyama scale
-    is checked against the depth (``pipelines.scale_check``), among the sizes ``size_range`` (6, 2)
-    admits for the sample's category (``pipelines.size_prior``) where it is given; then if ``refine``,
-    each pose is refined against the sample's points and the depth (``pipelines.refine``), its heading
+    is checked against the depth (``pipelines.pose.scale_check``), among the sizes ``size_range`` (6, 2)
+    admits for the sample's category (``pipelines.pose.size_prior``) where it is given; then if ``refine``,
+    each pose is refined against the sample's points and the depth (``pipelines.pose.refine``), its heading
     search reaching ``spans[category]`` degrees (six, category order; None: all headings).
     """
     if batch_size < 1:
@@ -147,9 +141,9 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
     results in SPD's layout), from the detected masks, classes and scores (the paper's setting;
     no reconstruction Chamfer then, as detections have no GT model). ``scale_check`` checks each
-    Umeyama scale against the frame's depth (``pipelines.scale_check``; not in the paper), within
-    the category sizes of ``size_range`` (6, 2) where given (``pipelines.size_prior``). ``refine``
-    then refines each pose against the frame's depth (``pipelines.refine``; not in the paper), the heading
+    Umeyama scale against the frame's depth (``pipelines.pose.scale_check``; not in the paper), within
+    the category sizes of ``size_range`` (6, 2) where given (``pipelines.pose.size_prior``). ``refine``
+    then refines each pose against the frame's depth (``pipelines.pose.refine``; not in the paper), the heading
     search of each category reaching its ``spans`` degrees (``estimate_poses``).
     """
     t0 = time.perf_counter()
