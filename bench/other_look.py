@@ -33,8 +33,9 @@ sys.path.insert(0, str(REPO))
 
 from bench.record import append_row, load_note  # noqa: E402
 
-PHOTOS = ("astronaut", "chelsea", "coffee", "motorcycle_left", "motorcycle_right", "rocket", "grass", "gravel",
-          "hubble_deep_field", "ihc", "retina", "color")
+# scikit-image's bundled photographs (colour; the grey ones as grey RGB)
+PHOTOS = ("astronaut", "chelsea", "coffee", "rocket", "hubble_deep_field", "immunohistochemistry", "retina",
+          "stereo_motorcycle", "grass", "gravel", "brick", "camera")
 SEED = 7  # other layouts and views than the run's own val split (seed 0)
 
 
@@ -62,8 +63,9 @@ def photo_folder(out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     for name in PHOTOS:
         img = getattr(skimage.data, name)()
-        if img.ndim == 3 and img.shape[2] == 3:
-            cv2.imwrite(str(out / f"{name}.png"), img[:, :, ::-1])
+        img = img[0] if isinstance(img, tuple) else img  # a stereo pair: its left image
+        img = np.repeat(img[:, :, None], 3, 2) if img.ndim == 2 else img[:, :, :3]
+        cv2.imwrite(str(out / f"{name}.png"), np.ascontiguousarray(img[:, :, ::-1]))
     return out
 
 
@@ -133,8 +135,9 @@ def main() -> None:
         for how, extra in () if args.detector_only else hows:
             pred = out / f"predict_{how.replace(' ', '_')}"
             shutil.rmtree(pred, ignore_errors=True)
-            _call([str(bin_ / "pipeline"), "predict", "--run", str(run), "--input", str(frames / "val"),
-                   "--intrinsics", str(frames / "intrinsics.json"), "--out", str(pred), *extra], log)
+            # the dataset root as input: frames are named val/<scene>/<frame>, as the detections files are
+            _call([str(bin_ / "pipeline"), "predict", "--run", str(run), "--input", str(frames), "--out", str(pred),
+                   *extra], log)
             _call([str(bin_ / "pipeline"), "evaluate-results", "--results", str(pred / "results"), "--out",
                    str(pred / "metrics.json")], log)
             pose[how] = json.loads((pred / "metrics.json").read_text())["published"]

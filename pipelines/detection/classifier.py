@@ -77,6 +77,14 @@ def geometry(points: np.ndarray, plane: Plane | None, area_m2: float) -> np.ndar
     return np.append(logs, flag).astype(np.float32)
 
 
+def without_plane(geo: torch.Tensor) -> torch.Tensor:
+    """Geometry (B, N_GEOMETRY) as ``geometry`` gives it where no support plane was found."""
+    geo = geo.clone()
+    geo[:, 3:5] = float(np.log(1e-3))
+    geo[:, 7] = 0.0
+    return geo
+
+
 def segment_inputs(rgb: np.ndarray, depth: np.ndarray, K: tuple[float, float, float, float], masks: np.ndarray,
                    plane: Plane | None, crop: int) -> SegmentInputs:
     """The classifier's inputs of N masks (N, H, W) bool of one frame: rgb (H, W, 3) uint8, depth (H, W) metres."""

@@ -11,8 +11,10 @@ samples are built once, before the first step (``collect``); RANSAC draws from
 Training runs ``epochs * iters_per_epoch`` steps of ``batch_size`` samples (``iters_per_epoch`` 0:
 one pass over the samples per epoch), AdamW, the config's schedule (``schedule: cosine``: warm-up
 over ``warmup_fraction`` of the steps, then a cosine decay to 0 at the last one). Augmentation: a
-left-right flip and a brightness / contrast change of the colour channels, drawn from a generator
-seeded by (seed, epoch). It runs in fp32, and its length is a count of steps, so the classifier
+left-right flip and a brightness / contrast change of the colour channels, and for a quarter of the
+samples the geometry of a frame without a support plane (``classifier.without_plane``), so that the
+classifier also knows the categories where no plane is found; drawn from a generator seeded by
+(seed, epoch). It runs in fp32, and its length is a count of steps, so the classifier
 is the same on any machine; ``time_budget_min`` still ends it at the step that reaches it.
 
 Detections: every proposal of a frame (segment or union) gives one detection per category whose
@@ -45,7 +47,7 @@ from common.fileio import atomic_write, ensure_dir
 from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig, PipelineConfig
 from pipelines.data.frames import FrameSource
-from pipelines.detection.classifier import NUM_CLASSES, CropClassifier, segment_inputs
+from pipelines.detection.classifier import NUM_CLASSES, CropClassifier, segment_inputs, without_plane
 from pipelines.detection.data import check_frames, frame_instances, masks_to_boxes
 from pipelines.detection.infer import FrameDetections
 from pipelines.detection.segments import Segments, depth_segments
@@ -54,6 +56,7 @@ LOG_FIELDS = ("epoch", "loss", "accuracy", "lr", "steps", "seconds", "samples_pe
 MATCH_IOU = 0.5
 MIN_GT_PIXELS = 64
 MIN_SCORE = 0.05
+NO_PLANE_P = 0.25  # training samples shown as if no support plane had been found (a composite, a close-up)
 
 
 @dataclass
@@ -208,11 +211,13 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
                 break
             idx = order[i * dc.batch_size : (i + 1) * dc.batch_size]
             x = _augment(images[idx].float(), gen)
+            drop = torch.rand(len(idx), generator=gen) < NO_PLANE_P
+            shape = torch.where(drop[:, None], without_plane(geo[idx]), geo[idx])
             y = labels[idx]
             lr = lr_at(dc, step, epoch, total)
             for g in opt.param_groups:
                 g["lr"] = lr
-            logits = net(x, geo[idx])
+            logits = net(x, shape)
             loss = F.cross_entropy(logits, y)
             if not torch.isfinite(loss):
                 raise UserError(f"detector: non-finite loss at epoch {epoch + 1}, step {steps + 1}; training "
