@@ -1,14 +1,7 @@
-# The accuracy benchmark (BENCHMARKS.md, `bench/accuracy.py`): a fixed synthetic CAMERA-style
-# split, rendered deterministically. Training frames show only the library's 50 train instances per
-# category; evaluation frames show only its 10 val instances per category, which training never
-# sees (CAMERA25's split idea). The model here is the lite 6D-ViT; the SPD baseline is the same
-# file with `--set name=bench-spd --set model.rgb=psp --set model.point=mlp`. bench/accuracy.py
-# trains both at once, one core each, for the same wall-clock budget.
-# The recipe is the demo's (configs/default.yaml, whose comments give the measurements behind each
-# choice): 64 px crops, 256 points, batch 32, SPD's deformation weight 0.01, the instance cache, and
-# the depth scale check within the training sizes, the depth refinement (the laptop's heading search within
-# a quarter turn); its learning rate halves after 1300 steps, as in
-# the demo's recipe run for 45 minutes on one core (BENCHMARKS.md).
+# The benchmarks (bench/accuracy.py, bench/detection.py; BENCHMARKS.md): 50 training and 10 unseen
+# instances per category, 3000 + 300 frames. The recipe is the demo's (configs/default.yaml); the SPD
+# baseline is this file with `--set model.rgb=psp --set model.point=mlp`; both train an hour by the clock
+# on one core each (docs/recipes.md).
 name: bench
 dataset: data/bench
 meshes: {train: 50, val: 10, seed: 0}
@@ -28,12 +21,12 @@ train:
   val_frames: 30
   time_budget_min: 60
 # The detector benchmark (bench/detection.py): the demo's depth detector on the 3000 training frames,
-# 8 x 650 steps of 64 crops (about 5 passes over the samples), fp32.
+# 4 x 650 steps of 64 crops (about 2.5 passes over the samples), fp32.
 detector:
   kind: depth
   crop: 64
   classifier_width: 32
-  epochs: 8
+  epochs: 4
   iters_per_epoch: 650
   batch_size: 64
   optimizer: adamw
