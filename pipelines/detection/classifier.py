@@ -26,14 +26,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from datagen.categories import CATEGORIES
+from pipelines.detection.model import NUM_CLASSES  # noqa: F401  (one count of classes, both detectors)
 from pipelines.detection.segments import Plane
 
 MARGIN = 0.15
 DEPTH_UNIT = 0.1
 N_CHANNELS = 5
 N_GEOMETRY = 8
-NUM_CLASSES = len(CATEGORIES) + 1
 
 
 @dataclass

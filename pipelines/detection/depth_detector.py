@@ -47,10 +47,13 @@ from common.fileio import atomic_write, ensure_dir
 from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig, PipelineConfig
 from pipelines.data.frames import FrameSource
+from pipelines.detection.checkpoint import read_detector_checkpoint
 from pipelines.detection.classifier import NUM_CLASSES, CropClassifier, segment_inputs, without_plane
 from pipelines.detection.data import check_frames, frame_instances, masks_to_boxes
 from pipelines.detection.infer import FrameDetections
+from pipelines.detection.schedule import lr_at
 from pipelines.detection.segments import Segments, depth_segments
+from pipelines.training.loop import TrainResult, append_log, history_minutes, truncate_log
 
 LOG_FIELDS = ("epoch", "loss", "accuracy", "lr", "steps", "seconds", "samples_per_s", "samples")
 MATCH_IOU = 0.5
@@ -154,9 +157,6 @@ def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
 def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list[FrameSource], last: Path,
                          log_path: Path, resume: bool = True, progress: bool = True):
     """Trains the crop classifier of ``cfg.detector`` (kind depth); returns pipelines.training.loop.TrainResult."""
-    from pipelines.detection.checkpoint import read_detector_checkpoint
-    from pipelines.detection.schedule import lr_at
-    from pipelines.training.loop import TrainResult, append_log, history_minutes, truncate_log
 
     dc = cfg.detector
     ensure_dir(last.parent)
