@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipelines.detection.model import NUM_CLASSES  # noqa: F401  (one count of classes, both detectors)
+from pipelines.detection.model import NUM_CLASSES  # one count of classes for both detectors
 from pipelines.detection.segments import Plane
 
 MARGIN = 0.15
