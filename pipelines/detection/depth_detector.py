@@ -12,10 +12,12 @@ Training runs ``epochs * iters_per_epoch`` steps of ``batch_size`` samples (``it
 one pass over the samples per epoch), AdamW, the config's schedule (``schedule: cosine``: warm-up
 over ``warmup_fraction`` of the steps, then a cosine decay to 0 at the last one). Augmentation: a
 left-right flip and a brightness / contrast change of the colour channels, and for a quarter of the
-samples the geometry of a frame without a support plane (``classifier.without_plane``), so that the
-classifier also knows the categories where no plane is found; drawn from a generator seeded by
-(seed, epoch). It runs in fp32, and its length is a count of steps, so the classifier
-is the same on any machine; ``time_budget_min`` still ends it at the step that reaches it.
+samples the look of a composite over a photograph: the geometry of a frame without a support plane
+(``classifier.without_plane``), no depth reading outside the mask and another sample's colour there
+(``as_composite``), so that the classifier also knows the categories where no plane is found and
+the context is not the room's; drawn from a generator seeded by (seed, epoch). It runs in fp32,
+and its length is a count of steps, so the classifier is the same on any machine; ``time_budget_min``
+still ends it at the step that reaches it.
 
 Detections: every proposal of a frame (segment or union) gives one detection per category whose
 probability is at least 0.05 (its mask, its box, that probability as the score), as Mask R-CNN gives
@@ -59,7 +61,7 @@ LOG_FIELDS = ("epoch", "loss", "accuracy", "lr", "steps", "seconds", "samples_pe
 MATCH_IOU = 0.5
 MIN_GT_PIXELS = 64
 MIN_SCORE = 0.05
-NO_PLANE_P = 0.25  # training samples shown as if no support plane had been found (a composite, a close-up)
+NO_PLANE_P = 0.25  # training samples shown as composites: no support plane, no depth and another colour around them
 
 
 @dataclass
@@ -143,15 +145,29 @@ def total_steps(dc: DetectorConfig, n_samples: int) -> tuple[int, int]:
     return per_epoch, per_epoch * dc.epochs
 
 
-def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-    """Left-right flips and colour changes of a batch (B, 5, S, S); geometry is unchanged by both."""
+def _augment(x: torch.Tensor, geo: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Left-right flips and colour changes of a batch (B, 5, S, S) with its geometry (B, G); and for
+    ``NO_PLANE_P`` of the samples the look of a composite without depth behind the object
+    (``as_composite``)."""
     B = len(x)
     flip = torch.rand(B, generator=gen) < 0.5
     x = torch.where(flip[:, None, None, None], x.flip(-1), x)
     gain = 1 + 0.4 * (torch.rand(B, 1, 1, 1, generator=gen) - 0.5)  # contrast
     shift = 0.2 * (torch.rand(B, 1, 1, 1, generator=gen) - 0.5)  # brightness
     rgb = ((x[:, :3] * gain + shift).clamp(-0.5, 0.5))
-    return torch.cat([rgb, x[:, 3:]], 1)
+    x = torch.cat([rgb, x[:, 3:]], 1)
+    drop = torch.rand(B, generator=gen) < NO_PLANE_P
+    other = torch.randperm(B, generator=gen)
+    x = torch.where(drop[:, None, None, None], as_composite(x, x[other]), x)
+    return x, torch.where(drop[:, None], without_plane(geo), geo)
+
+
+def as_composite(x: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
+    """Crops (B, 5, S, S) as a composite over a photograph gives them: no depth reading outside the mask,
+    and the colour there that of ``background`` (B, 5, S, S), other crops."""
+    inside = x[:, 3:4] > 0.5  # (B, 1, S, S)
+    rgb = torch.where(inside, x[:, :3], background[:, :3])
+    return torch.cat([rgb, x[:, 3:4], torch.where(inside, x[:, 4:5], torch.zeros_like(x[:, 4:5]))], 1)
 
 
 def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list[FrameSource], last: Path,
@@ -210,9 +226,7 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
                 cut = True
                 break
             idx = order[i * dc.batch_size : (i + 1) * dc.batch_size]
-            x = _augment(images[idx].float(), gen)
-            drop = torch.rand(len(idx), generator=gen) < NO_PLANE_P
-            shape = torch.where(drop[:, None], without_plane(geo[idx]), geo[idx])
+            x, shape = _augment(images[idx].float(), geo[idx], gen)
             y = labels[idx]
             lr = lr_at(dc, step, epoch, total)
             for g in opt.param_groups:
