@@ -170,3 +170,27 @@ def test_a_part_of_a_union_of_the_same_class_is_suppressed():
     cls = np.array([4, 4, 4, 1, 4])
     assert suppress_contained(masks, seg_i, cls).tolist() == [0, 3]  # the parts of class 4 and the small box go
     assert suppress_contained(masks, np.array([0, 1]), np.array([4, 4])).tolist() == [0, 1]  # disjoint: both stay
+
+
+def test_composite_samples_lose_the_depth_and_colour_around_the_object_and_keep_the_rest():
+    from pipelines.detection.classifier import without_plane
+    from pipelines.detection.depth_detector import NO_PLANE_P, _augment, as_composite
+
+    gen = torch.Generator().manual_seed(0)
+    x = torch.rand(64, N_CHANNELS, 16, 16, generator=gen) - 0.5
+    x[:, 3] = 0.0
+    x[:, 3, 4:12, 4:12] = 1.0  # the mask
+    bg = torch.rand(64, N_CHANNELS, 16, 16, generator=gen) - 0.5
+    out = as_composite(x, bg)
+    inside = x[:, 3:4].bool().expand(-1, 3, -1, -1)
+    assert torch.equal(out[:, :3][inside], x[:, :3][inside]) and torch.equal(out[:, :3][~inside], bg[:, :3][~inside])
+    assert torch.equal(out[:, 3], x[:, 3]) and (out[:, 4][x[:, 3] == 0] == 0).all()
+    assert torch.equal(out[:, 4][x[:, 3] == 1], x[:, 4][x[:, 3] == 1])
+    # in a batch: about NO_PLANE_P of the samples become composites, with the plane-free geometry
+    geo = torch.rand(64, N_GEOMETRY, generator=gen)
+    aug, g = _augment(x, geo, torch.Generator().manual_seed(1))
+    changed = (g != geo).any(1)
+    assert torch.equal(g[changed], without_plane(geo)[changed]) and 0.05 < changed.float().mean() < 2 * NO_PLANE_P
+    assert (aug[changed, 4][x[changed, 3] == 0] == 0).all()
+    again, g2 = _augment(x, geo, torch.Generator().manual_seed(1))
+    assert torch.equal(aug, again) and torch.equal(g, g2)  # seeded
