@@ -3,7 +3,9 @@
 Every config in the project is a tree of frozen dataclasses. ``load_config(cls, path)`` reads a
 YAML file into it: an unknown key, a missing required key or a value of the wrong type raises
 ``UserError`` naming the dotted key and the file. ``to_dict`` gives the resolved config back as
-plain data, which is written next to every output (``save_config``) and into checkpoints.
+plain data, which is written next to every output (``save_config``) and into checkpoints; a field
+with ``metadata={"omit_default": True}`` is left out while it holds its default, so that a key
+added later leaves the configs (and their hashes) that do not use it as they were.
 """
 
 from __future__ import annotations
@@ -42,6 +44,9 @@ def _convert(tp: Any, value: Any, key: str, where: str) -> Any:
         real = [a for a in args if a is not type(None)]
         if len(real) == 1:  # an optional value: its own error names the key inside it
             return _convert(real[0], value, key, where)
+        classes = [a for a in real if dataclasses.is_dataclass(a)]
+        if isinstance(value, dict) and len(classes) == 1:  # a mapping can only be that one: its errors name its keys
+            return _convert(classes[0], value, key, where)
         errors = []
         for a in args:
             if a is type(None):
@@ -55,6 +60,8 @@ def _convert(tp: Any, value: Any, key: str, where: str) -> Any:
         if value not in args:
             raise UserError(f"{where}: key '{key}' must be one of {list(args)}, got {value!r}")
         return value
+    if hasattr(tp, "from_config"):  # a type that reads its own plain value (e.g. a mapping of free keys)
+        return tp.from_config(value, key, where)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise UserError(f"{where}: key '{key}' must be a mapping, got {value!r}")
@@ -167,8 +174,11 @@ def to_dict(cfg: Any) -> dict:
     """The resolved config as plain YAML/JSON-able data (tuples become lists)."""
 
     def plain(v: Any) -> Any:
+        if hasattr(v, "to_config"):
+            return v.to_config()
         if dataclasses.is_dataclass(v):
-            return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+            return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)
+                    if not (f.metadata.get("omit_default") and getattr(v, f.name) == f.default)}
         if isinstance(v, (list, tuple)):
             return [plain(x) for x in v]
         if isinstance(v, dict):

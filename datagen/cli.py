@@ -37,16 +37,26 @@ def _non_negative(text: str) -> int:
     return v
 
 
+def _categories(config: str | None):
+    """The category set of a config's ``data.categories`` (the NOCS six without a config)."""
+    from datagen.categories import NOCS
+    from datagen.dataset_config import load_categories
+
+    return NOCS if config is None else load_categories(config)
+
+
 def _meshes(args: argparse.Namespace) -> None:
     from datagen.library_cli import make_meshes
 
-    make_meshes(category=args.category, split=args.split, count=args.count, out=args.out, seed=args.seed)
+    make_meshes(category=args.category, split=args.split, count=args.count, out=args.out, seed=args.seed,
+                categories=_categories(args.config))
 
 
 def _priors(args: argparse.Namespace) -> None:
     from datagen.priors import make_priors
 
-    make_priors(per_category=args.per_category, out=args.out, seed=args.seed, iterations=args.iterations)
+    make_priors(per_category=args.per_category, out=args.out, seed=args.seed, iterations=args.iterations,
+                categories=_categories(args.config))
 
 
 def _shard(text: str) -> str | int:
@@ -81,15 +91,19 @@ def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
 
     p = sub.add_parser("meshes", help="write procedural category meshes and SPD point sets", formatter_class=fmt)
-    p.add_argument("--category", default="all", help="bottle, bowl, camera, can, laptop, mug or all")
+    p.add_argument("--category", default="all", help="a category of the set, or all")
+    p.add_argument("--config", default=None, help="a config whose data.categories is the set (default: the six "
+                   "NOCS categories)")
     p.add_argument("--split", default="train", help="train, val or test (disjoint instance sets)")
     p.add_argument("--count", type=_positive, required=True, help="instances per category")
     p.add_argument("--out", required=True, help="library root folder")
     p.add_argument("--seed", type=_non_negative, default=0, help="library seed")
     p.set_defaults(func=_meshes)
 
-    p = sub.add_parser("priors", help="category mean shapes (6, 1024, 3) from training instances",
+    p = sub.add_parser("priors", help="category mean shapes (K, 1024, 3) from training instances",
                        formatter_class=fmt)
+    p.add_argument("--config", default=None, help="a config whose data.categories is the set (default: the six "
+                   "NOCS categories)")
     p.add_argument("--per-category", type=_positive, required=True, help="training instances per category")
     p.add_argument("--out", required=True, help="output .npy file")
     p.add_argument("--seed", type=_non_negative, default=0, help="library seed of the training instances")

@@ -15,6 +15,11 @@ e.g. ``model:``, ``train:``, ``eval:``, belong to the pipeline and are ignored h
       noise: {enabled: false, ...}
       background: {mode: room}
       output: {png_compression: 1, float_nocs: false}
+      categories: [bottle, bowl, camera, can, laptop, mug, teapot]   # default: the six NOCS ones
+
+``categories`` is the category set (datagen/categories.py): names of the built-in categories, or
+mappings ``{meshes: FOLDER}`` / ``{name: N, generator: MODULE, symmetry: S, size: [a, b]}``; it is
+left out of the written config while it is the default, so NOCS datasets keep their hashes.
 
 Every key has a default except ``meshes`` and ``splits``. An unknown key, a missing required
 key, a value of the wrong type or out of range raises ``UserError`` naming the dotted key (e.g.
@@ -29,12 +34,13 @@ at integer coordinates, so CAMERA's cx = 319.5 is the image centre of a 640-pixe
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Literal
 
 from common.configtools import from_dict, read_yaml_mapping
 from common.errors import UserError
-from datagen.categories import SPLITS
+from datagen.categories import SPLITS, CategoryEntry, CategorySet, resolve_categories
 
 
 def _range(name: str, value: tuple[float, float], lo: float | None = None, hi: float | None = None,
@@ -227,8 +233,17 @@ class DatasetConfig:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     background: BackgroundConfig = field(default_factory=BackgroundConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    # The category set: names of datagen.categories.BUILTIN or mappings (CategoryEntry); () = the NOCS six
+    categories: tuple[str | CategoryEntry, ...] = field(default=(), metadata={"omit_default": True})
 
     def __post_init__(self) -> None:
+        try:
+            if self.categories and self.category_set.is_nocs:  # the six written out are the default
+                object.__setattr__(self, "categories", ())
+                self.__dict__.pop("category_set", None)
+            _ = self.category_set  # resolves (and checks) the set now, naming the config file
+        except UserError as e:
+            raise ValueError(str(e)) from None
         if not self.splits:
             raise ValueError("data.splits must name at least one split")
         for name, sp in self.splits.items():
@@ -246,6 +261,11 @@ class DatasetConfig:
             raise ValueError(f"data.scene.room_size must be >= {2 * (reach + 0.6):.2f} m for camera "
                              f"distances up to {self.camera.distance[1]} m, got {list(self.scene.room_size)}")
 
+    @cached_property
+    def category_set(self) -> CategorySet:
+        """The resolved ``categories`` (datagen.categories.resolve_categories)."""
+        return resolve_categories(self.categories)
+
     def library_split(self, split: str) -> str:
         """The library split whose instances the frames of ``split`` show."""
         return self.splits[split].instances or split
@@ -261,6 +281,11 @@ def dataset_config_from_dict(data: dict, where: str = "<config>") -> DatasetConf
     if not isinstance(data, dict):
         raise UserError(f"{where}: 'data' must be a mapping, got {type(data).__name__}")
     return from_dict(_DataSection, {"data": data}, where).data
+
+
+def load_categories(path: str | Path) -> CategorySet:
+    """The category set of a config file's ``data.categories``."""
+    return load_dataset_config(path).category_set
 
 
 def load_dataset_config(path: str | Path) -> DatasetConfig:

@@ -21,6 +21,7 @@ draw disjoint instances.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -34,25 +35,56 @@ from PIL import Image
 
 from common.errors import UserError
 from common.fileio import atomic_pickle, ensure_dir
-from datagen.categories import CATEGORIES, CLASS_IDS, SPLITS, SYNSETS, check_category, check_split
+from datagen.categories import CLASS_IDS, NOCS, SPLITS, Category, CategorySet, check_category, check_split
 from datagen.shapes.base import Part, Shape, normalise
 
 LIBRARY_VERSION = "2"
 
 
-def _generator_hash() -> str:
-    """A hash of the code that makes instances: a library written by other code is regenerated."""
+def _code_hash() -> str:
+    """A hash of the code every category's instances pass through (parts, materials, normalisation, points)."""
     import hashlib
 
     here = Path(__file__).resolve().parent
-    files = sorted((here / "shapes").glob("*.py")) + [here / "materials.py", here / "library.py"]
     h = hashlib.sha256()
-    for f in files:
+    for f in (here / "shapes" / "base.py", here / "materials.py", here / "library.py"):
         h.update(f.name.encode() + b"\0" + f.read_bytes())
     return h.hexdigest()[:16]
 
 
-GENERATOR = _generator_hash()
+GENERATOR = _code_hash()
+
+
+def category_hash(cat: Category) -> str:
+    """The hash of the code and files that make one category's instances (``InstanceMeta.generator``): the
+    shared code (GENERATOR) and the category's generator module, or its mesh folder's files and their
+    reader. An instance written by other code or from other files is made again; a new category leaves the
+    others' instances as they are."""
+    return _category_hash(cat, GENERATOR)
+
+
+@functools.lru_cache(maxsize=64)
+def _category_hash(cat: Category, code: str) -> str:
+    import hashlib
+    import importlib.util
+
+    h = hashlib.sha256(code.encode())
+    if cat.generator:
+        try:
+            spec = importlib.util.find_spec(cat.generator)
+        except (ImportError, ValueError):
+            spec = None
+        if spec is None or not spec.origin:
+            raise UserError(f"category '{cat.name}': generator module {cat.generator} not found")
+        h.update(Path(spec.origin).read_bytes())
+    else:
+        from datagen.user_meshes import mesh_files
+
+        folder = Path(cat.meshes)
+        h.update(Path(__file__).with_name("user_meshes.py").read_bytes())
+        for f in [folder / "category.yaml", *mesh_files(folder)]:
+            h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
 N_SURFACE_SAMPLES = 3072  # SPD: area-weighted samples before farthest-point sampling
 N_MODEL_POINTS = 1024
 
@@ -75,7 +107,7 @@ class InstanceMeta:
     mug_s0: float | None
     params: dict
     version: str = LIBRARY_VERSION
-    generator: str = ""  # GENERATOR of the code that wrote it
+    generator: str = ""  # category_hash of the code (and files) that wrote it
 
     @staticmethod
     def from_json(data: dict) -> InstanceMeta:
@@ -90,9 +122,9 @@ def model_id(category: str, split: str, index: int, seed: int) -> str:
     return f"{category}_{split}_s{seed}_{index:04d}"
 
 
-def instance_rng(category: str, split: str, index: int, seed: int) -> np.random.Generator:
+def instance_rng(category: Category, split: str, index: int, seed: int) -> np.random.Generator:
     """The random stream of one instance: seeded by (seed, category, split, index) only."""
-    key = [int(seed), CATEGORIES.index(category), SPLITS.index(split), int(index)]
+    key = [int(seed), category.seed_key, SPLITS.index(split), int(index)]
     return np.random.default_rng(np.random.SeedSequence(key))
 
 
@@ -154,14 +186,15 @@ class Instance:
     points: np.ndarray  # (1024, 3) NOCS frame
 
 
-def generate_instance(category: str, split: str, index: int, seed: int = 0) -> Instance:
-    """Draws one instance: a pure function of its four arguments."""
-    from datagen.shapes import GENERATORS
-
-    check_category(category)
+def generate_instance(category: str, split: str, index: int, seed: int = 0,
+                      categories: CategorySet = NOCS) -> Instance:
+    """Draws one instance of a category of ``categories``: a pure function of its arguments (and, for a
+    mesh folder, of its files)."""
+    check_category(category, categories)
     check_split(split)
-    rng = instance_rng(category, split, index, seed)
-    raw = GENERATORS[category](rng)
+    cat = categories[category]
+    rng = instance_rng(cat, split, index, seed)
+    raw = _raw_shape(cat, split, index, rng)
     shape, _, factor = normalise(raw)
     pts = model_points(shape.parts, rng)
     lo = np.concatenate([p.vertices for p in shape.parts]).min(0)
@@ -171,11 +204,41 @@ def generate_instance(category: str, split: str, index: int, seed: int = 0) -> I
         T0_arr, s0 = mug_frame(np.concatenate([p.vertices for p in shape.parts]), shape.body_axis_x)
         T0 = tuple(float(x) for x in T0_arr)
     meta = InstanceMeta(
-        model_id=model_id(category, split, index, seed), category=category, class_id=CLASS_IDS[category],
-        synset=SYNSETS[category], split=split, index=int(index), seed=int(seed), style=shape.style,
+        model_id=model_id(category, split, index, seed), category=category, class_id=CLASS_IDS.get(category, 0),
+        synset=cat.synset_id, split=split, index=int(index), seed=int(seed), style=shape.style,
         scale=float(round(1.0 / factor, 6)), extent=tuple(float(x) for x in (hi - lo)),
-        mug_T0=T0, mug_s0=s0, params=_plain(shape.params), generator=GENERATOR)
+        mug_T0=T0, mug_s0=s0, params=_plain(shape.params), generator=category_hash(cat))
     return Instance(meta, shape, pts.astype(np.float32))
+
+
+def category_files(cat: Category) -> dict[str, list[Path]]:
+    """{split: mesh files} of a mesh-folder category."""
+    from datagen.user_meshes import split_files
+
+    return split_files(cat.meshes, cat.val, cat.test, cat.val_fraction, cat.split_seed)
+
+
+def _raw_shape(cat: Category, split: str, index: int, rng: np.random.Generator) -> Shape:
+    if cat.meshes:
+        from datagen.user_meshes import load_user_mesh
+
+        files = category_files(cat)[split]
+        if index >= len(files):
+            raise UserError(f"category '{cat.name}': {cat.meshes} has {len(files)} {split} meshes, instance "
+                            f"{index} asked for")
+        return load_user_mesh(files[index], cat.name, cat.up, cat.front, cat.size, cat.materials, rng)
+    import importlib
+
+    try:
+        module = importlib.import_module(cat.generator)
+    except ImportError as e:
+        raise UserError(f"category '{cat.name}': generator module {cat.generator} does not import ({e})") from None
+    if not callable(getattr(module, "generate", None)):
+        raise UserError(f"category '{cat.name}': {cat.generator} has no generate(rng) -> Shape")
+    shape = module.generate(rng)
+    if not isinstance(shape, Shape) or not shape.parts:
+        raise UserError(f"category '{cat.name}': {cat.generator}.generate returned no Shape with parts")
+    return shape
 
 
 def _plain(v):
@@ -229,13 +292,14 @@ def write_instance(root: str | Path, inst: Instance) -> Path:
     return final
 
 
-def is_complete(root: str | Path, category: str, split: str, index: int, seed: int) -> bool:
-    """Whether the instance is on disk, whole, and written by this generator code."""
+def is_complete(root: str | Path, category: str, split: str, index: int, seed: int,
+                categories: CategorySet = NOCS) -> bool:
+    """Whether the instance is on disk, whole, and written by this generator code (and mesh files)."""
     d = Path(root) / "models" / split / category / model_id(category, split, index, seed)
     if not all((d / f).is_file() for f in ("model.glb", "points.npy", "meta.json")):
         return False
     try:
-        return json.loads((d / "meta.json").read_text()).get("generator") == GENERATOR
+        return json.loads((d / "meta.json").read_text()).get("generator") == category_hash(categories[category])
     except ValueError:
         return False
 
@@ -252,10 +316,11 @@ class MeshLibrary:
         if not (self.root / "models").is_dir():
             raise UserError(f"no mesh library at {self.root} (make one with: datagen meshes --out {self.root} ...)")
 
-    def instances(self, split: str, category: str | None = None) -> list[InstanceMeta]:
-        """Complete instances of a split (and category), sorted by category order then index."""
+    def instances(self, split: str, category: str | None = None, categories: CategorySet = NOCS
+                  ) -> list[InstanceMeta]:
+        """Complete instances of a split (and category) of ``categories``, sorted by their order then index."""
         check_split(split)
-        cats = CATEGORIES if category is None else (check_category(category),)
+        cats = categories.names if category is None else (check_category(category, categories),)
         out = []
         for cat in cats:
             d = self.root / "models" / split / cat
@@ -265,7 +330,21 @@ class MeshLibrary:
                 if sub.name.startswith(".") or not (sub / "meta.json").is_file():
                     continue
                 out.append(self.meta(sub))
-        out.sort(key=lambda m: (CATEGORIES.index(m.category), m.seed, m.index))
+        out.sort(key=lambda m: (cats.index(m.category), m.seed, m.index))
+        return out
+
+    def all_instances(self, split: str) -> list[InstanceMeta]:
+        """Complete instances of a split of every category on disk: the NOCS six in their order, then the
+        others by name."""
+        d = self.root / "models" / check_split(split)
+        names = sorted(p.name for p in d.iterdir() if p.is_dir()) if d.is_dir() else []
+        order = [n for n in NOCS.names if n in names] + [n for n in names if n not in NOCS.names]
+        out = []
+        for cat in order:
+            for sub in sorted((d / cat).iterdir()):
+                if not sub.name.startswith(".") and (sub / "meta.json").is_file():
+                    out.append(self.meta(sub))
+        out.sort(key=lambda m: (order.index(m.category), m.seed, m.index))
         return out
 
     def folder(self, meta: InstanceMeta) -> Path:
@@ -298,7 +377,7 @@ def write_obj_models(root: str | Path, split: str) -> Path:
     """Rebuilds obj_models/<split>.pkl and obj_models/mug_meta.pkl from the instances on disk."""
     lib = MeshLibrary(root)
     models = {}
-    for meta in lib.instances(split):
+    for meta in lib.all_instances(split):
         pts = lib.points(meta).astype(np.float32)
         if meta.category == "mug":
             pts = (meta.mug_s0 * (pts + np.asarray(meta.mug_T0))).astype(np.float32)

@@ -8,29 +8,58 @@ from tqdm import tqdm
 
 from common.errors import UserError
 from common.fileio import ensure_dir
-from datagen.categories import CATEGORIES, check_category, check_split
-from datagen.library import generate_instance, is_complete, write_instance, write_obj_models
+from datagen.categories import NOCS, CategorySet, check_category, check_split
+from datagen.library import category_files, generate_instance, is_complete, model_id, write_instance, write_obj_models
+
+
+def check_mesh_folders(categories: CategorySet, counts: dict[str, int]) -> None:
+    """Before anything is written: a user's generator module imports and draws an instance; every mesh-folder
+    category has ``counts[split]`` meshes in each split, and each of those meshes loads and normalises (one
+    UserError naming the module or file otherwise)."""
+    import numpy as np
+
+    from datagen.library import _raw_shape
+    from datagen.user_meshes import load_user_mesh
+
+    for cat in categories:
+        if cat.generator and not cat.generator.startswith("datagen.shapes."):
+            try:
+                _raw_shape(cat, "train", 0, np.random.default_rng(0))
+            except UserError:
+                raise
+            except Exception as e:  # the user's code: any error is one line naming it
+                raise UserError(f"category '{cat.name}': {cat.generator}.generate failed "
+                                f"({type(e).__name__}: {e})") from None
+        if not cat.meshes:
+            continue
+        files = category_files(cat)
+        for split, n in counts.items():
+            if n > len(files[split]):
+                raise UserError(f"category '{cat.name}': {cat.meshes} has {len(files[split])} {split} meshes, "
+                                f"{n} asked for (meshes.{split}); add meshes or ask for fewer")
+            for f in files[split][:n]:
+                load_user_mesh(f, cat.name, cat.up, cat.front, cat.size, cat.materials, np.random.default_rng(0))
 
 
 def make_meshes(category: str, split: str, count: int, out: str | Path, seed: int = 0,
-                progress: bool = True) -> list[str]:
-    """Writes instances 0..count-1 of each requested category (skipping complete ones).
+                progress: bool = True, categories: CategorySet = NOCS) -> list[str]:
+    """Writes instances 0..count-1 of each requested category of ``categories`` (skipping complete ones).
 
     Returns the model ids of the requested instances.
     """
-    cats = CATEGORIES if category == "all" else (check_category(category),)
+    names = categories.names if category == "all" else (check_category(category, categories),)
     check_split(split)
     if count <= 0:
         raise UserError(f"--count must be positive, got {count}")
+    sub = categories if category == "all" else CategorySet((categories[category],))
+    check_mesh_folders(sub, {split: count})
     root = ensure_dir(out)
-    todo = [(c, i) for c in cats for i in range(count)]
+    todo = [(c, i) for c in names for i in range(count)]
     ids = []
     bar = tqdm(todo, desc=f"meshes {split}", unit="mesh", disable=not progress, leave=False)
     for cat, i in bar:
-        if not is_complete(root, cat, split, i, seed):
-            write_instance(root, generate_instance(cat, split, i, seed))
-        from datagen.library import model_id
-
+        if not is_complete(root, cat, split, i, seed, categories):
+            write_instance(root, generate_instance(cat, split, i, seed, categories))
         ids.append(model_id(cat, split, i, seed))
     write_obj_models(root, split)
     return ids

@@ -52,6 +52,9 @@ def glass(rng: np.random.Generator) -> Material:
     return Material(color, metallic=0.1, roughness=float(rng.uniform(0.05, 0.2)))
 
 
+MATERIAL_KINDS = {"ceramic": ceramic, "metal": metal, "plastic": plastic, "glass": glass}  # name -> (rng) -> Material
+
+
 def _bgr(c) -> tuple[int, int, int]:
     return tuple(int(255 * x) for x in c[::-1])
 

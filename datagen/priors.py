@@ -30,9 +30,9 @@ from scipy.spatial import cKDTree
 
 from common.errors import UserError
 from common.fileio import atomic_write
-from datagen.categories import CATEGORIES
+from datagen.categories import NOCS, CategorySet
 
-PRIOR_SHAPE = (len(CATEGORIES), 1024, 3)
+PRIOR_SHAPE = (len(NOCS), 1024, 3)  # the NOCS six; a set of K categories has (K, 1024, 3)
 
 
 def chamfer(a: np.ndarray, b: np.ndarray) -> float:
@@ -82,13 +82,20 @@ def chamfer_barycentre(shapes: list[np.ndarray], iterations: int = 30, init: np.
     return X, history
 
 
-def category_point_sets(category: str, per_category: int, seed: int) -> list[np.ndarray]:
-    """SPD point sets (1024, 3) of training instances 0..n-1; mugs in the mug frame."""
-    from datagen.library import generate_instance
+def category_point_sets(category: str, per_category: int, seed: int, categories: CategorySet = NOCS
+                        ) -> list[np.ndarray]:
+    """SPD point sets (1024, 3) of training instances 0..n-1; mugs in the mug frame. A mesh-folder category
+    gives at most its train meshes."""
+    from datagen.library import category_files, generate_instance
 
+    cat = categories[category]
+    if cat.meshes:
+        per_category = min(per_category, len(category_files(cat)["train"]))
+        if per_category == 0:
+            raise UserError(f"category '{category}': {cat.meshes} has no train mesh to build its prior from")
     out = []
     for i in range(per_category):
-        inst = generate_instance(category, "train", i, seed)
+        inst = generate_instance(category, "train", i, seed, categories)
         pts = inst.points.astype(np.float64)
         if category == "mug":
             pts = inst.meta.mug_s0 * (pts + np.asarray(inst.meta.mug_T0))
@@ -96,19 +103,20 @@ def category_point_sets(category: str, per_category: int, seed: int) -> list[np.
     return out
 
 
-def build_priors(per_category: int, seed: int = 0, iterations: int = 30) -> np.ndarray:
-    """(6, 1024, 3) float32 priors in the order bottle, bowl, camera, can, laptop, mug."""
+def build_priors(per_category: int, seed: int = 0, iterations: int = 30, categories: CategorySet = NOCS
+                 ) -> np.ndarray:
+    """(K, 1024, 3) float32 priors in the set's order (the NOCS six: bottle, bowl, camera, can, laptop, mug)."""
     if per_category <= 0:
         raise UserError(f"--per-category must be positive, got {per_category}")
-    priors = np.zeros(PRIOR_SHAPE, dtype=np.float32)
-    for c, cat in enumerate(CATEGORIES):
-        X, _ = chamfer_barycentre(category_point_sets(cat, per_category, seed), iterations)
+    priors = np.zeros((len(categories), *PRIOR_SHAPE[1:]), dtype=np.float32)
+    for c, cat in enumerate(categories.names):
+        X, _ = chamfer_barycentre(category_point_sets(cat, per_category, seed, categories), iterations)
         priors[c] = X
     return priors
 
 
-def load_priors(path: str | Path) -> np.ndarray:
-    """Reads a priors file (built here or SPD's published mean shapes) and checks its shape."""
+def load_priors(path: str | Path, n_categories: int = len(NOCS)) -> np.ndarray:
+    """Reads a priors file (built here or SPD's published mean shapes) and checks its shape (K, 1024, 3)."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"priors file not found: {path}")
@@ -116,18 +124,20 @@ def load_priors(path: str | Path) -> np.ndarray:
         arr = np.load(path)
     except (ValueError, OSError) as e:
         raise UserError(f"priors file does not parse: {path} ({e})") from None
-    if arr.shape != PRIOR_SHAPE:
-        raise UserError(f"priors file {path} has shape {arr.shape}, expected {PRIOR_SHAPE}")
+    want = (n_categories, *PRIOR_SHAPE[1:])
+    if arr.shape != want:
+        raise UserError(f"priors file {path} has shape {arr.shape}, expected {want} (one prior per category)")
     if not np.all(np.isfinite(arr)):
         raise UserError(f"priors file {path} holds non-finite values")
     return arr.astype(np.float32)
 
 
-def make_priors(per_category: int, out: str | Path, seed: int = 0, iterations: int = 30) -> np.ndarray:
+def make_priors(per_category: int, out: str | Path, seed: int = 0, iterations: int = 30,
+                categories: CategorySet = NOCS) -> np.ndarray:
     out = Path(out)
     if out.suffix != ".npy":
         raise UserError(f"--out must name a .npy file, got {out}")
-    priors = build_priors(per_category, seed, iterations)
+    priors = build_priors(per_category, seed, iterations, categories)
     atomic_write(out, lambda p: np.save(p, priors))
     return priors
 

@@ -32,14 +32,13 @@ import numpy as np
 
 from common.errors import UserError
 from datagen.backgrounds import R_UP, Prop, rigid, rot_z, sample_room
-from datagen.categories import CATEGORIES, SPLITS
+from datagen.categories import SPLITS
 from datagen.distractors import CAN_LIE, DistractorSpec, primitive_mesh, sample_distractor
 
 log = logging.getLogger(__name__)
 
 STREAM_LAYOUT, STREAM_VIEW, STREAM_NOISE = 1, 2, 3
 DISTRACTOR_SYNSET = "00000000"
-LYING_CATEGORIES = frozenset({"bottle", "can"})
 # model y -> world x (horizontal), model x -> world z (up): a bottle or can on its side
 R_SIDE = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 SPD_MAX_BOX = (600, 440)  # SPD drops a frame with a box wider / taller than this at 640 x 480
@@ -132,7 +131,7 @@ class ModelGeometry:
 
 @dataclass(frozen=True, eq=False)
 class PlacedObject:
-    """One object of a layout: a library instance (class 1..6) or a distractor (class 0)."""
+    """One object of a layout: a library instance (class 1..K of the set) or a distractor (class 0)."""
 
     inst_id: int  # 1-based id in the mask and _meta.txt
     class_id: int
@@ -302,10 +301,10 @@ class _Item:
     z_lift: float = 0.0
 
 
-def _rest_pose(item: _Item, rng: np.random.Generator, lying_probability: float) -> None:
+def _rest_pose(item: _Item, rng: np.random.Generator, lying_probability: float, lying: frozenset[str]) -> None:
     lie = False
     if item.kind == "instance":
-        lie = item.meta.category in LYING_CATEGORIES and rng.random() < lying_probability
+        lie = item.meta.category in lying and rng.random() < lying_probability
     else:
         lie = item.meta.shape in CAN_LIE and rng.random() < 0.5
     R_up = R_UP
@@ -326,10 +325,11 @@ def _rest_pose(item: _Item, rng: np.random.Generator, lying_probability: float) 
     item.z_lift = -float(pts[:, 2].min())
 
 
-def _choose_instances(rng: np.random.Generator, pool: Sequence, n: int) -> list:
-    """n instances: a category uniformly among those present, then an unused instance of it when possible."""
-    by_cat = {c: [m for m in pool if m.category == c] for c in CATEGORIES}
-    cats = [c for c in CATEGORIES if by_cat[c]]
+def _choose_instances(rng: np.random.Generator, pool: Sequence, n: int, names: Sequence[str]) -> list:
+    """n instances: a category of ``names`` uniformly among those present, then an unused instance of it when
+    possible."""
+    by_cat = {c: [m for m in pool if m.category == c] for c in names}
+    cats = [c for c in names if by_cat[c]]
     used: set[str] = set()
     out = []
     for _ in range(n):
@@ -382,6 +382,8 @@ def sample_layout(cfg, split: str, index: int, pool: Sequence, geometry: Callabl
     images = cfg.background.mode == "images"
     if images and not n_backgrounds:
         raise ValueError("n_backgrounds must be > 0 in images mode")
+    cats = cfg.category_set
+    lying = frozenset(c.name for c in cats if c.can_lie)
     rng = frame_rng(cfg.seed, split, index, STREAM_LAYOUT)
     support = sc.support if sc.support != "random" else ("table", "floor")[int(rng.integers(2))]
     size = (float(rng.uniform(*sc.support_size)), float(rng.uniform(*sc.support_size)))
@@ -390,13 +392,13 @@ def sample_layout(cfg, split: str, index: int, pool: Sequence, geometry: Callabl
         n = int(rng.integers(sc.min_objects, sc.max_objects + 1))
         m = int(rng.integers(sc.min_distractors, sc.max_distractors + 1))
         items = [_Item("instance", meta, geometry(meta), float(meta.scale))
-                 for meta in _choose_instances(rng, pool, n)]
+                 for meta in _choose_instances(rng, pool, n, cats.names)]
         for _ in range(m):
             spec = sample_distractor(rng)
             verts = primitive_mesh(spec.shape, spec.dims, segments=16)[0]
             items.append(_Item("distractor", spec, ModelGeometry.from_vertices(verts), 1.0))
         for it in items:
-            _rest_pose(it, rng, sc.lying_probability)
+            _rest_pose(it, rng, sc.lying_probability, lying)
         # big footprints first: they are the hard ones to fit (stable sort keeps the draw order otherwise)
         order = sorted(range(len(items)), key=lambda k: -float(np.prod(items[k].hi - items[k].lo)))
         placed = _place([items[k] for k in order], rng, size, sc.gap, sc.placement_tries)
@@ -417,7 +419,7 @@ def sample_layout(cfg, split: str, index: int, pool: Sequence, geometry: Callabl
     for k, (it, world_T_obj, corners) in enumerate(placed):
         if it.kind == "instance":
             meta = it.meta
-            objects.append(PlacedObject(k + 1, int(meta.class_id), str(meta.synset), str(meta.model_id),
+            objects.append(PlacedObject(k + 1, cats.class_id(meta.category), str(meta.synset), str(meta.model_id),
                                         str(meta.category), float(meta.scale), world_T_obj,
                                         np.asarray(meta.extent, dtype=np.float64), it.rest, corners))
         else:

@@ -8,7 +8,8 @@ Each shard writes only its frames, so any number of shards can run at once (a jo
 folder; the union of the shards is byte-identical whatever N is. ``datagen verify`` checks it.
 
 Files shared by the shards (``intrinsics.json``, ``dataset.json``, ``datagen_config.yaml``,
-``<split>_list.txt``, ``obj_models/<split>.pkl``, ``obj_models/mug_meta.pkl``) depend only on the
+``<split>_list.txt``, ``obj_models/<split>.pkl``, ``obj_models/mug_meta.pkl``, and for a category set
+other than the NOCS six ``categories.json``: its categories in class-id order) depend only on the
 config and the library, so every shard writes the same bytes (atomically). ``dataset.json``
 holds the hash of everything that decides a frame's content (the config without frame counts,
 the seed, the library's instance metadata): a run into a folder made with another content hash
@@ -92,7 +93,7 @@ class FrameMaker:
         unknown = [s for s in splits if s not in cfg.splits]
         if unknown:
             raise ValueError(f"splits {unknown} are not in the config (has {list(cfg.splits)})")
-        self.pools = {s: self.library.instances(cfg.library_split(s)) for s in splits}
+        self.pools = {s: self.library.instances(cfg.library_split(s), categories=cfg.category_set) for s in splits}
         for s, pool in self.pools.items():
             if not pool:
                 raise UserError(_no_instances(cfg, s))
@@ -363,6 +364,8 @@ def _shared_files(cfg: DatasetConfig, root: Path, library: MeshLibrary, pools: d
     intr = Intrinsics.from_config(cfg.camera)
     atomic_write_text(root / "intrinsics.json", json.dumps(intr.to_json(), indent=1) + "\n")
     atomic_write_text(root / "datagen_config.yaml", yaml.safe_dump({"data": to_dict(cfg)}, sort_keys=False))
+    if not cfg.category_set.is_nocs:  # class id k + 1 = entry k; absent: the NOCS six (NOCS datasets stay as they were)
+        atomic_write_text(root / "categories.json", json.dumps(cfg.category_set.describe(), indent=1) + "\n")
     for s in splits:
         models = {}
         for meta in pools[s]:
@@ -441,7 +444,7 @@ def render_shard(config: str | Path | DatasetConfig, shard: int, num_shards: int
     cfg = resolve_config(config, frames, seed, split)
     splits = [split] if split is not None else list(cfg.splits)
     library = MeshLibrary(cfg.meshes)
-    pools = {s: library.instances(cfg.library_split(s)) for s in cfg.splits}
+    pools = {s: library.instances(cfg.library_split(s), categories=cfg.category_set) for s in cfg.splits}
     for s in splits:
         if not pools[s]:
             raise UserError(_no_instances(cfg, s))

@@ -170,7 +170,7 @@ def _check_shared(cfg: DatasetConfig, root: Path, splits: list[str]) -> tuple[li
         from datagen.library import MeshLibrary
 
         lib = MeshLibrary(cfg.meshes)
-        pools = {s: lib.instances(cfg.library_split(s)) for s in cfg.splits}
+        pools = {s: lib.instances(cfg.library_split(s), categories=cfg.category_set) for s in cfg.splits}
         want = content_hash(cfg, pools)
         if info.get("content_hash") != want:
             problems.append(f"content hash {info.get('content_hash')} is not this config's and library's ({want}): "

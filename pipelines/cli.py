@@ -23,9 +23,12 @@ def _model_summary(args: argparse.Namespace) -> None:
 
 
 def _evaluate_results(args: argparse.Namespace) -> None:
+    from datagen.categories import NOCS
+    from pipelines.config import load_pipeline_config
     from pipelines.evaluation.results import evaluate_results
 
-    summary = evaluate_results(args.results, args.out)
+    cats = NOCS if args.config is None else load_pipeline_config(args.config).categories
+    summary = evaluate_results(args.results, args.out, cats)
     keys = list(summary["published"])
     print(f"{'':10s}" + "".join(f"{k:>10s}" for k in keys))
     for name in ("published", "corrected"):
@@ -177,6 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate-results", help="NOCS metrics (published and corrected 3D IoU) of a results folder")
     p.add_argument("--results", required=True, help="folder of per-image results pickles (*.pkl, NOCS layout)")
     p.add_argument("--out", required=True, help="JSON file to write (fractions in [0, 1])")
+    p.add_argument("--config", default=None, help="a config whose data.categories gives the class ids and their "
+                   "symmetries (default: the six NOCS categories)")
     p.set_defaults(func=_evaluate_results)
 
     fmt = argparse.ArgumentDefaultsHelpFormatter

@@ -19,15 +19,16 @@ SPD's preprocessing leaves them (kind ``camera`` or ``real``); left empty they u
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 from common.configtools import apply_overrides, from_dict, read_yaml_mapping
 from common.errors import UserError
-from datagen.categories import CATEGORIES
+from datagen.categories import NOCS_NAMES
 from datagen.dataset_config import DatasetConfig, dataset_config_from_dict
 from model.losses import LossWeights
 from model.registry import ModelConfig
@@ -65,50 +66,110 @@ class SourceConfig:
 
 
 class _PerCategory:
-    """A value for each category, one field each, named as in ``datagen.categories.CATEGORIES``."""
+    """A value for each category by name (``{bottle: 2.0, teapot: 1.5}``); categories left out take the default.
 
-    def as_tuple(self) -> tuple[float, ...]:
-        """The values in category order (``datagen.categories.CATEGORIES``)."""
-        return tuple(float(getattr(self, name)) for name in CATEGORIES)
+    Immutable and hashable like the frozen configs; the six NOCS categories are always listed, so the
+    default reads and writes as it always has. Names are checked against the config's category set by
+    ``PipelineConfig``.
+    """
 
-    def _validate(self, key: str, valid: Callable[[float], bool], expected: str) -> None:
-        for name in CATEGORIES:
-            v = getattr(self, name)
-            if not valid(v):
-                raise ValueError(f"{key}.{name} must be {expected}, got {v}")
+    KEY = ""
+    DEFAULT = 0.0
+    EXPECTED = ""
+
+    def __init__(self, _names: Sequence[str] | None = None, **values: float) -> None:
+        """``_names``: the categories listed (default: the NOCS six, and any other given)."""
+        given = {k: float(v) for k, v in values.items()}
+        for name, v in given.items():
+            if not self.valid(v):
+                raise ValueError(f"{self.KEY}.{name} must be {self.EXPECTED}, got {v}")
+        object.__setattr__(self, "_given", tuple(given.items()))  # what the config named (checked against the set)
+        names = tuple(_names) if _names is not None else NOCS_NAMES
+        object.__setattr__(self, "_values", tuple({**dict.fromkeys(names, self.DEFAULT), **given}.items()))
+
+    def for_set(self, names: Sequence[str]):
+        """The same values listed for the categories ``names`` (what a config of that set writes back)."""
+        self.check_names(names)
+        return type(self)(tuple(names), **{n: self.get(n) for n in names})
+
+    @staticmethod
+    def valid(v: float) -> bool:
+        return True
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(f"{type(self).__name__} is immutable")
+
+    def __getattr__(self, name: str) -> float:
+        values = dict(object.__getattribute__(self, "_values"))
+        if name in values:
+            return values[name]
+        raise AttributeError(name)
+
+    def __eq__(self, other: object) -> bool:
+        return type(other) is type(self) and other._values == self._values
+
+    def __hash__(self) -> int:
+        return hash(self._values)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({', '.join(f'{k}={v}' for k, v in self._values)})"
+
+    def names(self) -> tuple[str, ...]:
+        return tuple(k for k, _ in self._values)
+
+    def get(self, name: str) -> float:
+        return dict(self._values).get(name, self.DEFAULT)
+
+    def as_tuple(self, names: Sequence[str] = NOCS_NAMES) -> tuple[float, ...]:
+        """The values of ``names`` in that order (default: the NOCS six)."""
+        return tuple(self.get(n) for n in names)
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(self._values)
+
+    def to_config(self) -> dict[str, float]:
+        return self.as_dict()
+
+    @classmethod
+    def from_config(cls, value: object, key: str, where: str):
+        if not isinstance(value, dict):
+            raise UserError(f"{where}: key '{key}' must be a mapping of category names to numbers, got {value!r}")
+        for k, v in value.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise UserError(f"{where}: key '{key}.{k}' must be a number, got {v!r}")
+        try:
+            return cls(**{str(k): v for k, v in value.items()})
+        except ValueError as e:
+            raise UserError(f"{where}: {e}") from None
+
+    def check_names(self, names: Sequence[str]) -> None:
+        extra = [n for n, _ in self._given if n not in names]
+        if extra:
+            raise ValueError(f"{self.KEY}.{extra[0]}: '{extra[0]}' is not a category of the config's set "
+                             f"({', '.join(names)})")
 
 
-@dataclass(frozen=True)
 class CategoryWeights(_PerCategory):
     """How often a training sample takes an instance of each category from a frame that holds several
     (pipelines/data/instance_choice.py); all equal (the default): uniformly, as SPD does."""
 
-    bottle: float = 1.0
-    bowl: float = 1.0
-    camera: float = 1.0
-    can: float = 1.0
-    laptop: float = 1.0
-    mug: float = 1.0
+    KEY, DEFAULT, EXPECTED = "train.category_weights", 1.0, "positive and finite"
 
-    def __post_init__(self) -> None:
-        self._validate("train.category_weights", lambda w: w > 0 and math.isfinite(w), "positive and finite")
+    @staticmethod
+    def valid(v: float) -> bool:
+        return v > 0 and math.isfinite(v)
 
 
-@dataclass(frozen=True)
 class HeadingSpans(_PerCategory):
     """How far the depth refinement's heading search reaches from the network's heading, per category, in
     degrees (pipelines/pose/refine.py): 180 (the default) tries all 12 start headings, 90 the seven within a quarter
     turn, 0 the network's alone."""
 
-    bottle: float = 180.0
-    bowl: float = 180.0
-    camera: float = 180.0
-    can: float = 180.0
-    laptop: float = 180.0
-    mug: float = 180.0
+    KEY, DEFAULT, EXPECTED = "eval.refine_span_deg", 180.0, "in [0, 180] degrees"
 
-    def __post_init__(self) -> None:
-        self._validate("eval.refine_span_deg", lambda v: 0 <= v <= 180, "in [0, 180] degrees")
+    @staticmethod
+    def valid(v: float) -> bool:
+        return 0 <= v <= 180
 
 
 @dataclass(frozen=True)
@@ -313,6 +374,31 @@ class PipelineConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     detector: DetectorConfig | None = None
 
+    def __post_init__(self) -> None:
+        cats = self.data.category_set
+        self.train.category_weights.check_names(cats.names)
+        self.eval.refine_span_deg.check_names(cats.names)
+        if not cats.is_nocs:  # listed (and written back) for the set's categories alone
+            object.__setattr__(self, "train", dataclasses.replace(
+                self.train, category_weights=self.train.category_weights.for_set(cats.names)))
+            object.__setattr__(self, "eval", dataclasses.replace(
+                self.eval, refine_span_deg=self.eval.refine_span_deg.for_set(cats.names)))
+        if self.model.n_cat != len(cats):
+            if self.model.n_cat != 6:  # 6 is the key's default: it follows the set
+                raise ValueError(f"model.n_cat is {self.model.n_cat} but data.categories has {len(cats)} categories")
+            object.__setattr__(self, "model", dataclasses.replace(self.model, n_cat=len(cats)))
+        if not cats.is_nocs:
+            for k, src in [*((f"train.sources[{i}]", s) for i, s in enumerate(self.train.sources)),
+                           ("eval.source", self.eval.source)]:
+                if src.kind != "synthetic":
+                    raise ValueError(f"{k}: {src.kind} data holds the six NOCS categories, but data.categories is "
+                                     f"[{', '.join(cats.names)}]")
+
+    @property
+    def categories(self):
+        """The config's datagen.categories.CategorySet."""
+        return self.data.category_set
+
     @property
     def dataset_root(self) -> Path:
         return Path(self.dataset or f"data/{self.name}")
@@ -326,7 +412,10 @@ def pipeline_config_from_dict(raw: dict, where: str = "<config>") -> PipelineCon
     raw = dict(raw)
     data = dataset_config_from_dict(raw.pop("data"), where)
     cfg = from_dict(_PipelineRest, raw, where)
-    return PipelineConfig(data=data, **{k: getattr(cfg, k) for k in _PipelineRest.__dataclass_fields__})
+    try:
+        return PipelineConfig(data=data, **{k: getattr(cfg, k) for k in _PipelineRest.__dataclass_fields__})
+    except ValueError as e:
+        raise UserError(f"{where}: {e}") from None
 
 
 @dataclass(frozen=True)

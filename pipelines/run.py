@@ -21,7 +21,7 @@ detections of the eval split and ``coco_metrics.json``), ``results_detections/*.
 
 from __future__ import annotations
 
-import dataclasses
+import hashlib
 import json
 import os
 import platform
@@ -44,12 +44,14 @@ def stage(msg: str) -> None:
 
 
 def ensure_meshes(cfg: PipelineConfig) -> None:
-    from datagen.library_cli import make_meshes
+    from datagen.library_cli import check_mesh_folders, make_meshes
 
-    for split in ("train", "val", "test"):
-        n = getattr(cfg.meshes, split)
+    counts = {split: getattr(cfg.meshes, split) for split in ("train", "val", "test")}
+    check_mesh_folders(cfg.categories, {s: n for s, n in counts.items() if n})  # before anything is written
+    for split, n in counts.items():
         if n:
-            make_meshes("all", split, n, cfg.data.meshes, seed=cfg.meshes.seed, progress=False)
+            make_meshes("all", split, n, cfg.data.meshes, seed=cfg.meshes.seed, progress=False,
+                        categories=cfg.categories)
 
 
 def fit_priors(priors: np.ndarray, n: int) -> np.ndarray:
@@ -72,21 +74,22 @@ def ensure_priors(cfg: PipelineConfig) -> tuple[np.ndarray, str]:
 
 
 def _priors_file(cfg: PipelineConfig) -> tuple[np.ndarray, str]:
-    from datagen.library import GENERATOR
+    from datagen.library import category_hash
     from datagen.priors import build_priors, load_priors
 
     p = cfg.priors
     if p.source != "build":
-        return load_priors(p.source), f"loaded from {p.source}"
-    # The generator's hash is in the name: after a change to the shape code the library's
-    # instances are regenerated, and priors built from the old ones must not be taken for theirs.
-    path = Path(cfg.data.meshes) / f"priors_n{p.per_category}_s{cfg.meshes.seed}_it{p.iterations}_g{GENERATOR[:12]}.npy"
+        return load_priors(p.source, len(cfg.categories)), f"loaded from {p.source}"
+    # The categories' hashes are in the name: after a change to the shape code (or a category's mesh files)
+    # the library's instances are regenerated, and priors built from the old ones must not be taken for theirs.
+    tag = hashlib.sha256(" ".join(f"{c.name}:{category_hash(c)}" for c in cfg.categories).encode()).hexdigest()[:12]
+    path = Path(cfg.data.meshes) / f"priors_n{p.per_category}_s{cfg.meshes.seed}_it{p.iterations}_g{tag}.npy"
     how = (f"Chamfer barycentre of {p.per_category} training instances per category "
            f"({p.iterations} iterations), {path}")
     if path.is_file():
-        return load_priors(path), how
+        return load_priors(path, len(cfg.categories)), how
     stage(f"priors: building from {p.per_category} training instances per category")
-    priors = build_priors(p.per_category, cfg.meshes.seed, p.iterations)
+    priors = build_priors(p.per_category, cfg.meshes.seed, p.iterations, cfg.categories)
     atomic_write(path, lambda f: np.save(f, priors))
     return priors, how
 
@@ -116,11 +119,11 @@ def make_validator(cfg: PipelineConfig, priors: np.ndarray):
         s = predict(net, source, priors, cfg.model.img_size, cfg.model.n_pts, max_frames=cfg.train.val_frames,
                     batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=False,
                     scale_check=cfg.eval.scale_check, size_range=sizes, refine=cfg.eval.refine,
-                    spans=cfg.eval.refine_span_deg.as_tuple())
+                    spans=cfg.eval.refine_span_deg.as_tuple(cfg.categories.names))
         net.train()
         if not s.results:
             return {}
-        m = evaluate(s.results, formulas=("published",))["published"].summary()
+        m = evaluate(s.results, formulas=("published",), categories=cfg.categories)["published"].summary()
         return {"5deg5cm": m["5deg5cm"], "10deg5cm": m["10deg5cm"], "3D50": m["3D50"]}
 
     return validate
@@ -210,7 +213,7 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
 
     out = Path(out)
     # the architecture must match the config; thresholds, precision and device are the config's
-    det, state = open_detector(checkpoint, expect=cfg.detector, thresholds=cfg.detector)
+    det, state = open_detector(checkpoint, expect=cfg.detector, thresholds=cfg.detector, categories=cfg.categories)
     dc = det.dc
     det = det.to(resolve_device(dc.device))
     # a fresh folder swapped in when complete: never a mix of two checkpoints' detections
@@ -218,7 +221,9 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
     shutil.rmtree(tmp, ignore_errors=True)
     s = detect_source(det, source, tmp, max_frames=max_frames, progress=progress)
     have_gt = bool(s.frames) and all(Path(f"{f.prefix}_{x}").is_file() for f in s.frames for x in FRAME_FILES)
-    metrics = coco_metrics([frame_instances(f.prefix) for f in s.frames], s.frames) if have_gt else None
+    n = len(cfg.categories)
+    metrics = coco_metrics([frame_instances(f.prefix, n) for f in s.frames], s.frames, cfg.categories.names) \
+        if have_gt else None
     if metrics is not None:
         metrics.update(frames=len(s.frames), seconds=round(s.seconds, 1),
                        frames_per_s=round(len(s.frames) / s.seconds, 2), min_score=dc.min_score,
@@ -256,7 +261,7 @@ def _size_range(cfg: PipelineConfig, state: dict, ckpt: Path) -> tuple[np.ndarra
 
     if not cfg.eval.size_range:
         return None, "no size range: eval.size_range is false"
-    r = checkpoint_size_range(state, f"checkpoint {ckpt}")
+    r = checkpoint_size_range(state, f"checkpoint {ckpt}", len(cfg.categories))
     if r is not None:
         return r, "within the checkpoint's training sizes"
     try:
@@ -292,8 +297,9 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         check_detections_folder(det_dir, source, n_frames)  # before anything is written
     ckpt = checkpoint or run_dir / "checkpoints" / "last.pt"
     net, mcfg, state = load_model(ckpt)
-    from pipelines.training.loop import check_priors
+    from pipelines.training.loop import check_priors, checkpoint_categories
 
+    cfg.categories.check_same(checkpoint_categories(state, ckpt), f"checkpoint {ckpt}")
     check_priors(state, priors, f"checkpoint {ckpt}")
     device = resolve_device(cfg.train.device)
     net = net.to(device)
@@ -301,7 +307,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     common = dict(net=net, source=source, priors=priors, img_size=mcfg.img_size, n_pts=mcfg.n_pts,
                   max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress,
                   scale_check=cfg.eval.scale_check, size_range=size_range, refine=cfg.eval.refine,
-                  spans=cfg.eval.refine_span_deg.as_tuple())
+                  spans=cfg.eval.refine_span_deg.as_tuple(cfg.categories.names))
     check = f", scales checked against depth ({sizes_from})" if cfg.eval.scale_check else ""
     check += ", poses refined against depth" if cfg.eval.refine else ""
     stage(f"eval: {n_frames} frames of {source.name}, ground-truth masks{check}")
@@ -309,8 +315,8 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     if not s.results:
         raise UserError(f"no evaluation frame could be read from {source.root}")
     results = load_results(gt_tmp)
-    metrics = evaluate(results, formulas=("published", "corrected"))
-    summary = metrics_json(metrics) | {"errors": as_json(error_split(results))}
+    metrics = evaluate(results, formulas=("published", "corrected"), categories=cfg.categories)
+    summary = metrics_json(metrics) | {"errors": as_json(error_split(results, cfg.categories))}
     hist = state.get("history", [])
     run = {
         "name": cfg.name, "model": f"{mcfg.rgb} + {mcfg.point} ({mcfg.variant})",
@@ -330,7 +336,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         "eval_instances": s.instances, "pose_failures": s.pose_failures, "eval_seconds": round(s.seconds, 1),
         "scale_check": cfg.eval.scale_check, "size_range": sizes_from,
         "scales_corrected": s.scales_corrected, "refine": cfg.eval.refine,
-        "refine_span_deg": dataclasses.asdict(cfg.eval.refine_span_deg) if cfg.eval.refine else {},
+        "refine_span_deg": cfg.eval.refine_span_deg.as_dict() if cfg.eval.refine else {},
         "poses_turned": s.poses_turned,
         "skipped_frames": s.skipped_frames, "priors": priors_how, "config": str(run_dir / "config.yaml"),
     }
@@ -340,12 +346,12 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         stage(f"eval: {n_frames} frames of {source.name}, detections of {det_dir}")
         sd, det_tmp = _predict_partial(run_dir / "results_detections", detections=det_dir, **common)
         det_results = load_results(det_tmp)
-        dm = evaluate(det_results, formulas=("published", "corrected"))
+        dm = evaluate(det_results, formulas=("published", "corrected"), categories=cfg.categories)
         extra["with_detections"] = metrics_json(dm) | {"detections": str(det_dir), "instances": sd.instances,
                                                       "pose_failures": sd.pose_failures,
                                                       "scales_corrected": sd.scales_corrected,
                                                       "poses_turned": sd.poses_turned,
-                                                      "errors": as_json(error_split(det_results))}
+                                                      "errors": as_json(error_split(det_results, cfg.categories))}
         coco = det_dir / "coco_metrics.json"
         if coco.is_file():
             extra["detection"] = json.loads(coco.read_text())
@@ -369,7 +375,8 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
             prefix = r["image_path"]
             det = read_detections(detections_path(det_dir, str(Path(prefix).relative_to(source.root))))
             masks.append(_write_png(run_dir / f"detections_{k}.png",
-                                    draw_detections(read_color(prefix + "_color.png"), det)))
+                                    draw_detections(read_color(prefix + "_color.png"), det,
+                                                    names=cfg.categories.names)))
     write_report_md(run_dir, data, images, masks)
     return data
 

@@ -1,6 +1,6 @@
 """Procedural category generators: ``GENERATORS[category](rng) -> Shape`` (built in metres, y up)."""
 
-from datagen.shapes import bottle, bowl, camera, can, laptop, mug
+from datagen.shapes import bottle, bowl, camera, can, laptop, mug, teapot
 
 GENERATORS = {
     "bottle": bottle.generate,
@@ -9,4 +9,5 @@ GENERATORS = {
     "can": can.generate,
     "laptop": laptop.generate,
     "mug": mug.generate,
+    "teapot": teapot.generate,
 }

@@ -17,7 +17,6 @@ import numpy as np
 import torch
 
 from common.errors import UserError
-from datagen.categories import CATEGORIES
 from pipelines.data.frames import FrameSource, frames_of, read_frame, spread_subset
 from pipelines.data.instance_choice import instance_order, weights_or_none
 from pipelines.data.samples import build_sample, instance_sample
@@ -42,9 +41,15 @@ class TrainDataset(torch.utils.data.Dataset):
     def __init__(self, sources: list[FrameSource], priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
                  augment: bool = True, seed: int = 0, length: int | None = None, cache=None,
                  category_weights: tuple[float, ...] | None = None, hidden_mugs_symmetric: bool = False):
-        if priors.shape[0] != len(CATEGORIES) or priors.ndim != 3 or priors.shape[2] != 3:
-            raise ValueError(f"priors must be (6, Nc, 3), got {priors.shape}")
-        self.category_weights = weights_or_none(category_weights, len(CATEGORIES))  # None: uniform
+        if not sources:
+            raise UserError("no training sources")
+        cats = sources[0].categories
+        for s in sources[1:]:
+            cats.check_same(s.categories, f"training source {s.name} ({s.root})", f"{sources[0].name}")
+        if priors.ndim != 3 or priors.shape[0] != len(cats) or priors.shape[2] != 3:
+            raise ValueError(f"priors must be ({len(cats)}, Nc, 3), one per category, got {priors.shape}")
+        self.n_classes = len(cats)
+        self.category_weights = weights_or_none(category_weights, len(cats))  # None: uniform
         if img_size % 32:
             raise ValueError(f"img_size must be a multiple of 32, got {img_size}")
         self.items = [(s, p) for s in sources for p in s.prefixes]
@@ -88,7 +93,7 @@ class TrainDataset(torch.utils.data.Dataset):
                         return instance_sample(inst, source, self.priors, self.n_pts, rng, self.augment,
                                                self.hidden_mugs_symmetric)
                 return None
-            frame = read_frame(str(source.root / prefix))
+            frame = read_frame(str(source.root / prefix), self.n_classes)
             cats = {} if self.category_weights is None else \
                 {i: int(c) - 1 for i, c in enumerate(np.asarray(frame.label["class_ids"]).reshape(-1))}
             for idx in instance_order(rng, cats, len(frame.label["instance_ids"]), self.category_weights):
@@ -128,7 +133,7 @@ class EvalDataset(torch.utils.data.Dataset):
         f = int(self.frames[k])
         prefix = str(self.source.root / self.source.prefixes[f])
         try:
-            frame = read_frame(prefix)
+            frame = read_frame(prefix, len(self.source.categories))
         except (UserError, OSError, ValueError, pickle.UnpicklingError, EOFError):
             return None
         lab = frame.label

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from common.errors import UserError
-from datagen.categories import CATEGORIES
+from datagen.categories import NOCS, CategorySet
 from datagen.nocs_io import FORMAT, decode_coord, read_color, read_coord_bgr, read_depth, read_label, read_mask
 
 CAMERA_K = (577.5, 577.5, 319.5, 239.5)
@@ -41,6 +41,7 @@ class FrameSource:
     models: dict  # model_id -> (1024, 3) float32 (mugs in the mug frame)
     mug_meta: dict  # model_id -> [T0 (3,), s0]
     K: tuple[float, float, float, float]  # fx, fy, cx, cy
+    categories: CategorySet = NOCS  # class id k + 1 is categories.names[k] (a dataset's categories.json)
 
 
 def _read_pickle(path: Path, what: str) -> Any:
@@ -90,7 +91,7 @@ def open_source(root: str | Path, split: str, kind: str = "synthetic") -> FrameS
         return FrameSource(f"synthetic:{split}", root, _read_list(root / f"{split}_list.txt"),
                            _read_pickle(root / "obj_models" / f"{split}.pkl", "object models"),
                            _read_pickle(root / "obj_models" / "mug_meta.pkl", "mug meta"),
-                           (intr["fx"], intr["fy"], intr["cx"], intr["cy"]))
+                           (intr["fx"], intr["fy"], intr["cx"], intr["cy"]), dataset_categories(root))
     if kind in ("camera", "real"):
         sub = "CAMERA" if kind == "camera" else "Real"
         return FrameSource(f"{kind}:{split}", root / sub, _read_list(root / sub / f"{split}_list.txt"),
@@ -98,6 +99,18 @@ def open_source(root: str | Path, split: str, kind: str = "synthetic") -> FrameS
                            _read_pickle(root / "obj_models" / "mug_meta.pkl", "mug meta"),
                            CAMERA_K if kind == "camera" else REAL_K)
     raise UserError(f"unknown dataset kind '{kind}' (expected synthetic, camera or real)")
+
+
+def dataset_categories(root: Path) -> CategorySet:
+    """The category set a rendered dataset was rendered with: its categories.json, or the NOCS six without one."""
+    path = Path(root) / "categories.json"
+    if not path.is_file():
+        return NOCS
+    try:
+        desc = json.loads(path.read_text())
+    except ValueError as e:
+        raise UserError(f"{path} does not parse ({e})") from None
+    return CategorySet.from_description(desc, str(path))
 
 
 def frames_of(sources: list[FrameSource]) -> list[tuple[FrameSource, str]]:
@@ -126,15 +139,15 @@ class Frame:
 LABEL_KEYS = ("instance_ids", "class_ids", "bboxes", "scales", "rotations", "translations", "model_list")
 
 
-def check_label(label: dict, where: str) -> None:
-    """A frame's label has the recipe's keys, one class id in 1..6 per instance and, if it has handle_visibility,
-    one of those per instance; or UserError naming ``where``."""
+def check_label(label: dict, where: str, n_classes: int = len(NOCS)) -> None:
+    """A frame's label has the recipe's keys, one class id in 1..n_classes per instance and, if it has
+    handle_visibility, one of those per instance; or UserError naming ``where``."""
     for key in LABEL_KEYS:
         if key not in label:
             raise UserError(f"{where} has no key '{key}'")
     ids = np.asarray(label["class_ids"]).reshape(-1)
-    if len(ids) != len(label["instance_ids"]) or not np.all((ids >= 1) & (ids <= len(CATEGORIES))):
-        raise UserError(f"{where}: expected one class id in 1..{len(CATEGORIES)} per instance, got "
+    if len(ids) != len(label["instance_ids"]) or not np.all((ids >= 1) & (ids <= n_classes)):
+        raise UserError(f"{where}: expected one class id in 1..{n_classes} per instance, got "
                         f"{ids.tolist()} for {len(label['instance_ids'])} instances")
     vis = label.get("handle_visibility")  # optional (SPD's CAMERA labels have none), one per instance if there
     if vis is not None and np.asarray(vis).reshape(-1).shape != (len(label["instance_ids"]),):
@@ -142,9 +155,9 @@ def check_label(label: dict, where: str) -> None:
                         f"got {np.asarray(vis).reshape(-1).tolist()}")
 
 
-def read_frame(prefix: str) -> Frame:
+def read_frame(prefix: str, n_classes: int = len(NOCS)) -> Frame:
     label = read_label(prefix + "_label.pkl")
-    check_label(label, prefix + "_label.pkl")
+    check_label(label, prefix + "_label.pkl", n_classes)
     coord_bgr = read_coord_bgr(prefix + "_coord.png")
     return Frame(read_color(prefix + "_color.png"), read_depth(prefix + "_depth.png"),
                  read_mask(prefix + "_mask.png"), decode_coord(coord_bgr), label, coord_bgr)

@@ -69,7 +69,7 @@ class _Decode(torch.utils.data.Dataset):
     def __getitem__(self, k: int):
         src, prefix = self.frames[k]
         try:
-            frame = read_frame(str(src.root / prefix))
+            frame = read_frame(str(src.root / prefix), len(src.categories))
         except (UserError, OSError, ValueError, KeyError, pickle.UnpicklingError, EOFError):
             return None
         n = len(frame.label["instance_ids"])

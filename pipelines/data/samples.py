@@ -11,9 +11,11 @@ the translation, and per-point jitter. ``crop_instance`` decodes an instance onc
 Labels are read as stored: cam_T_obj = [sR | t], p_cam = s R p + t, where for mugs p and the
 label are in SPD's mug frame (SPD's preprocessing writes mug labels that way, and so does datagen:
 datagen/labels.py). Only the mugs' NOCS coordinates move, nocs <- s0 (nocs + T0) with the model's
-(T0, s0) of mug_meta.pkl. Symmetric classes (bottle, bowl, can) get the canonical rotation about y; with
-``hidden_mugs_symmetric`` so does a mug whose label says its handle is hidden (handle_visibility 0), as
-the NOCS protocol scores it (not in SPD: SPD's training labels have no handle visibility).
+(T0, s0) of mug_meta.pkl. Symmetric classes (the source's category set says which: bottle, bowl, can
+of the NOCS six) get the canonical rotation about y; with ``hidden_mugs_symmetric`` so does a mug whose
+label says its handle is hidden (handle_visibility 0), as the NOCS protocol scores it (not in SPD:
+SPD's training labels have no handle visibility). An N-fold symmetric category gets the nearest of its
+N equal poses to that canonical one (``nfold_canonical``).
 """
 
 from __future__ import annotations
@@ -24,13 +26,10 @@ import cv2
 import numpy as np
 
 from common.errors import UserError
-from datagen.categories import CATEGORIES
 from datagen.labels import to_mug_frame
 from datagen.nocs_io import decode_coord
 from pipelines.data.frames import Frame, FrameSource
 
-SYMMETRIC_IDS = tuple(CATEGORIES.index(c) for c in ("bottle", "bowl", "can"))  # 0-indexed
-MUG_ID = CATEGORIES.index("mug")
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 MIN_PIXELS = 64  # SPD drops instances with fewer valid-depth pixels
@@ -86,6 +85,31 @@ def symmetric_canonical(R: np.ndarray) -> np.ndarray:
     n = np.hypot(a, b)
     c, s = (1.0, 0.0) if n < 1e-12 else (a / n, b / n)
     return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+
+
+def nfold_canonical(R: np.ndarray, folds: int) -> np.ndarray:
+    """The rotation S about y by a multiple of 2 pi / folds with R S nearest to the continuous canonical pose
+    (``symmetric_canonical``): the one representative of an N-fold symmetric object's N equal poses."""
+    target = symmetric_canonical(R)
+    best, best_tr = np.eye(3), -np.inf
+    for k in range(folds):
+        a = 2 * np.pi * k / folds
+        c, s = np.cos(a), np.sin(a)
+        Sk = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+        tr = float(np.trace(target.T @ Sk))
+        if tr > best_tr + 1e-12:
+            best, best_tr = Sk, tr
+    return best
+
+
+def target_symmetry(R: np.ndarray, folds: int) -> np.ndarray:
+    """The rotation S about y that makes a training target unique: SPD's map (folds 0, continuous), the nearest
+    of the N equal poses (N-fold), the identity (folds 1, none)."""
+    if folds == 0:
+        return symmetric_canonical(R)
+    if folds >= 2:
+        return nfold_canonical(R, folds)
+    return np.eye(3)
 
 
 def color_jitter(rgb: np.ndarray, rng: np.random.Generator, brightness=0.2, contrast=0.2, saturation=0.2,
@@ -229,7 +253,8 @@ def instance_sample(inst: Instance, source: FrameSource, priors: np.ndarray, n_p
     if inst.model not in source.models:
         raise UserError(f"model '{inst.model}' of a label is not in the object models of {source.name}")
     model = np.asarray(source.models[inst.model], dtype=np.float32)
-    if cat == MUG_ID:  # the label is in the mug frame already; the coord map is not
+    category = source.categories.categories[cat]
+    if category.name == "mug":  # the label is in the mug frame already; the coord map is not
         if inst.model not in source.mug_meta:
             raise UserError(f"mug model '{inst.model}' is not in the mug meta of {source.name}")
         T0, s0 = source.mug_meta[inst.model]
@@ -239,8 +264,11 @@ def instance_sample(inst: Instance, source: FrameSource, priors: np.ndarray, n_p
         points = points + shift.astype(np.float32)
         t = t + shift
         points = points + np.clip(0.001 * rng.standard_normal(points.shape), -0.005, 0.005).astype(np.float32)
-    if cat in SYMMETRIC_IDS or (hidden_mugs_symmetric and cat == MUG_ID and not inst.handle_visible):
-        S = symmetric_canonical(R)
+    folds = category.symmetry.folds
+    if hidden_mugs_symmetric and category.hidden_symmetric and not inst.handle_visible:
+        folds = 0
+    if folds != 1:
+        S = target_symmetry(R, folds)
         R = R @ S
         nocs = (nocs @ S).astype(np.float32)
     sRT = np.eye(4)

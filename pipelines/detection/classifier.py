@@ -12,7 +12,7 @@ Input of one segment (``segment_inputs``), from its square crop around the mask'
   plane was found (else 0 and the heights are 0).
 
 Network: four stride-2 conv blocks (BatchNorm, ReLU) from ``width`` to 4 x ``width`` channels, global
-average pooling, the geometry through a small MLP, and a linear layer to ``len(CATEGORIES) + 1``
+average pooling, the geometry through a small MLP, and a linear layer to ``num_classes`` (K + 1)
 logits (0 = background). It runs in fp32 everywhere, so a run gives the same classifier on any
 machine.
 """
@@ -125,20 +125,20 @@ def _block(cin: int, cout: int) -> nn.Sequential:
 
 
 class CropClassifier(nn.Module):
-    """Logits (B, NUM_CLASSES) of crops (B, 5, S, S) and their geometry (B, N_GEOMETRY)."""
+    """Logits (B, num_classes) of crops (B, 5, S, S) and their geometry (B, N_GEOMETRY)."""
 
-    def __init__(self, width: int = 32):
+    def __init__(self, width: int = 32, num_classes: int = NUM_CLASSES):
         super().__init__()
         w = width
         self.features = nn.Sequential(_block(N_CHANNELS, w), _block(w, 2 * w), _block(2 * w, 4 * w),
                                       _block(4 * w, 4 * w), nn.AdaptiveAvgPool2d(1), nn.Flatten())
         self.geometry = nn.Sequential(nn.Linear(N_GEOMETRY, 32), nn.ReLU(inplace=True))
         self.head = nn.Sequential(nn.Dropout(0.2), nn.Linear(4 * w + 32, 128), nn.ReLU(inplace=True),
-                                  nn.Linear(128, NUM_CLASSES))
+                                  nn.Linear(128, num_classes))
 
     def forward(self, images: torch.Tensor, geo: torch.Tensor) -> torch.Tensor:
         B, C, S, _ = images.shape
         if C != N_CHANNELS or geo.shape != (B, N_GEOMETRY):
             raise ValueError(f"expected images (B, {N_CHANNELS}, S, S) and geometry (B, {N_GEOMETRY}), "
                              f"got {tuple(images.shape)} and {tuple(geo.shape)}")
-        return self.head(torch.cat([self.features(images), self.geometry(geo)], 1))  # (B, NUM_CLASSES)
+        return self.head(torch.cat([self.features(images), self.geometry(geo)], 1))  # (B, num_classes)

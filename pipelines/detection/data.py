@@ -1,7 +1,7 @@
 """NOCS-layout frames -> instance-segmentation targets for Mask R-CNN.
 
 Instances of a frame: the ids of ``_mask.png`` (255 = background) whose ``_meta.txt`` class id is
-1..6; distractors (class 0) and the room are background. Boxes come from the masks. This reads
+1..K (the category set's); distractors (class 0) and the room are background. Boxes come from the masks. This reads
 CAMERA25 / REAL275 frames as well as rendered ones (no label file is needed).
 
 Training images are scaled to the detector's input size (``model.input_scale``: INTER_AREA for
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from common.errors import UserError
-from datagen.categories import CATEGORIES
+from datagen.categories import NOCS
 from datagen.nocs_io import read_color, read_mask, read_meta
 from pipelines.config import DetectorConfig
 from pipelines.data.frames import FrameSource
@@ -36,15 +36,15 @@ class Instances:
     """The category instances of one frame."""
 
     ids: np.ndarray  # (K,) instance ids of _mask.png
-    class_ids: np.ndarray  # (K,) 1..6
+    class_ids: np.ndarray  # (K,) 1..n_classes
     masks: np.ndarray  # (K, H, W) bool
 
 
-def frame_instances(prefix: str) -> Instances:
+def frame_instances(prefix: str, n_classes: int = len(NOCS)) -> Instances:
     """The category instances of the frame at ``prefix`` (from _mask.png and _meta.txt), by instance id."""
     mask = read_mask(prefix + "_mask.png")
     classes = {m.inst_id: m.class_id for m in read_meta(prefix + "_meta.txt")}
-    ids = [i for i in np.unique(mask).tolist() if i != 255 and 1 <= classes.get(i, 0) <= len(CATEGORIES)]
+    ids = [i for i in np.unique(mask).tolist() if i != 255 and 1 <= classes.get(i, 0) <= n_classes]
     masks = np.stack([mask == i for i in ids]) if ids else np.zeros((0, *mask.shape), bool)
     return Instances(np.asarray(ids, np.int64), np.asarray([classes[i] for i in ids], np.int64), masks)
 
@@ -107,7 +107,7 @@ class DetectionDataset(torch.utils.data.Dataset):
         base = str(source.root / prefix)
         try:
             rgb = read_color(base + "_color.png")
-            inst = frame_instances(base)
+            inst = frame_instances(base, len(source.categories))
         except (UserError, OSError, ValueError):
             return None
         img, f = scale_image(rgb, self.cfg)

@@ -50,7 +50,7 @@ from datagen.nocs_io import read_color, read_depth
 from pipelines.config import DetectorConfig, PipelineConfig
 from pipelines.data.frames import FrameSource
 from pipelines.detection.checkpoint import read_detector_checkpoint
-from pipelines.detection.classifier import NUM_CLASSES, CropClassifier, segment_inputs, without_plane
+from pipelines.detection.classifier import CropClassifier, segment_inputs, without_plane
 from pipelines.detection.data import check_frames, frame_instances, masks_to_boxes
 from pipelines.detection.infer import FrameDetections
 from pipelines.detection.schedule import lr_at
@@ -100,10 +100,10 @@ def label_segments(seg_masks: np.ndarray, gt_masks: np.ndarray, gt_classes: np.n
 
 
 def _frame_samples(args) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    prefix, K, dc, index = args
+    prefix, K, dc, index, n_classes = args
     try:
         rgb, depth = read_rgbd(prefix)
-        inst = frame_instances(prefix)
+        inst = frame_instances(prefix, n_classes)
     except (UserError, OSError, ValueError):
         return None
     seg = frame_segments(depth, K, dc, index)
@@ -116,7 +116,7 @@ def _frame_samples(args) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
 
 def collect(sources: list[FrameSource], dc: DetectorConfig, workers: int = 0, progress: bool = True) -> Samples:
     """The training samples of every frame of ``sources`` (see the module doc)."""
-    jobs = [(str(s.root / p), s.K, dc, i) for s in {id(s): s for s in sources}.values()
+    jobs = [(str(s.root / p), s.K, dc, i, len(s.categories)) for s in {id(s): s for s in sources}.values()
             for i, p in enumerate(s.prefixes)]
     if not jobs:
         raise UserError("the detector has no training frames")
@@ -177,11 +177,12 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
     dc = cfg.detector
     ensure_dir(last.parent)
     torch.manual_seed(dc.seed)
-    net = CropClassifier(dc.classifier_width)
+    num_classes = len(cfg.categories) + 1
+    net = CropClassifier(dc.classifier_width, num_classes)
     opt = torch.optim.AdamW(net.parameters(), lr=dc.lr, weight_decay=dc.weight_decay)
     start, step, history = 0, 0, []
     if resume and last.is_file():
-        state = read_detector_checkpoint(last, expect=dc)[0]
+        state = read_detector_checkpoint(last, expect=dc, categories=cfg.categories)[0]
         net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])  # the dropout masks go on as in one run
@@ -204,7 +205,7 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
     data = collect(sources, dc, workers=dc.workers, progress=progress)
     collect_s = time.perf_counter() - t0
     if progress:
-        counts = np.bincount(data.labels, minlength=NUM_CLASSES)
+        counts = np.bincount(data.labels, minlength=num_classes)
         print(f"detector: {len(data.labels)} samples from the training frames in {collect_s:.0f} s "
               f"(background {counts[0]}, categories {counts[1:].tolist()}; {data.skipped} frames failed to load)",
               flush=True)
@@ -251,7 +252,8 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
                "samples_per_s": round(seen / max(secs, 1e-9), 1), "samples": len(labels)}
         history.append(row)
         state = {"version": 1, "kind": "detector", "detector_kind": "depth", "epoch": epoch, "step": step,
-                 "num_classes": NUM_CLASSES, "config": to_dict(cfg), "model_config": to_dict(dc),
+                 "num_classes": num_classes, "categories": cfg.categories.describe(), "config": to_dict(cfg),
+                 "model_config": to_dict(dc),
                  "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
                  "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "history": history,
                  "collect_seconds": round(collect_s, 2), "frames_skipped": data.skipped}
@@ -301,7 +303,7 @@ class DepthDetector:
             return empty
         x = segment_inputs(rgb, depth, K, seg.masks, seg.plane, self.dc.crop)
         logits = self.net(torch.from_numpy(x.images).to(self.device), torch.from_numpy(x.geometry).to(self.device))
-        probs = logits.float().softmax(1)[:, 1:].cpu().numpy()  # (N, 6)
+        probs = logits.float().softmax(1)[:, 1:].cpu().numpy()  # (N, K)
         seg_i, cls = np.nonzero(probs >= MIN_SCORE)
         scores = probs[seg_i, cls]
         order = np.argsort(-scores, kind="stable")
@@ -330,7 +332,7 @@ def suppress_contained(masks: np.ndarray, seg_i: np.ndarray, cls: np.ndarray, ov
 
 
 def build_depth_detector(state: dict, dc: DetectorConfig, path) -> DepthDetector:
-    net = CropClassifier(dc.classifier_width)
+    net = CropClassifier(dc.classifier_width, int(state["num_classes"]))
     try:
         net.load_state_dict(state["model"])
     except RuntimeError as e:

@@ -2,7 +2,7 @@
 
 A file ``results_<split>_<scene>_<frame>.pkl`` (``pipelines.data.frames.detections_path``) is a pickled
 dict (protocol 2): ``rois`` (N, 4) int32 [y1, x1, y2, x2] (y2, x2 exclusive), ``class_ids`` (N,)
-int32 1..6, ``scores`` (N,) float32, ``masks`` (H, W, N) bool at the frame's size, and
+int32 1..K, ``scores`` (N,) float32, ``masks`` (H, W, N) bool at the frame's size, and
 ``image_path`` (the frame prefix). Only detections with score >= ``detector.min_score`` are kept
 there; COCO AP is computed on every detection above 0.05 (torchvision's threshold), as COCO does.
 
@@ -37,7 +37,7 @@ class FrameDetections:
 
     prefix: str
     boxes: np.ndarray  # (N, 4) float x1, y1, x2, y2
-    class_ids: np.ndarray  # (N,) 1..6
+    class_ids: np.ndarray  # (N,) 1..K
     scores: np.ndarray  # (N,)
     masks: np.ndarray  # (N, H, W) bool
 

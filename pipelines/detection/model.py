@@ -1,7 +1,8 @@
 """torchvision's Mask R-CNN with a ResNet-FPN backbone, built from a ``detector:`` config section.
 
-Classes: 0 = background (distractors and the room too), 1..6 = bottle, bowl, camera, can, laptop,
-mug (``datagen.categories``), so the network has 7 classes. Nothing is fetched: the network starts
+Classes: 0 = background (distractors and the room too), 1..K = the config's category set
+(``datagen.categories``; the NOCS six: bottle, bowl, camera, can, laptop, mug), so the network has K + 1
+classes. Nothing is fetched: the network starts
 from scratch (GroupNorm in the backbone) or from a torchvision weights file the user names
 (``detector.weights``: a Mask R-CNN state dict, whose class-specific heads are re-initialised when
 their class count differs, or an ImageNet ResNet state dict for the backbone).
@@ -27,10 +28,10 @@ from torch import nn
 from torchvision.models.detection.transform import GeneralizedRCNNTransform
 
 from common.errors import UserError
-from datagen.categories import CATEGORIES
+from datagen.categories import NOCS
 from pipelines.config import DetectorConfig
 
-NUM_CLASSES = len(CATEGORIES) + 1  # + background
+NUM_CLASSES = len(NOCS) + 1  # the NOCS six + background; a set of K categories has K + 1
 _HEADS = ("roi_heads.box_predictor.", "roi_heads.mask_predictor.mask_fcn_logits.")
 
 
@@ -66,7 +67,7 @@ def _backbone(cfg: DetectorConfig, trainable: int) -> nn.Module:
                            cfg.fpn_channels, extra_blocks=LastLevelMaxPool())
 
 
-def build_detector(cfg: DetectorConfig, load_weights: bool = True) -> nn.Module:
+def build_detector(cfg: DetectorConfig, load_weights: bool = True, num_classes: int = NUM_CLASSES) -> nn.Module:
     """The Mask R-CNN of ``cfg`` (weights from ``cfg.weights`` when given and ``load_weights``: a resumed or
     loaded checkpoint holds every tensor). Initialisation draws from torch's global generator
     (torchvision's modules do): seed it first for a reproducible network."""
@@ -77,7 +78,7 @@ def build_detector(cfg: DetectorConfig, load_weights: bool = True) -> nn.Module:
     trainable = 3 if cfg.weights and cfg.resolved_norm == "frozen_batch" else 5
     anchors = AnchorGenerator(tuple((s,) for s in cfg.anchor_sizes), ((0.5, 1.0, 2.0),) * len(cfg.anchor_sizes))
     side = min(cfg.width, cfg.height)
-    net = MaskRCNN(_backbone(cfg, trainable), num_classes=NUM_CLASSES, min_size=side,
+    net = MaskRCNN(_backbone(cfg, trainable), num_classes=num_classes, min_size=side,
                    max_size=max(cfg.width, cfg.height), rpn_anchor_generator=anchors,
                    rpn_post_nms_top_n_train=cfg.rpn_post_nms_train, rpn_pre_nms_top_n_train=2 * cfg.rpn_post_nms_train,
                    box_batch_size_per_image=cfg.box_batch_per_image, box_detections_per_img=cfg.max_detections,

@@ -26,11 +26,12 @@ from tqdm import tqdm
 from common.configtools import to_dict
 from common.errors import UserError
 from common.fileio import atomic_write, ensure_dir
+from datagen.categories import CategorySet
 from pipelines.config import DetectorConfig, PipelineConfig
 from pipelines.data.datasets import worker_init
 from pipelines.detection.checkpoint import ARCH_KEYS, read_detector_checkpoint
 from pipelines.detection.data import DetectionDataset, check_frames, collate
-from pipelines.detection.model import NUM_CLASSES, build_detector, use_autocast
+from pipelines.detection.model import build_detector, use_autocast
 from pipelines.detection.schedule import lr_at
 from pipelines.training import distributed as ddp
 from pipelines.training.loop import (
@@ -58,15 +59,17 @@ def _optimizer(net: torch.nn.Module, dc: DetectorConfig) -> torch.optim.Optimize
     return torch.optim.SGD(params, lr=dc.lr, momentum=dc.momentum, weight_decay=dc.weight_decay)
 
 
-def load_detector(path: str | Path, expect: DetectorConfig | None = None
+def load_detector(path: str | Path, expect: DetectorConfig | None = None, categories: CategorySet | None = None
                   ) -> tuple[torch.nn.Module, DetectorConfig, dict]:
     """The detector of a checkpoint, in eval mode, with its config and state; UserError when the file is
-    not a detector checkpoint, has another class count, or another architecture than ``expect``."""
-    state, dc = read_detector_checkpoint(path, expect)
+    not a detector checkpoint, was trained for other categories than ``categories``, or has another
+    architecture than ``expect``."""
+    state, dc = read_detector_checkpoint(path, expect, categories)
     if dc.kind != "maskrcnn":
         raise UserError(f"detector checkpoint {path} holds a {dc.kind} detector, not a Mask R-CNN (open_detector)")
     # the checkpoint holds every weight: the weights file it started from is not needed (nor read) again
-    net = build_detector(dataclasses.replace(dc, norm=dc.resolved_norm), load_weights=False)
+    net = build_detector(dataclasses.replace(dc, norm=dc.resolved_norm), load_weights=False,
+                         num_classes=int(state["num_classes"]))
     try:
         net.load_state_dict(state["model"])
     except RuntimeError as e:
@@ -97,19 +100,21 @@ class MaskRCNNDetector:
         return detect_images(self.net, self.dc, rgbs, prefixes)
 
 
-def open_detector(path: str | Path, expect: DetectorConfig | None = None, thresholds: DetectorConfig | None = None):
+def open_detector(path: str | Path, expect: DetectorConfig | None = None, thresholds: DetectorConfig | None = None,
+                  categories: CategorySet | None = None):
     """The detector of a checkpoint, of either kind, ready to ``detect``; with its state.
 
     thresholds: the config whose min_score, max_detections, precision and device apply (default: the checkpoint's).
+    categories: the set the detector must have been trained for (checked when given).
     """
-    state, dc = read_detector_checkpoint(path, expect)
+    state, dc = read_detector_checkpoint(path, expect, categories)
     use = dataclasses.replace(thresholds, **{k: getattr(dc, k) for k in ARCH_KEYS[dc.kind] if k != "resolved_norm"}) \
         if thresholds is not None else dc
     if dc.kind == "depth":
         from pipelines.detection.depth_detector import build_depth_detector
 
         return build_depth_detector(state, use, path), state
-    net, _, _ = load_detector(path, expect)
+    net, _, _ = load_detector(path, expect, categories)
     return MaskRCNNDetector(net, use), state
 
 
@@ -139,12 +144,14 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
     torch.manual_seed(dc.seed)  # torchvision's initialisers draw from the global generator (DDP: rank 0's win)
     resuming = resume and last.is_file()
     if resuming:
-        state = read_detector_checkpoint(last, expect=dc)[0]
+        state = read_detector_checkpoint(last, expect=dc, categories=cfg.categories)[0]
         if bool(state["model_config"].get("weights")) != bool(dc.weights):
             raise UserError(f"detector checkpoint {last} was trained {'from' if dc.weights == '' else 'without'} a "
                             f"weights file and the config says otherwise (detector.weights); use a new --out folder")
     # resumed: the checkpoint holds every tensor, the weights file is not read again
-    net = use_autocast(build_detector(dc, load_weights=not resuming).to(device), amp, device.type)
+    num_classes = len(cfg.categories) + 1
+    net = use_autocast(build_detector(dc, load_weights=not resuming, num_classes=num_classes).to(device), amp,
+                       device.type)
     opt = _optimizer(net, dc)
     start, step, history = 0, 0, []
     if resuming:
@@ -224,8 +231,8 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
                "images_per_s": round(images / max(secs, 1e-9), 3), "skipped": int(skipped), "processes": d.world}
         history.append(row)
         if main:
-            state = {"version": 1, "kind": "detector", "epoch": epoch, "step": step, "num_classes": NUM_CLASSES,
-                     "config": to_dict(cfg), "model_config": to_dict(dc),
+            state = {"version": 1, "kind": "detector", "epoch": epoch, "step": step, "num_classes": num_classes,
+                     "categories": cfg.categories.describe(), "config": to_dict(cfg), "model_config": to_dict(dc),
                      "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
                      "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "history": history}
             atomic_write(last, lambda p, state=state: torch.save(state, p))

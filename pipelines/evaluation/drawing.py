@@ -6,8 +6,12 @@ camera frame (metres) and projected with the pinhole intrinsics (fx, fy, cx, cy)
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import cv2
 import numpy as np
+
+from datagen.categories import NOCS
 
 GREEN = (0, 200, 0)
 RED = (230, 30, 30)
@@ -58,15 +62,20 @@ def draw_results(rgb: np.ndarray, result: dict, K) -> np.ndarray:
     return img
 
 
-# one colour per category (bottle, bowl, camera, can, laptop, mug), RGB
-CATEGORY_COLORS = ((230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180))
+# one colour per category (bottle, bowl, camera, can, laptop, mug, then the further ones of a larger set), RGB
+CATEGORY_COLORS = ((230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
+                   (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212), (0, 128, 128), (170, 110, 40))
 
 
-def draw_detections(rgb: np.ndarray, det: dict, alpha: float = 0.45) -> np.ndarray:
-    """Detected masks (SPD layout: masks (H, W, N), class_ids 1..6, scores, rois) on a copy of ``rgb``:
-    a tinted mask and its outline in the category's colour, and "category score" at the box's corner."""
-    from datagen.categories import CATEGORIES
+def category_color(c: int) -> tuple[int, int, int]:
+    """The colour of 0-based category index ``c`` (cycling past the table)."""
+    return CATEGORY_COLORS[c % len(CATEGORY_COLORS)]
 
+
+def draw_detections(rgb: np.ndarray, det: dict, alpha: float = 0.45, names: Sequence[str] = NOCS.names
+                    ) -> np.ndarray:
+    """Detected masks (SPD layout: masks (H, W, N), class_ids 1..K of ``names``, scores, rois) on a copy of
+    ``rgb``: a tinted mask and its outline in the category's colour, and "category score" at the box's corner."""
     img = np.ascontiguousarray(rgb.copy())
     masks = np.asarray(det["masks"], dtype=bool)
     if masks.ndim != 3 or masks.shape[:2] != img.shape[:2]:
@@ -74,15 +83,15 @@ def draw_detections(rgb: np.ndarray, det: dict, alpha: float = 0.45) -> np.ndarr
     order = np.argsort(np.asarray(det["scores"]))  # the best drawn last, on top
     for k in order:
         c = int(np.asarray(det["class_ids"]).reshape(-1)[k])
-        if not 1 <= c <= len(CATEGORIES):
+        if not 1 <= c <= len(names):
             continue
-        color = np.array(CATEGORY_COLORS[c - 1], np.float32)
+        color = np.array(category_color(c - 1), np.float32)
         m = masks[:, :, k]
         img[m] = (img[m] * (1 - alpha) + color * alpha).astype(np.uint8)
         contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(img, contours, -1, tuple(int(x) for x in color), 1, cv2.LINE_AA)
         y1, x1 = (int(v) for v in np.asarray(det["rois"][k])[:2])
-        text = f"{CATEGORIES[c - 1]} {float(np.asarray(det['scores']).reshape(-1)[k]):.2f}"
+        text = f"{names[c - 1]} {float(np.asarray(det['scores']).reshape(-1)[k]):.2f}"
         org = (max(x1, 0), max(y1 - 3, 10))
         cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.4, tuple(int(x) for x in color), 1, cv2.LINE_AA)

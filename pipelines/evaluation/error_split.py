@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datagen.categories import CATEGORIES
-from pipelines.evaluation.metrics import check_result, is_symmetric, pose_errors
+from datagen.categories import NOCS, CategorySet
+from pipelines.evaluation.metrics import check_result, pose_errors, symmetry_folds
 
 FAILURE_RATIO = 2.0
 MIN_BOX_IOU = 0.5
@@ -65,25 +65,26 @@ class CategoryErrors:
     scale_failures: int
 
 
-def error_split(results: Sequence[Mapping]) -> dict[str, CategoryErrors]:
+def error_split(results: Sequence[Mapping], categories: CategorySet = NOCS) -> dict[str, CategoryErrors]:
     """Per-category medians of the pairs' errors and their scale failures, over every image of ``results``."""
-    per: dict[int, list[tuple[float, float, float]]] = {c: [] for c in range(1, len(CATEGORIES) + 1)}
+    per: dict[int, list[tuple[float, float, float]]] = {c: [] for c in range(1, len(categories) + 1)}
     for res in results:
         r = check_result(res)
         pairs = pair_predictions(r)
         if not pairs:
             continue
         p_idx, g_idx = (np.array(v) for v in zip(*pairs))
-        sym = is_symmetric(r["gt_class_ids"][g_idx], r["gt_handle_visibility"][g_idx])
+        sym = symmetry_folds(r["gt_class_ids"][g_idx], r["gt_handle_visibility"][g_idx], categories)
         err = pose_errors(r["pred_RTs"][p_idx], r["gt_RTs"][g_idx], sym)  # (K, 2) degrees, cm
         s_p = np.cbrt(np.linalg.det(r["pred_RTs"][p_idx, :3, :3]))
         s_g = np.cbrt(np.linalg.det(r["gt_RTs"][g_idx, :3, :3]))
         ratio = s_p * np.linalg.norm(r["pred_scales"][p_idx], axis=1) / np.maximum(
             s_g * np.linalg.norm(r["gt_scales"][g_idx], axis=1), 1e-12)
         for c, e, q in zip(r["gt_class_ids"][g_idx], err, ratio):
-            per[int(c)].append((float(e[0]), float(e[1]), float(q)))
+            if int(c) in per:
+                per[int(c)].append((float(e[0]), float(e[1]), float(q)))
     out = {}
-    for c, name in enumerate(CATEGORIES, start=1):
+    for c, name in enumerate(categories.names, start=1):
         v = np.array(per[c]).reshape(-1, 3)
         med = np.median(v, axis=0) if len(v) else np.full(3, np.nan)
         fails = int(((v[:, 2] > FAILURE_RATIO) | (v[:, 2] < 1 / FAILURE_RATIO)).sum()) if len(v) else 0

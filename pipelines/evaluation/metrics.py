@@ -5,8 +5,8 @@ Conventions
 - Poses ``sRT`` (4, 4) = ``[[s R, t], [0, 0, 0, 1]]`` map NOCS coordinates to the camera frame
   (OpenCV, metres); sizes (3,) are model extents in NOCS units, so a box is the 8 corners of
   ``+-size / 2`` transformed by ``sRT``.
-- Class ids 1..6 = bottle, bowl, camera, can, laptop, mug (``datagen.categories``); other ids
-  are ignored, as in the reference code.
+- Class ids 1..K = the categories of the set (``datagen.categories``; the NOCS six by default:
+  bottle, bowl, camera, can, laptop, mug); other ids are ignored, as in the reference code.
 - Rotation errors in degrees, translation errors in centimetres; 3D IoU thresholds are
   fractions; every AP is a fraction in [0, 1].
 
@@ -20,13 +20,15 @@ The protocol (shared/spec/eval.md):
 2. Symmetric cases (bottle, bowl, can; mug when the GT's handle is hidden, handle_visibility 0):
    IoU = max over k = 0..19 of IoU(pred_sRT @ Ry(2 pi k / 20), gt); rotation error = angle between
    the two y axes. Otherwise the angle of ``R1 R2^T`` (cosine clipped to [-1, 1]), where each
-   ``R = M / cbrt(det M)`` of the 3x3 block M.
+   ``R = M / cbrt(det M)`` of the 3x3 block M. A category of N-fold symmetry (not in NOCS, whose six
+   are continuous or none) takes both the IoU and the angle at the best of ``pred_sRT @ Ry(2 pi k / N)``,
+   k = 0..N-1.
 3. Per image and class: predictions sorted by descending score; IoU matching per threshold
    (:func:`match_by_iou`); pose matching (:func:`match_by_pose`) among the predictions and GTs
    matched at IoU 0.1 (``use_matches_for_pose``), so GTs missed at IoU 0.1 do not count in the
    pose recall (as in the reference).
-4. AP per class over all images (:func:`average_precision`); the mean is the plain mean of the six
-   per-class APs. A class without any GT gets AP 0 (the reference gives 0 without predictions and
+4. AP per class over all images (:func:`average_precision`); the mean is the plain mean of the
+   per-class APs (the six of NOCS). A class without any GT gets AP 0 (the reference gives 0 without predictions and
    NaN with some).
 
 Faithfulness details: pairwise IoUs are stored in float32 before matching and recalls are
@@ -44,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from datagen.categories import CATEGORIES, SYMMETRIC
+from datagen.categories import NOCS, CategorySet
 
 IOU_THRESHOLDS: tuple[float, ...] = tuple(i / 100 for i in range(101))
 DEGREE_THRESHOLDS: tuple[float, ...] = tuple(float(d) for d in range(61)) + (360.0,)
@@ -59,8 +61,6 @@ _SUMMARY_POSE = {"5deg2cm": (5, 2), "5deg5cm": (5, 5), "5deg10cm": (5, 10), "10d
                  "10deg5cm": (10, 5), "10deg10cm": (10, 10)}
 RESULT_KEYS: tuple[str, ...] = ("gt_class_ids", "gt_bboxes", "gt_RTs", "gt_scales", "gt_handle_visibility",
                                 "pred_class_ids", "pred_bboxes", "pred_scores", "pred_RTs", "pred_scales")
-_SYMMETRIC_IDS = frozenset(i + 1 for i, c in enumerate(CATEGORIES) if c in SYMMETRIC)
-_MUG_ID = CATEGORIES.index("mug") + 1
 # corner signs in the reference's order (the published formula pairs corner k with corner k)
 _CORNER_SIGNS = 0.5 * np.array([[1, 1, 1], [1, 1, -1], [-1, 1, 1], [-1, 1, -1],
                                 [1, -1, 1], [1, -1, -1], [-1, -1, 1], [-1, -1, -1]], dtype=np.float64)
@@ -130,33 +130,56 @@ def y_rotation(theta: np.ndarray) -> np.ndarray:
     return m
 
 
-def is_symmetric(class_ids: np.ndarray, handle_visibility: np.ndarray) -> np.ndarray:
-    """(K,) class ids and GT handle visibilities -> (K,) bool: the y-symmetric cases of the protocol."""
+def symmetry_folds(class_ids: np.ndarray, handle_visibility: np.ndarray, categories: CategorySet = NOCS
+                   ) -> np.ndarray:
+    """(K,) class ids and GT handle visibilities -> (K,) int: each GT's symmetry about y as the protocol scores
+    it: 0 continuous (bottle, bowl, can; a mug whose handle is hidden), N >= 2 N-fold, 1 none."""
     class_ids = np.asarray(class_ids)
     handle_visibility = np.asarray(handle_visibility)
     if class_ids.shape != handle_visibility.shape:
         raise ValueError(f"class_ids and handle_visibility must have the same shape (K,), got {class_ids.shape} "
                          f"and {handle_visibility.shape}")
-    return np.isin(class_ids, list(_SYMMETRIC_IDS)) | ((class_ids == _MUG_ID) & (handle_visibility == 0))
+    table = np.array([1, *categories.folds()], dtype=np.int64)  # class id -> folds (0: background, none)
+    hidden = np.zeros(len(categories) + 1, dtype=bool)
+    hidden[[i + 1 for i in categories.hidden_symmetric_ids()]] = True
+    ids = class_ids.astype(np.int64)
+    ids = np.where((ids >= 1) & (ids <= len(categories)), ids, 0)  # ids outside the set: none (ignored later)
+    return np.where(hidden[ids] & (handle_visibility == 0), 0, table[ids])
+
+
+def is_symmetric(class_ids: np.ndarray, handle_visibility: np.ndarray, categories: CategorySet = NOCS
+                 ) -> np.ndarray:
+    """(K,) bool: the continuously y-symmetric cases of the protocol (``symmetry_folds`` == 0)."""
+    return symmetry_folds(class_ids, handle_visibility, categories) == 0
+
+
+def _as_folds(symmetric: np.ndarray) -> np.ndarray:
+    """Per pair folds (``symmetry_folds``); a bool array reads as continuous (True) or none (False)."""
+    symmetric = np.asarray(symmetric)
+    return np.where(symmetric, 0, 1).astype(np.int64) if symmetric.dtype == bool else symmetric.astype(np.int64)
 
 
 def _check_pairs(pred_sRT: np.ndarray, gt_sRT: np.ndarray, symmetric: np.ndarray) -> tuple[np.ndarray, ...]:
     pred_sRT = _arr("pred_sRT", pred_sRT, (4, 4), "(K, 4, 4)")
     gt_sRT = _arr("gt_sRT", gt_sRT, (4, 4), "(K, 4, 4)")
-    symmetric = np.asarray(symmetric, dtype=bool)
-    if pred_sRT.ndim != 3 or gt_sRT.shape != pred_sRT.shape or symmetric.shape != pred_sRT.shape[:1]:
+    folds = _as_folds(symmetric)
+    if pred_sRT.ndim != 3 or gt_sRT.shape != pred_sRT.shape or folds.shape != pred_sRT.shape[:1]:
         raise ValueError(f"pred_sRT, gt_sRT must be (K, 4, 4) and symmetric (K,), got {pred_sRT.shape}, "
-                         f"{gt_sRT.shape} and {symmetric.shape}")
-    return pred_sRT, gt_sRT, symmetric
+                         f"{gt_sRT.shape} and {folds.shape}")
+    if (folds < 0).any():
+        raise ValueError(f"symmetry folds must be 0 (continuous), 1 (none) or N >= 2, got {np.unique(folds)}")
+    return pred_sRT, gt_sRT, folds
 
 
 def symmetric_iou_3d(pred_sRT: np.ndarray, gt_sRT: np.ndarray, pred_size: np.ndarray, gt_size: np.ndarray,
                      symmetric: np.ndarray, formula: str = "published") -> np.ndarray:
     """The protocol's 3D IoU of K pairs: (K, 4, 4), (K, 4, 4), (K, 3), (K, 3), symmetric (K,) -> (K,).
 
-    Where ``symmetric``, the maximum over ``pred_sRT @ Ry(2 pi k / 20)``, k = 0..19 (starting at 0).
+    ``symmetric``: bool (continuous or none) or the folds of ``symmetry_folds``. Continuous: the maximum over
+    ``pred_sRT @ Ry(2 pi k / 20)``, k = 0..19 (starting at 0), as the protocol has it; N-fold: the maximum
+    over ``pred_sRT @ Ry(2 pi k / N)``, k = 0..N-1.
     """
-    pred_sRT, gt_sRT, symmetric = _check_pairs(pred_sRT, gt_sRT, symmetric)
+    pred_sRT, gt_sRT, folds = _check_pairs(pred_sRT, gt_sRT, symmetric)
     k = len(pred_sRT)
     pred_size = _arr("pred_size", pred_size, (3,), "(K, 3)")
     gt_size = _arr("gt_size", gt_size, (3,), "(K, 3)")
@@ -164,12 +187,15 @@ def symmetric_iou_3d(pred_sRT: np.ndarray, gt_sRT: np.ndarray, pred_size: np.nda
         raise ValueError(f"pred_size and gt_size must be ({k}, 3), got {pred_size.shape} and {gt_size.shape}")
     gt_corners = box_corners_camera(gt_sRT, gt_size)
     out = iou_3d(pred_sRT, gt_sRT, pred_size, gt_size, formula)
-    if symmetric.any():
-        s = np.nonzero(symmetric)[0]
-        rots = y_rotation(2 * np.pi * np.arange(N_SYMMETRY_ROTATIONS) / N_SYMMETRY_ROTATIONS)  # (20, 4, 4)
-        rotated = np.matmul(pred_sRT[s, None], rots[None])  # (S, 20, 4, 4)
-        corners = box_corners_camera(rotated, pred_size[s, None, :])  # (S, 20, 8, 3)
-        ious = _iou_from_corners(corners, gt_corners[s, None], formula)  # (S, 20)
+    for n in np.unique(folds):
+        if n == 1:
+            continue
+        steps = N_SYMMETRY_ROTATIONS if n == 0 else int(n)
+        s = np.nonzero(folds == n)[0]
+        rots = y_rotation(2 * np.pi * np.arange(steps) / steps)  # (R, 4, 4)
+        rotated = np.matmul(pred_sRT[s, None], rots[None])  # (S, R, 4, 4)
+        corners = box_corners_camera(rotated, pred_size[s, None, :])  # (S, R, 8, 3)
+        ious = _iou_from_corners(corners, gt_corners[s, None], formula)  # (S, R)
         out[s] = np.fmax.reduce(ious, axis=1, initial=0.0)
     return out
 
@@ -177,17 +203,23 @@ def symmetric_iou_3d(pred_sRT: np.ndarray, gt_sRT: np.ndarray, pred_size: np.nda
 def pose_errors(pred_sRT: np.ndarray, gt_sRT: np.ndarray, symmetric: np.ndarray) -> np.ndarray:
     """Rotation (degrees) and translation (cm) errors of K pairs: (K, 4, 4), (K, 4, 4), (K,) -> (K, 2).
 
-    ``R = M / cbrt(det M)``; symmetric pairs: the angle between the y axes; others: the angle of
-    ``R1 R2^T``; shift = ``||t1 - t2|| * 100``. Degenerate poses (det 0) give NaN, which never passes.
+    ``R = M / cbrt(det M)``; continuous pairs: the angle between the y axes; N-fold pairs: the least angle of
+    ``R1 Ry(2 pi k / N) R2^T`` over k; others: the angle of ``R1 R2^T``; shift = ``||t1 - t2|| * 100``.
+    ``symmetric`` as in ``symmetric_iou_3d``. Degenerate poses (det 0) give NaN, which never passes.
     """
-    pred_sRT, gt_sRT, symmetric = _check_pairs(pred_sRT, gt_sRT, symmetric)
+    pred_sRT, gt_sRT, folds = _check_pairs(pred_sRT, gt_sRT, symmetric)
     with np.errstate(divide="ignore", invalid="ignore"):
         r1 = pred_sRT[:, :3, :3] / np.cbrt(np.linalg.det(pred_sRT[:, :3, :3]))[:, None, None]
         r2 = gt_sRT[:, :3, :3] / np.cbrt(np.linalg.det(gt_sRT[:, :3, :3]))[:, None, None]
         y1, y2 = r1[:, :, 1], r2[:, :, 1]
         cos_sym = (y1 * y2).sum(axis=1) / (np.linalg.norm(y1, axis=1) * np.linalg.norm(y2, axis=1))
         cos_full = ((r1 * r2).sum(axis=(1, 2)) - 1.0) / 2.0  # trace(R1 R2^T) = sum(R1 * R2)
-        cos = np.where(symmetric, cos_sym, cos_full)
+        for n in np.unique(folds[folds >= 2]):
+            s = np.nonzero(folds == n)[0]
+            rots = y_rotation(2 * np.pi * np.arange(n) / n)[:, :3, :3]  # (N, 3, 3)
+            turned = np.matmul(r1[s, None], rots[None])  # (S, N, 3, 3)
+            cos_full[s] = (((turned * r2[s, None]).sum(axis=(2, 3)) - 1.0) / 2.0).max(axis=1)
+        cos = np.where(folds == 0, cos_sym, cos_full)
         theta = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     shift = np.linalg.norm(pred_sRT[:, :3, 3] - gt_sRT[:, :3, 3], axis=1) * 100.0
     return np.stack([theta, shift], axis=1)
@@ -343,9 +375,9 @@ def check_result(result: Mapping) -> dict[str, np.ndarray]:
 class NOCSMetrics:
     """AP of the protocol for one IoU formula: per class (rows in ``classes`` order) and the mean.
 
-    iou_ap (6, T) over ``iou_thresholds``; pose_ap (6, D, S) over ``degree_thresholds`` x
-    ``shift_thresholds`` (the last entries 360 deg / 100 cm stand for "any"); n_gt (6,) GTs per
-    class; n_gt_pose (6,) GTs that entered pose matching (matched at IoU 0.1).
+    iou_ap (K, T) over ``iou_thresholds``; pose_ap (K, D, S) over ``degree_thresholds`` x
+    ``shift_thresholds`` (the last entries 360 deg / 100 cm stand for "any"); n_gt (K,) GTs per
+    class; n_gt_pose (K,) GTs that entered pose matching (matched at IoU 0.1); K = len(classes).
     """
 
     formula: str
@@ -357,7 +389,7 @@ class NOCSMetrics:
     n_gt: np.ndarray
     n_gt_pose: np.ndarray
     n_images: int
-    classes: tuple[str, ...] = field(default=CATEGORIES)
+    classes: tuple[str, ...] = field(default=NOCS.names)
 
     @property
     def mean_iou_ap(self) -> np.ndarray:
@@ -391,16 +423,16 @@ class NOCSMetrics:
         return {key: out[key] for key in SUMMARY_KEYS}
 
     def iou_curve(self) -> tuple[np.ndarray, np.ndarray]:
-        """AP vs 3D IoU threshold: thresholds (T,), AP (7, T) (six classes, then the mean)."""
+        """AP vs 3D IoU threshold: thresholds (T,), AP (K + 1, T) (the classes, then the mean)."""
         return self.iou_thresholds, np.vstack([self.iou_ap, self.mean_iou_ap])
 
     def rotation_curve(self) -> tuple[np.ndarray, np.ndarray]:
-        """AP vs rotation threshold at any shift: degrees (D-1,) without the 360, AP (7, D-1)."""
+        """AP vs rotation threshold at any shift: degrees (D-1,) without the 360, AP (K + 1, D-1)."""
         ap = np.vstack([self.pose_ap[:, :-1, -1], self.mean_pose_ap[None, :-1, -1]])
         return self.degree_thresholds[:-1], ap
 
     def translation_curve(self) -> tuple[np.ndarray, np.ndarray]:
-        """AP vs translation threshold at any rotation: cm (S-1,) without the 100, AP (7, S-1)."""
+        """AP vs translation threshold at any rotation: cm (S-1,) without the 100, AP (K + 1, S-1)."""
         ap = np.vstack([self.pose_ap[:, -1, :-1], self.mean_pose_ap[None, -1, :-1]])
         return self.shift_thresholds[:-1], ap
 
@@ -409,9 +441,10 @@ def evaluate(results: Sequence[Mapping], formulas: Sequence[str] = FORMULAS,
              iou_thresholds: Sequence[float] = IOU_THRESHOLDS,
              degree_thresholds: Sequence[float] = DEGREE_THRESHOLDS,
              shift_thresholds: Sequence[float] = SHIFT_THRESHOLDS,
-             pose_iou_threshold: float = POSE_IOU_THRESHOLD, use_matches_for_pose: bool = True
-             ) -> dict[str, NOCSMetrics]:
-    """The whole protocol over a list of per-image results dicts (see :func:`check_result`).
+             pose_iou_threshold: float = POSE_IOU_THRESHOLD, use_matches_for_pose: bool = True,
+             categories: CategorySet = NOCS) -> dict[str, NOCSMetrics]:
+    """The whole protocol over a list of per-image results dicts (see :func:`check_result`); class id k + 1 is
+    ``categories``' k-th category, whose symmetry the matching uses (``symmetry_folds``).
 
     Returns {formula: NOCSMetrics} for each of ``formulas`` ("published", "corrected"). Pose
     errors do not depend on the formula, but the IoU-0.1 matches that select the pose pairs do.
@@ -432,7 +465,7 @@ def evaluate(results: Sequence[Mapping], formulas: Sequence[str] = FORMULAS,
             raise ValueError(f"results entry {k}: {e}") from None
 
     # groups: one per (image, class) with both lists; pairs laid out as contiguous M x N blocks
-    n_cls = len(CATEGORIES)
+    n_cls = len(categories)
     groups = []  # (class index, preds in score order, gts, offset)
     n_gt = np.zeros(n_cls, dtype=np.int64)
     pi_parts, gj_parts, img_parts = [], [], []
@@ -462,7 +495,7 @@ def evaluate(results: Sequence[Mapping], formulas: Sequence[str] = FORMULAS,
         cat = {key: np.concatenate([r[key] for r in checked]) for key in
                ("pred_RTs", "pred_scales", "gt_RTs", "gt_scales", "gt_class_ids", "gt_handle_visibility")}
         p, g = starts_pred[img] + pi, starts_gt[img] + gj
-        sym = is_symmetric(cat["gt_class_ids"][g], cat["gt_handle_visibility"][g])
+        sym = symmetry_folds(cat["gt_class_ids"][g], cat["gt_handle_visibility"][g], categories)
         for f in formulas:
             ious[f] = symmetric_iou_3d(cat["pred_RTs"][p], cat["gt_RTs"][g], cat["pred_scales"][p],
                                        cat["gt_scales"][g], sym, f).astype(np.float32)
@@ -504,7 +537,7 @@ def evaluate(results: Sequence[Mapping], formulas: Sequence[str] = FORMULAS,
                 pose_ap[c] = average_precision(np.concatenate(pose_matched[c], axis=-1),
                                                np.concatenate(pose_scores[c]), int(n_gt_pose[c]))
         out[f] = NOCSMetrics(f, iou_thr.copy(), deg_thr.copy(), shift_thr.copy(), iou_ap, pose_ap, n_gt.copy(),
-                             n_gt_pose, len(checked))
+                             n_gt_pose, len(checked), categories.names)
     return out
 
 

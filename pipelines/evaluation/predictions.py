@@ -22,10 +22,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from datagen.categories import CATEGORIES
+from datagen.categories import NOCS, CategorySet
 from pipelines.data.datasets import EvalDataset
 from pipelines.data.frames import Frame, FrameSource, detections_path, read_detections
-from pipelines.data.samples import SYMMETRIC_IDS, crop_inputs
+from pipelines.data.samples import crop_inputs
 from pipelines.evaluation.metrics import chamfer_distance
 from pipelines.evaluation.results import write_results
 from pipelines.pose.refine import TURNED_DEG, refine_pose, rotation_change
@@ -37,7 +37,7 @@ from pipelines.pose.umeyama_ransac import PoseEstimate, model_size, recover_pose
 @dataclass
 class PredictionSummary:
     results: list[dict]
-    chamfer: dict[str, list[float]] = field(default_factory=lambda: {c: [] for c in CATEGORIES})
+    chamfer: dict[str, list[float]] = field(default_factory=dict)  # category name -> reconstruction CDs
     frames: int = 0
     skipped_frames: int = 0
     instances: int = 0
@@ -87,22 +87,25 @@ class StageTimes:
 def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
                    times: StageTimes | None = None, depth: FrameDepth | None = None,
                    size_range: np.ndarray | None = None, scale_check: bool = True,
-                   refine: bool = False, spans: Sequence[float] | None = None) -> list[PoseOutput]:
+                   refine: bool = False, spans: Sequence[float] | None = None,
+                   categories: CategorySet = NOCS) -> list[PoseOutput]:
     """The pose of each network-input sample, in batches.
 
     A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
     With ``depth`` (the samples' frame's depth and intrinsics): if ``scale_check``, each Umeyama scale
-    is checked against the depth (``pipelines.pose.scale_check``), among the sizes ``size_range`` (6, 2)
+    is checked against the depth (``pipelines.pose.scale_check``), among the sizes ``size_range`` (K, 2)
     admits for the sample's category (``pipelines.pose.size_prior``) where it is given; then if ``refine``,
     each pose is refined against the sample's points and the depth (``pipelines.pose.refine``), its heading
-    search reaching ``spans[category]`` degrees (six, category order; None: all headings).
+    search reaching ``spans[category]`` degrees (one per category of ``categories``, in its order; None: all
+    headings).
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     if refine and depth is None:
         raise ValueError("estimate_poses: refine needs the frame's depth")
-    if spans is not None and len(spans) != len(CATEGORIES):
-        raise ValueError(f"estimate_poses: expected spans of the {len(CATEGORIES)} categories, got {len(spans)}")
+    if spans is not None and len(spans) != len(categories):
+        raise ValueError(f"estimate_poses: expected spans of the {len(categories)} categories, got {len(spans)}")
+    continuous = set(categories.continuous_ids())
     device = next(net.parameters()).device
     out_list = []
     for b0 in range(0, len(samples), batch_size):
@@ -122,7 +125,7 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
                 check_scale(est, nocs[j], smp["points"], smp["raw_choose"], model[j], depth, size_bounds=bounds)
             span = 180.0 if spans is None else float(spans[int(smp["cat_id"])])
             final = refine_pose(checked, smp["points"], model[j], depth, span_deg=span) if refine else checked
-            turned = rotation_change(checked, final, int(smp["cat_id"]) in SYMMETRIC_IDS)
+            turned = rotation_change(checked, final, int(smp["cat_id"]) in continuous)
             out_list.append(PoseOutput(final, model[j], checked.scale != est.scale, turned))
         if times is not None:
             times.network += t1 - t
@@ -142,15 +145,15 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     results in SPD's layout), from the detected masks, classes and scores (the paper's setting;
     no reconstruction Chamfer then, as detections have no GT model). ``scale_check`` checks each
     Umeyama scale against the frame's depth (``pipelines.pose.scale_check``; not in the paper), within
-    the category sizes of ``size_range`` (6, 2) where given (``pipelines.pose.size_prior``). ``refine``
+    the category sizes of ``size_range`` (K, 2) where given (``pipelines.pose.size_prior``). ``refine``
     then refines each pose against the frame's depth (``pipelines.pose.refine``; not in the paper), the heading
-    search of each category reaching its ``spans`` degrees (``estimate_poses``).
+    search of each category reaching its ``spans`` degrees (``estimate_poses``). Categories are the source's.
     """
     t0 = time.perf_counter()
     net.eval()
     ds = EvalDataset(source, priors, img_size, n_pts, max_frames, gt_samples=detections is None)
     rng = np.random.default_rng(seed)
-    summary = PredictionSummary(results=[])
+    summary = PredictionSummary(results=[], chamfer={c: [] for c in source.categories.names})
     out_dir = Path(results_dir) if results_dir is not None else None
     for f in tqdm(range(len(ds)), desc="predict", unit="frame", disable=not progress, leave=False):
         item = ds[f]
@@ -170,14 +173,15 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
         depth = FrameDepth.from_mm(item["data"].depth, source.K) if scale_check or refine else None
         for smp, (est, model, corrected, turned) in zip(samples, estimate_poses(
                 net, samples, batch_size, rng, depth=depth, size_range=size_range, scale_check=scale_check,
-                refine=refine, spans=spans)):
+                refine=refine, spans=spans, categories=source.categories)):
             summary.pose_failures += int(not est.ok)
             summary.scales_corrected += int(corrected)
             summary.poses_turned += int(turned > TURNED_DEG)
             pred_RTs.append(est.sRT)
             pred_scales.append(est.size)
             if "model" in smp:
-                summary.chamfer[CATEGORIES[int(smp["cat_id"])]].append(chamfer_distance(model, smp["model"]))
+                name = source.categories.names[int(smp["cat_id"])]
+                summary.chamfer.setdefault(name, []).append(chamfer_distance(model, smp["model"]))
         hv = lab.get("handle_visibility", np.ones(n_gt))
         result = {
             "image_path": item["prefix"],
@@ -209,7 +213,7 @@ def _detection_samples(frame: Frame, prefix: str, source: FrameSource, priors: n
     samples, cls, boxes, scores = [], [], [], []
     masks = np.asarray(det["masks"])
     for k, class_id in enumerate(np.asarray(det["class_ids"]).reshape(-1)):
-        if not 1 <= int(class_id) <= len(CATEGORIES):
+        if not 1 <= int(class_id) <= len(source.categories):
             continue
         smp = crop_inputs(frame.rgb, frame.depth, masks[:, :, k].astype(bool), np.asarray(det["rois"][k]),
                           source.K, img_size, n_pts, None, False)

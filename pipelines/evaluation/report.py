@@ -19,7 +19,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from common.fileio import atomic_write, atomic_write_text  # noqa: E402
-from datagen.categories import CATEGORIES  # noqa: E402
 from pipelines.evaluation.metrics import NOCSMetrics  # noqa: E402
 from pipelines.pose.refine import TURNED_DEG  # noqa: E402
 
@@ -56,7 +55,7 @@ def plot_curves(metrics: NOCSMetrics, out: Path) -> list[Path]:
         ("ap_translation.png", metrics.translation_curve(), "translation error threshold (cm)"),
     ):
         fig, ax = plt.subplots(figsize=(5.2, 3.6), dpi=110)
-        for c, cat in enumerate(CATEGORIES):
+        for c, cat in enumerate(metrics.classes):
             ax.plot(x, 100 * ap[c], lw=1.3, label=cat)
         ax.plot(x, 100 * ap[-1], "k--", lw=2.0, label="mean")
         ax.set_xlabel(xlabel)
@@ -84,7 +83,7 @@ def write_metrics(out: Path, summary: dict, chamfer: dict, run: dict) -> dict:
 
 def _det_rows(det: dict) -> list[str]:
     """COCO box and mask AP (%) of the detector, overall and per category."""
-    cats = [c for c in CATEGORIES]
+    cats = list(det["segm"]["per_class"])
     lines = [
         "| | AP | AP50 | AP75 | " + " | ".join(f"{c} AP50" for c in cats) + " |",
         "|---" * (4 + len(cats)) + "|",
@@ -111,8 +110,7 @@ def _error_rows(data: dict[str, Any]) -> list[str]:
     for name, errors in blocks:
         if not errors:
             continue
-        for c in CATEGORIES:
-            e = errors[c]
+        for c, e in errors.items():
             f = (lambda x, d: "-" if x is None or x != x else f"{x:.{d}f}")  # noqa: E731  (nan: no pairs)
             lines.append(f"| {c} | {name} | {e['pairs']} | {f(e['rotation_deg'], 1)} | {f(e['translation_cm'], 1)} | "
                          f"{f(e['size_ratio'], 2)} | {e['scale_failures']} |")
@@ -175,7 +173,7 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_ima
                      f"{wd['pose_failures']} RANSAC failures.")
     lines += [
         "",
-        "## Pose (mAP %, mean over the six categories)",
+        f"## Pose (mAP %, mean over the {len(data['per_class'])} categories)",
         "",
         "| | " + " | ".join(HEADERS) + " |",
         "|---" * (len(HEADERS) + 1) + "|",
@@ -187,13 +185,15 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_ima
         _row("ours, ground-truth masks, published IoU formula", data["published"]),
         _row("ours, ground-truth masks, corrected IoU formula", data["corrected"]),
     ]
-    for name, vals in PAPER_ROWS.items():
+    nocs = set(data["per_class"]) == set(PAPER_CHAMFER)  # the paper's rows mean the six NOCS categories
+    for name, vals in PAPER_ROWS.items() if nocs else ():
         lines.append(f"| {name} | " + " | ".join("-" if v is None else f"{v:.1f}" for v in vals) + " |")
     lines += [
         "",
-        "The paper's rows are measured on the real CAMERA25 / REAL275 benchmarks; ours on this project's "
-        "synthetic frames of unseen instances. They are shown for scale, not as a like-for-like comparison. "
-        "'published' reproduces the 3D IoU of every paper's evaluation code (bounds taken per corner "
+        ("The paper's rows are measured on the real CAMERA25 / REAL275 benchmarks; ours on this project's "
+         "synthetic frames of unseen instances. They are shown for scale, not as a like-for-like comparison. "
+         if nocs else "The paper's rows are left out: this run's categories are not the six NOCS ones. ")
+        + "'published' reproduces the 3D IoU of every paper's evaluation code (bounds taken per corner "
         "instead of per axis); 'corrected' takes the bounds per axis.",
         "",
         "The paper's numbers are on Mask R-CNN detections; the ground-truth-mask rows isolate the pose "
@@ -204,11 +204,12 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_ima
         "| category | " + " | ".join(HEADERS) + " |",
         "|---" * (len(HEADERS) + 1) + "|",
     ]
-    lines += [_row(c, data["per_class"][c]) for c in CATEGORIES]
+    cats = list(data["per_class"])  # the run's categories, in class-id order
+    lines += [_row(c, data["per_class"][c]) for c in cats]
     if wd is not None:
         lines += ["", "## Per category on detections (mAP %, published IoU formula)", "",
                   "| category | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
-        lines += [_row(c, wd["per_class"][c]) for c in CATEGORIES]
+        lines += [_row(c, wd["per_class"][c]) for c in cats]
     if det is not None:
         seen = "unseen instances" if run["eval_data"].startswith("synthetic") else "the eval split"
         lines += ["", f"## Detection (COCO AP %, pycocotools, {det['frames']} frames of {seen})", ""]
@@ -219,10 +220,11 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_ima
         "",
         "## Reconstruction (Chamfer distance x 1e-3, prior + D vs the GT model)",
         "",
-        "| | " + " | ".join(CATEGORIES) + " | mean |",
-        "|---" * (len(CATEGORIES) + 2) + "|",
-        "| ours | " + " | ".join(_cd(ch.get(c)) for c in CATEGORIES) + f" | {_cd(ch.get('mean'))} |",
-        "| 6D-ViT, CAMERA25 (paper) | " + " | ".join(f"{PAPER_CHAMFER[c]:.2f}" for c in CATEGORIES)
+        "| | " + " | ".join(cats) + " | mean |",
+        "|---" * (len(cats) + 2) + "|",
+        "| ours | " + " | ".join(_cd(ch.get(c)) for c in cats) + f" | {_cd(ch.get('mean'))} |",
+        "| 6D-ViT, CAMERA25 (paper) | " + " | ".join(f"{PAPER_CHAMFER[c]:.2f}" if c in PAPER_CHAMFER else "-"
+                                                     for c in cats)
         + f" | {np.mean(list(PAPER_CHAMFER.values())):.2f} |",
         "",
         "## AP vs threshold",

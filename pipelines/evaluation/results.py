@@ -4,8 +4,9 @@ A results file is a pickled dict (protocol 2, readable by the Python 2 NOCS tool
 ``gt_class_ids`` (N,), ``gt_bboxes`` (N, 4), ``gt_RTs`` (N, 4, 4) = [sR | t] (camera frame, OpenCV,
 metres), ``gt_scales`` (N, 3) (model extents, NOCS units), ``gt_handle_visibility`` (N,),
 ``pred_class_ids`` (M,), ``pred_bboxes`` (M, 4), ``pred_scores`` (M,), ``pred_RTs`` (M, 4, 4),
-``pred_scales`` (M, 3); optionally ``image_id`` and ``image_path``. Class ids 1..6 follow
-``datagen.categories``. Pickles run code when loaded: only evaluate results folders you trust.
+``pred_scales`` (M, 3); optionally ``image_id`` and ``image_path``. Class ids 1..K follow
+the category set (``datagen.categories``; the NOCS six by default). Pickles run code when loaded: only
+evaluate results folders you trust.
 
 The JSON written by :func:`evaluate_results` holds fractions in [0, 1] (not percentages):
 ``{"published": {key: AP}, "corrected": {key: AP}, "per_class": {class: {key: AP (published)}},
@@ -20,9 +21,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from common.errors import UserError
 from common.fileio import atomic_pickle, atomic_write_text
-from datagen.categories import CATEGORIES
+from datagen.categories import NOCS, CategorySet
 from pipelines.evaluation.metrics import NOCSMetrics, check_result, evaluate
 
 
@@ -78,15 +81,20 @@ def metrics_json(metrics: Mapping[str, NOCSMetrics]) -> dict[str, Any]:
     """{"published", "corrected", "per_class", "images"} from :func:`pipelines.evaluation.metrics.evaluate`'s output."""
     pub = metrics["published"]
     return {"published": pub.summary(), "corrected": metrics["corrected"].summary(),
-            "per_class": {c: pub.summary(c) for c in CATEGORIES}, "images": int(pub.n_images)}
+            "per_class": {c: pub.summary(c) for c in pub.classes}, "images": int(pub.n_images)}
 
 
-def evaluate_results(results_dir: str | Path, out_json: str | Path) -> dict[str, Any]:
-    """Loads ``results_dir``, runs the protocol with both IoU formulas and writes ``out_json`` atomically.
+def evaluate_results(results_dir: str | Path, out_json: str | Path, categories: CategorySet = NOCS) -> dict[str, Any]:
+    """Loads ``results_dir``, runs the protocol with both IoU formulas (class id k + 1 = ``categories``' k-th)
+    and writes ``out_json`` atomically.
 
     Returns the dict written (see the module docstring).
     """
     results = load_results(results_dir)
-    summary = metrics_json(evaluate(results, formulas=("published", "corrected")))
+    top = max((int(np.max(r["gt_class_ids"], initial=0)) for r in results), default=0)
+    if top > len(categories):
+        raise UserError(f"{results_dir}: ground truth of class id {top}, but the category set has {len(categories)} "
+                        f"([{', '.join(categories.names)}]); give --config of the run that made the results")
+    summary = metrics_json(evaluate(results, formulas=("published", "corrected"), categories=categories))
     atomic_write_text(out_json, json.dumps(summary, indent=2) + "\n")
     return summary

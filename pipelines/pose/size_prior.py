@@ -9,8 +9,8 @@ The check then searches only the scales whose box lies within the category's ran
 
 Size of an instance: its metric box diagonal ``s |2 max |p||``, with s the label's scale and p the
 points of its object model in the prior's frame (mugs in SPD's mug frame), the quantity
-``umeyama_ransac.model_size`` and the error split's size ratio measure. A range is (6, 2) [smallest, largest]
-metres, one row per category (``datagen.categories.CATEGORIES`` order), nan where the training
+``umeyama_ransac.model_size`` and the error split's size ratio measure. A range is (K, 2) [smallest, largest]
+metres, one row per category of the set (class id order), nan where the training
 frames show none of a category. It is computed when training starts and stored in the checkpoint,
 so that evaluation and ``pipeline predict`` on a user's frames have it without the training data.
 """
@@ -21,7 +21,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from datagen.categories import CATEGORIES
 from datagen.nocs_io import read_label
 from pipelines.data.frames import FrameSource, check_label
 from pipelines.pose.umeyama_ransac import model_size
@@ -30,11 +29,11 @@ SIZE_MARGIN = 1.25  # unseen instances may be this much smaller or larger than t
 MAX_FRAMES = 2000  # labels read per source (evenly spaced): CAMERA25 has 275k frames, a few hundred models
 
 
-def check_size_range(size_range: np.ndarray, what: str = "size range") -> np.ndarray:
-    """``size_range`` as (6, 2) float64 with 0 < lo <= hi (or nan rows), else ValueError naming ``what``."""
+def check_size_range(size_range: np.ndarray, what: str = "size range", n_categories: int = 6) -> np.ndarray:
+    """``size_range`` as (K, 2) float64 with 0 < lo <= hi (or nan rows), else ValueError naming ``what``."""
     r = np.asarray(size_range, dtype=np.float64)
-    if r.shape != (len(CATEGORIES), 2):
-        raise ValueError(f"{what}: expected ({len(CATEGORIES)}, 2) [smallest, largest] metres, got shape {r.shape}")
+    if r.shape != (n_categories, 2):
+        raise ValueError(f"{what}: expected ({n_categories}, 2) [smallest, largest] metres, got shape {r.shape}")
     known = ~np.isnan(r).any(axis=1)
     if not ((r[known, 0] > 0) & (r[known, 0] <= r[known, 1])).all():
         raise ValueError(f"{what}: expected 0 < smallest <= largest per category, got {r.tolist()}")
@@ -42,13 +41,13 @@ def check_size_range(size_range: np.ndarray, what: str = "size range") -> np.nda
 
 
 def training_size_range(sources: Sequence[FrameSource], max_frames: int = MAX_FRAMES) -> np.ndarray:
-    """(6, 2) [smallest, largest] metric box diagonal per category over the labels of ``sources``.
+    """(K, 2) [smallest, largest] metric box diagonal per category over the labels of ``sources``.
 
     Reads at most ``max_frames`` labels of each source, evenly spaced over its frames.
     """
     if max_frames < 1:
         raise ValueError(f"max_frames must be >= 1, got {max_frames}")
-    sizes: list[list[float]] = [[] for _ in CATEGORIES]
+    sizes: list[list[float]] = [[] for _ in (sources[0].categories if sources else range(6))]
     seen: set[tuple[str, str]] = set()
     for src in sources:
         if (src.name, str(src.root)) in seen:  # a weighted source is repeated: read it once
@@ -60,7 +59,7 @@ def training_size_range(sources: Sequence[FrameSource], max_frames: int = MAX_FR
         for k in picks:
             path = f"{src.root / src.prefixes[k]}_label.pkl"
             lab = read_label(path)
-            check_label(lab, path)
+            check_label(lab, path, len(sizes))
             for cid, name, s in zip(np.asarray(lab["class_ids"]).reshape(-1), lab["model_list"], lab["scales"]):
                 name = str(name)
                 if name not in src.models:
@@ -79,7 +78,7 @@ def admissible(size_range: np.ndarray, cat: int, margin: float = SIZE_MARGIN) ->
     return float(lo / margin), float(hi * margin)
 
 
-def checkpoint_size_range(state: dict, what: str) -> np.ndarray | None:
+def checkpoint_size_range(state: dict, what: str, n_categories: int = 6) -> np.ndarray | None:
     """The size range a checkpoint was trained with; None for a checkpoint from before ranges were stored."""
     r = state.get("size_range")
-    return None if r is None else check_size_range(r, f"{what}: size_range")
+    return None if r is None else check_size_range(r, f"{what}: size_range", n_categories)

@@ -1,4 +1,4 @@
-"""`pipeline predict`: 6D poses and sizes of the six categories in a user's own RGB-D frames.
+"""`pipeline predict`: 6D poses and sizes of a run's categories in a user's own RGB-D frames.
 
 Input: a folder searched recursively for ``<prefix>_color.png`` with ``<prefix>_depth.png`` beside it
 (NOCS layout; depth uint16 or CAMERA's composed 3-channel encoding, as the loaders read it), or one
@@ -37,11 +37,11 @@ from tqdm import tqdm
 
 from common.errors import UserError
 from common.fileio import atomic_write, atomic_write_text, ensure_dir
-from datagen.categories import CATEGORIES
+from datagen.categories import NOCS_NAMES
 from datagen.nocs_io import decode_depth
 from pipelines.data.frames import detections_path, read_detections
 from pipelines.data.samples import crop_inputs
-from pipelines.evaluation.drawing import CATEGORY_COLORS, box_corners, draw_pose, project
+from pipelines.evaluation.drawing import box_corners, category_color, draw_pose, project
 from pipelines.evaluation.predictions import StageTimes, estimate_poses
 from pipelines.evaluation.results import write_results
 from pipelines.pose.scale_check import FrameDepth
@@ -162,20 +162,21 @@ class PredictRun:
     frames: int = 0
     failed: list[tuple[str, str]] = field(default_factory=list)
     objects: Counter = field(default_factory=Counter)
+    names: tuple[str, ...] = NOCS_NAMES  # the run's categories, in class-id order
     seconds: dict = field(default_factory=lambda: {"read": 0.0, "detection": 0.0, "network": 0.0, "umeyama": 0.0,
                                                    "write": 0.0})
 
     def table(self) -> str:
         n = max(self.frames, 1)
         lines = [f"frames: {self.frames} done, {len(self.failed)} failed",
-                 "objects: " + (", ".join(f"{c} {self.objects[c]}" for c in CATEGORIES if self.objects[c]) or "none"),
+                 "objects: " + (", ".join(f"{c} {self.objects[c]}" for c in self.names if self.objects[c]) or "none"),
                  "| stage | seconds | frames/s |", "|---|---|---|"]
         for k, v in self.seconds.items():
             lines.append(f"| {k} | {v:.1f} | {n / v:.2f} |" if v > 0 else f"| {k} | 0.0 | - |")
         return "\n".join(lines)
 
 
-def _instances(det: dict, min_score: float) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
+def _instances(det: dict, min_score: float, n_classes: int) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
     """(class_id, score, roi [y1, x1, y2, x2], mask (H, W) bool) of the usable detections."""
     out = []
     masks = np.asarray(det["masks"])
@@ -186,7 +187,7 @@ def _instances(det: dict, min_score: float) -> list[tuple[int, float, np.ndarray
         raise UserError(f"detections must hold masks (H, W, N) and N class_ids, scores and rois; got masks "
                         f"{masks.shape}, {len(classes)} class_ids, {len(scores)} scores, {len(rois)} rois")
     for k, c in enumerate(classes):
-        if 1 <= int(c) <= len(CATEGORIES) and scores[k] >= min_score:
+        if 1 <= int(c) <= n_classes and scores[k] >= min_score:
             out.append((int(c), float(scores[k]), rois[k], masks[:, :, k].astype(bool)))
     return out
 
@@ -233,17 +234,18 @@ class RunModels(NamedTuple):
     cfg: Any  # PipelineConfig
     net: Any  # the pose network, eval mode
     mcfg: Any  # its ModelConfig
-    priors: np.ndarray  # (6, nv_prior, 3), the run's own
+    priors: np.ndarray  # (K, nv_prior, 3), the run's own
     detector: Any  # a detector of train.open_detector (Mask R-CNN or depth), or None with --masks
     dc: Any  # its DetectorConfig (the run config's thresholds), or None
-    size_range: np.ndarray | None  # (6, 2) the training sizes the scale check keeps to (pipelines.pose.size_prior)
+    size_range: np.ndarray | None  # (K, 2) the training sizes the scale check keeps to (pipelines.pose.size_prior)
+    categories: Any  # the datagen.categories.CategorySet the checkpoint was trained for
 
 
 def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
     """The networks, configs and priors of a train-eval run folder."""
     from pipelines.config import load_pipeline_config
     from pipelines.detection.train import checkpoint_path, open_detector
-    from pipelines.training.loop import load_model, resolve_device
+    from pipelines.training.loop import checkpoint_categories, load_model, resolve_device
 
     run = Path(run)
     if not (run / "config.yaml").is_file():
@@ -253,8 +255,10 @@ def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
     if not ckpt.is_file():
         raise UserError(f"run folder {run} has no pose checkpoint ({ckpt})")
     net, mcfg, state = load_model(ckpt)
-    if mcfg.n_cat != len(CATEGORIES):
-        raise UserError(f"{ckpt} was trained for {mcfg.n_cat} categories, not the six of this project")
+    cats = checkpoint_categories(state, ckpt)
+    cfg.categories.check_same(cats, f"checkpoint {ckpt}", f"its run's config {run / 'config.yaml'}")
+    if mcfg.n_cat != len(cats):
+        raise UserError(f"{ckpt} has {mcfg.n_cat} category heads for its {len(cats)} categories")
     dev = resolve_device(device)
     net = net.to(dev).eval()
     pri = run / "priors.npy"
@@ -267,20 +271,21 @@ def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
     from pipelines.training.loop import check_priors
 
     check_priors(state, priors, f"checkpoint {ckpt}")
-    if priors.shape != (len(CATEGORIES), mcfg.nv_prior, 3):
-        raise UserError(f"{pri}: priors are {priors.shape}, the checkpoint needs {(len(CATEGORIES), mcfg.nv_prior, 3)}")
+    if priors.shape != (len(cats), mcfg.nv_prior, 3):
+        raise UserError(f"{pri}: priors are {priors.shape}, the checkpoint needs {(len(cats), mcfg.nv_prior, 3)}")
     det = dc = None
     if detector:
         dpath = checkpoint_path(run)
         if not dpath.is_file():
             raise UserError(f"run folder {run} has no detector checkpoint ({dpath}); give --masks DIR instead")
         # the run's thresholds (its checkpoint's architecture is checked against the run's config)
-        det, _ = open_detector(dpath, expect=cfg.detector, thresholds=cfg.detector)
+        det, _ = open_detector(dpath, expect=cfg.detector, thresholds=cfg.detector, categories=cats)
         dc = det.dc
         det = det.to(dev)
     from pipelines.pose.size_prior import checkpoint_size_range
 
-    return RunModels(cfg, net, mcfg, priors, det, dc, checkpoint_size_range(state, f"checkpoint {ckpt}"))
+    return RunModels(cfg, net, mcfg, priors, det, dc, checkpoint_size_range(state, f"checkpoint {ckpt}", len(cats)),
+                     cats)
 
 
 def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsics: str | None = None,
@@ -294,13 +299,13 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
         raise UserError(f"--batch-size must be >= 1, got {batch_size}")
     root, frames = find_frames(input, depth)
     intr = resolve_intrinsics(root, intrinsics, flags)
-    cfg, net, mcfg, priors, det_net, dc, sizes = load_run(run, device, detector=masks is None)
+    cfg, net, mcfg, priors, det_net, dc, sizes, cats = load_run(run, device, detector=masks is None)
     if masks is not None and not Path(masks).is_dir():
         raise UserError(f"masks folder not found: {masks}")
     thr = min_score if min_score is not None else (dc.min_score if dc is not None else 0.0)
     out = ensure_dir(out)
     models = _object_models(root)
-    summary = PredictRun()
+    summary = PredictRun(names=cats.names)
     rng = np.random.default_rng(seed)
     times = StageTimes()
     for b0 in tqdm(range(0, len(frames), batch_size), desc="predict", unit="batch", disable=not progress):
@@ -336,7 +341,7 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
             try:
                 _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
                            cfg.eval.scale_check, sizes if cfg.eval.size_range else None, cfg.eval.refine,
-                           cfg.eval.refine_span_deg.as_tuple())
+                           cfg.eval.refine_span_deg.as_tuple(cats.names), cats)
             except UserError as e:
                 summary.failed.append((f.name, str(e)))
             except (ValueError, KeyError, IndexError) as e:  # a malformed masks or label file
@@ -346,8 +351,9 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
 
 
 def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
-               scale_check: bool, size_range: np.ndarray | None, refine: bool, spans: tuple[float, ...]) -> None:
-    insts = _instances(det, thr)
+               scale_check: bool, size_range: np.ndarray | None, refine: bool, spans: tuple[float, ...],
+               cats) -> None:
+    insts = _instances(det, thr, len(cats))
     if any(m.shape != dep.shape for _, _, _, m in insts):
         raise UserError(f"{f.name}: its masks are not {dep.shape[1]} x {dep.shape[0]}")
     samples, kept = [], []
@@ -360,7 +366,7 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
         kept.append((c, score, roi, m))
     depth = FrameDepth.from_mm(dep, intr.K) if scale_check or refine else None
     ests = estimate_poses(net, samples, 16, rng, times, depth=depth, size_range=size_range, scale_check=scale_check,
-                          refine=refine, spans=spans)
+                          refine=refine, spans=spans, categories=cats)
     t = time.perf_counter()
     objects, img = [], rgb
     for (c, score, _roi, m), (est, *_) in zip(kept, ests):
@@ -369,13 +375,13 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
         s = float(np.cbrt(abs(np.linalg.det(sRT[:3, :3]))))
         rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
         objects.append({
-            "category": CATEGORIES[c - 1], "class_id": c, "score": round(score, 4), "pose_ok": bool(est.ok),
+            "category": cats.names[c - 1], "class_id": c, "score": round(score, 4), "pose_ok": bool(est.ok),
             "cam_T_obj": np.round(sRT, 6).tolist(), "scale": round(s, 6), "size_nocs": np.round(size, 6).tolist(),
             "size_m": np.round(size * s, 6).tolist(), "corners_cam": np.round(corners, 6).tolist(),
             "corners_px": np.round(project(corners, intr.K), 2).tolist(),
             "mask_box": [int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1]})
-        img = draw_pose(img, sRT, size, intr.K, CATEGORY_COLORS[c - 1], f"{CATEGORIES[c - 1]} {score:.2f}")
-        summary.objects[CATEGORIES[c - 1]] += 1
+        img = draw_pose(img, sRT, size, intr.K, category_color(c - 1), f"{cats.names[c - 1]} {score:.2f}")
+        summary.objects[cats.names[c - 1]] += 1
     base = out / f.name
     doc = {"frame": f.name, "color": str(f.color), "depth": str(f.depth), "intrinsics": list(intr.K),
            "objects": objects}

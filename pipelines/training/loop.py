@@ -33,6 +33,7 @@ from tqdm import tqdm
 from common.configtools import from_dict, to_dict
 from common.errors import UserError
 from common.fileio import atomic_write, atomic_write_text, ensure_dir
+from datagen.categories import CategorySet
 from model.registry import ModelConfig, build_model
 from pipelines.config import PipelineConfig, SourceConfig
 from pipelines.data.datasets import TrainDataset, collate, worker_init
@@ -53,8 +54,16 @@ class TrainResult(NamedTuple):
 
 
 def resolve_source(src: SourceConfig, cfg: PipelineConfig) -> FrameSource:
+    """The frames of ``src``; a dataset rendered with another category set than the config's is one clear line."""
     root = src.root or str(cfg.dataset_root)
-    return open_source(root, src.split, src.kind)
+    source = open_source(root, src.split, src.kind)
+    cfg.categories.check_same(source.categories, f"the dataset {root}")
+    return source
+
+
+def checkpoint_categories(state: dict, path) -> CategorySet:
+    """The category set a checkpoint was trained for (one from before sets were recorded: the NOCS six)."""
+    return CategorySet.from_description(state.get("categories"), f"checkpoint {path}: categories")
 
 
 def train_sources(cfg: PipelineConfig) -> list[FrameSource]:
@@ -88,12 +97,12 @@ def check_priors(state: dict, priors: np.ndarray, what: str) -> None:
 def save_checkpoint(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer, sched: Any, epoch: int,
                     cfg: PipelineConfig, history: list[dict], priors: np.ndarray | None = None,
                     size_range: np.ndarray | None = None) -> None:
-    """The training state; ``size_range`` (6, 2) the training instances' sizes (``pipelines.pose.size_prior``)."""
+    """The training state; ``size_range`` (K, 2) the training instances' sizes (``pipelines.pose.size_prior``)."""
     state = {
         "version": CHECKPOINT_VERSION, "epoch": epoch, "config": to_dict(cfg), "model_config": to_dict(cfg.model),
         "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
         "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-        "torch_rng": torch.get_rng_state(), "history": history,
+        "torch_rng": torch.get_rng_state(), "history": history, "categories": cfg.categories.describe(),
     }
     if priors is not None:
         state["priors_sha"] = priors_sha(priors)
@@ -226,6 +235,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     start, history = 0, []
     if resume and last.is_file():
         state = read_checkpoint(last)
+        cfg.categories.check_same(checkpoint_categories(state, last), f"checkpoint {last}")
         if state["model_config"] != to_dict(cfg.model):
             raise UserError(f"checkpoint {last} was trained with another model config; "
                             f"use a new --out folder or the same config")
@@ -259,7 +269,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
         if not main:
             cache = ensure_cache(sources, cfg.model.img_size, tc.cache_dir, build_it=False)
     ds = TrainDataset(sources, priors, cfg.model.img_size, cfg.model.n_pts, augment=True, seed=tc.seed,
-                      length=length, cache=cache, category_weights=tc.category_weights.as_tuple(),
+                      length=length, cache=cache, category_weights=tc.category_weights.as_tuple(cfg.categories.names),
                       hidden_mugs_symmetric=tc.hidden_mugs_symmetric)
     # The budget covers earlier invocations too (their epochs' step time, from the checkpoint), so
     # a resumed run stops where an uninterrupted one would, give or take their validation time.

@@ -107,7 +107,8 @@ def test_missing_library_is_one_clear_error(tmp_path):
 def test_instances_of_other_generator_code_are_regenerated(tmp_path):
     import json
 
-    from datagen.library import GENERATOR
+    from datagen.categories import BUILTIN
+    from datagen.library import category_hash
 
     make_meshes("mug", "train", 1, tmp_path, progress=False)
     meta_path = tmp_path / "models" / "train" / "mug" / model_id("mug", "train", 0, 0) / "meta.json"
@@ -115,4 +116,4 @@ def test_instances_of_other_generator_code_are_regenerated(tmp_path):
     meta["generator"] = "older-code"
     meta_path.write_text(json.dumps(meta))
     make_meshes("mug", "train", 1, tmp_path, progress=False)
-    assert json.loads(meta_path.read_text())["generator"] == GENERATOR
+    assert json.loads(meta_path.read_text())["generator"] == category_hash(BUILTIN["mug"])
