@@ -228,6 +228,7 @@ class SegmentConfig:
     plane_threshold: float = 0.006  # m: RANSAC inlier distance of the support plane
     plane_iters: int = 200  # RANSAC triplets
     min_plane_fraction: float = 0.15  # of the image the support's inliers must cover, else no plane
+    plane_borders: int = 2  # image borders the support's inliers must reach, else no plane (0: no such rule)
     edge_abs: float = 0.01  # m: a depth step larger than this (or edge_rel x depth) cuts segments apart
     edge_rel: float = 0.02
     min_pixels: int = 100  # smaller segments are dropped
@@ -244,6 +245,8 @@ class SegmentConfig:
             raise ValueError(f"{p}plane_threshold and {p}edge_abs must be > 0 and {p}edge_rel >= 0")
         if not 0 <= self.min_plane_fraction <= 1:
             raise ValueError(f"{p}min_plane_fraction must be in [0, 1], got {self.min_plane_fraction}")
+        if not 0 <= self.plane_borders <= 4:
+            raise ValueError(f"{p}plane_borders must be in [0, 4], got {self.plane_borders}")
         if self.merge_step < 0 or self.max_unions < 0:
             raise ValueError(f"{p}merge_step and {p}max_unions must be >= 0")
         for key in ("plane_iters", "min_pixels", "max_segments"):

@@ -7,8 +7,10 @@ Method (a table-top segmentation, as robots segment unseen objects on a support)
 
 1. The support plane: RANSAC over a grid subsample of the back-projected points, refined by least
    squares on its inliers, its normal turned towards the camera. A plane is accepted only when its
-   inliers cover ``min_plane_fraction`` of the image, so that without a support in view (a
-   composite over a background with no depth) the side of a large object is not taken for one.
+   inliers cover ``min_plane_fraction`` of the image and reach ``plane_borders`` of its four borders
+   (within ``BORDER_CELLS`` grid cells), so that without a support in view (a composite over a
+   background with no depth) the side of a large object, or a laptop's base, is not taken for one:
+   a support extends beyond the objects on it.
 2. Foreground: valid pixels between ``min_height`` and ``max_height`` above the plane (with no
    plane: every valid pixel).
 3. Depth edges: a pixel whose depth exceeds a 4-neighbour's by more than ``edge_abs`` metres or
@@ -117,6 +119,18 @@ def _far_side_edges(z: np.ndarray, valid: np.ndarray, edge_abs: float, edge_rel:
     return edge & valid
 
 
+BORDER_CELLS = 2  # grid cells (of 4 px) from an image border that count as reaching it
+
+
+def borders_reached(grid_valid: np.ndarray, inliers: np.ndarray) -> int:
+    """How many of the image's four borders the plane's inliers reach: ``grid_valid`` (h, w) bool, the valid
+    cells of the subsample grid, ``inliers`` (M,) bool, one per valid cell in row-major order."""
+    grid = np.zeros(grid_valid.shape, bool)
+    grid[grid_valid] = inliers
+    b = BORDER_CELLS
+    return sum(bool(edge.any()) for edge in (grid[:b], grid[-b:], grid[:, :b], grid[:, -b:]))
+
+
 def depth_segments(depth: np.ndarray, K: tuple[float, float, float, float], params: SegmentConfig | None = None,
                    rng: np.random.Generator | None = None) -> Segments:
     """The proposals of a depth image (H, W) in metres (0: no reading) with intrinsics K; see the module doc."""
@@ -131,7 +145,8 @@ def depth_segments(depth: np.ndarray, K: tuple[float, float, float, float], para
     step = 4
     sub = pts[::step, ::step][valid[::step, ::step]]  # (M, 3)
     plane, inl = fit_plane(sub, p.plane_threshold, p.plane_iters, rng) if len(sub) >= 3 else (None, None)
-    if plane is not None and inl.sum() * step * step < p.min_plane_fraction * H * W:
+    if plane is not None and (inl.sum() * step * step < p.min_plane_fraction * H * W
+                              or borders_reached(valid[::step, ::step], inl) < p.plane_borders):
         plane = None
     if plane is not None:
         h = plane.height(pts)  # (H, W)

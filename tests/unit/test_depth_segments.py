@@ -194,3 +194,22 @@ def test_composite_samples_lose_the_depth_and_colour_around_the_object_and_keep_
     assert (aug[changed, 4][x[changed, 3] == 0] == 0).all()
     again, g2 = _augment(x, geo, torch.Generator().manual_seed(1))
     assert torch.equal(aug, again) and torch.equal(g, g2)  # seeded
+
+
+def test_a_plane_that_reaches_fewer_borders_than_asked_is_no_support():
+    from pipelines.detection.segments import borders_reached
+
+    depth, a, b = _scene()
+    assert depth_segments(depth, K, SegmentConfig(), np.random.default_rng(0)).plane is not None  # the table
+    # a composite: a large flat object (a laptop's base) with nothing around it, 30 % of the image
+    flat = np.zeros((H, W), np.float32)
+    flat[40:200, 60:260] = 0.8 + 0.001 * np.arange(200)[None, :]
+    flat[60:120, 100:200] = 0.7  # something on it
+    got = depth_segments(flat, K, SegmentConfig(), np.random.default_rng(0))
+    assert got.plane is None and borders_reached(np.ones((3, 4), bool), np.ones(12, bool)) == 4
+    assert depth_segments(flat, K, SegmentConfig(plane_borders=0), np.random.default_rng(0)).plane is not None
+    grid = np.zeros((10, 10), bool)
+    grid[8:, :] = True  # the bottom two rows: bottom, left and right borders
+    assert borders_reached(np.ones((10, 10), bool), grid.reshape(-1)) == 3
+    with pytest.raises(ValueError, match="plane_borders must be in"):
+        SegmentConfig(plane_borders=5)
