@@ -105,7 +105,7 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
         raise ValueError("estimate_poses: refine needs the frame's depth")
     if spans is not None and len(spans) != len(categories):
         raise ValueError(f"estimate_poses: expected spans of the {len(categories)} categories, got {len(spans)}")
-    continuous = set(categories.continuous_ids())
+    folds = categories.folds()
     device = next(net.parameters()).device
     out_list = []
     for b0 in range(0, len(samples), batch_size):
@@ -125,7 +125,7 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
                 check_scale(est, nocs[j], smp["points"], smp["raw_choose"], model[j], depth, size_bounds=bounds)
             span = 180.0 if spans is None else float(spans[int(smp["cat_id"])])
             final = refine_pose(checked, smp["points"], model[j], depth, span_deg=span) if refine else checked
-            turned = rotation_change(checked, final, int(smp["cat_id"]) in continuous)
+            turned = rotation_change(checked, final, folds=folds[int(smp["cat_id"])])
             out_list.append(PoseOutput(final, model[j], checked.scale != est.scale, turned))
         if times is not None:
             times.network += t1 - t

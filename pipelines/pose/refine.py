@@ -155,9 +155,13 @@ def refine_pose(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame:
     return est if hyp is None else hyp.pose(est, int(np.argmin(hyp.cost)))
 
 
-def rotation_change(before: PoseEstimate, after: PoseEstimate, symmetric: bool = False) -> float:
+def rotation_change(before: PoseEstimate, after: PoseEstimate, symmetric: bool = False,
+                    folds: int | None = None) -> float:
     """Degrees between the two estimates' rotations, or between their y axes for a ``symmetric`` category,
-    whose turn about y means nothing (``metrics.pose_errors``; 0 where either failed)."""
+    whose turn about y means nothing; ``folds`` (``metrics.symmetry_folds``: 1 none, 0 continuous, N N-fold)
+    instead of ``symmetric`` takes an N-fold category's turns by 2 pi / N as none (``metrics.pose_errors``;
+    0 where either failed)."""
     if not (before.ok and after.ok):
         return 0.0
-    return float(pose_errors(before.sRT[None], after.sRT[None], np.array([symmetric]))[0, 0])
+    sym = np.array([symmetric]) if folds is None else np.array([int(folds)])
+    return float(pose_errors(before.sRT[None], after.sRT[None], sym)[0, 0])

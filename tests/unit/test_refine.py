@@ -156,6 +156,9 @@ def test_refine_contract() -> None:
     turned = PoseEstimate(similarity_matrix(s, R @ y_rotations(4)[1], t), s, np.ones(3), True)
     assert rotation_change(est, turned) == pytest.approx(90.0)
     assert rotation_change(est, turned, symmetric=True) == pytest.approx(0.0, abs=1e-6)  # y kept
+    assert rotation_change(est, turned, folds=4) == pytest.approx(0.0, abs=1e-5)  # a 4-fold object's equal pose
+    assert rotation_change(est, turned, folds=3) == pytest.approx(30.0, abs=1e-4)  # 90 deg is 30 from 120
+    assert rotation_change(est, turned, folds=1) == pytest.approx(90.0)
 
 
 def test_the_config_gives_each_category_its_span() -> None:
