@@ -116,9 +116,10 @@ def _build(cls: type[T], data: dict, prefix: str, where: str) -> T:
         raise UserError(f"{where}: {e}") from None
 
 
-def from_dict(cls: type[T], data: dict | None, where: str = "<config>") -> T:
-    """Builds the dataclass ``cls`` from plain data, checking every key and type."""
-    return _build(cls, data or {}, "", where)
+def from_dict(cls: type[T], data: dict | None, where: str = "<config>", prefix: str = "") -> T:
+    """Builds the dataclass ``cls`` from plain data, checking every key and type; errors name the keys
+    ``prefix`` + key (``prefix`` as "section." when the data lies under a section of a larger file)."""
+    return _build(cls, data or {}, prefix, where)
 
 
 def read_yaml_mapping(path: str | Path, hint: str = "") -> dict:

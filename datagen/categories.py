@@ -229,9 +229,9 @@ def resolve_categories(entries: tuple, where: str = "data.categories") -> Catego
             cats.append(BUILTIN[e])
         else:
             if isinstance(e, dict):  # plain data (a mapping of CategoryEntry's keys)
-                from common.configtools import _build
+                from common.configtools import from_dict
 
-                e = _build(CategoryEntry, e, key + ".", where)
+                e = from_dict(CategoryEntry, e, where, prefix=key + ".")
             cats.append(_from_entry(e, key))
     seen: dict[str, int] = {}
     for k, c in enumerate(cats):
@@ -298,4 +298,3 @@ def check_split(name: str) -> str:
     if name not in SPLITS:
         raise UserError(f"unknown split '{name}' (expected one of: {', '.join(SPLITS)})")
     return name
-

@@ -42,8 +42,9 @@ def check_mesh_folders(categories: CategorySet, counts: dict[str, int]) -> None:
 
 
 def make_meshes(category: str, split: str, count: int, out: str | Path, seed: int = 0,
-                progress: bool = True, categories: CategorySet = NOCS) -> list[str]:
+                progress: bool = True, categories: CategorySet = NOCS, check: bool = True) -> list[str]:
     """Writes instances 0..count-1 of each requested category of ``categories`` (skipping complete ones).
+    ``check`` False: the caller has run ``check_mesh_folders`` for this split already.
 
     Returns the model ids of the requested instances.
     """
@@ -51,8 +52,9 @@ def make_meshes(category: str, split: str, count: int, out: str | Path, seed: in
     check_split(split)
     if count <= 0:
         raise UserError(f"--count must be positive, got {count}")
-    sub = categories if category == "all" else CategorySet((categories[category],))
-    check_mesh_folders(sub, {split: count})
+    if check:
+        check_mesh_folders(categories if category == "all" else CategorySet((categories[category],)),
+                           {split: count})
     root = ensure_dir(out)
     todo = [(c, i) for c in names for i in range(count)]
     ids = []

@@ -379,9 +379,10 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         cats = self.data.category_set
-        self.train.category_weights.check_names(cats.names)
-        self.eval.refine_span_deg.check_names(cats.names)
-        if not cats.is_nocs:  # listed (and written back) for the set's categories alone
+        if cats.is_nocs:
+            self.train.category_weights.check_names(cats.names)
+            self.eval.refine_span_deg.check_names(cats.names)
+        else:  # listed (and written back) for the set's categories alone; for_set checks the names
             object.__setattr__(self, "train", dataclasses.replace(
                 self.train, category_weights=self.train.category_weights.for_set(cats.names)))
             object.__setattr__(self, "eval", dataclasses.replace(

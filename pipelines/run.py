@@ -51,7 +51,7 @@ def ensure_meshes(cfg: PipelineConfig) -> None:
     for split, n in counts.items():
         if n:
             make_meshes("all", split, n, cfg.data.meshes, seed=cfg.meshes.seed, progress=False,
-                        categories=cfg.categories)
+                        categories=cfg.categories, check=False)
 
 
 def fit_priors(priors: np.ndarray, n: int) -> np.ndarray:

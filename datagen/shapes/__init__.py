@@ -1,13 +1,2 @@
-"""Procedural category generators: ``GENERATORS[category](rng) -> Shape`` (built in metres, y up)."""
-
-from datagen.shapes import bottle, bowl, camera, can, laptop, mug, teapot
-
-GENERATORS = {
-    "bottle": bottle.generate,
-    "bowl": bowl.generate,
-    "camera": camera.generate,
-    "can": can.generate,
-    "laptop": laptop.generate,
-    "mug": mug.generate,
-    "teapot": teapot.generate,
-}
+"""Procedural category generators, one module per category with ``generate(rng) -> Shape`` (built in metres,
+y up); datagen.categories.BUILTIN names each one, and datagen.library imports it from there."""

@@ -21,6 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from datagen.categories import NOCS
 from datagen.nocs_io import read_label
 from pipelines.data.frames import FrameSource, check_label
 from pipelines.pose.umeyama_ransac import model_size
@@ -29,7 +30,7 @@ SIZE_MARGIN = 1.25  # unseen instances may be this much smaller or larger than t
 MAX_FRAMES = 2000  # labels read per source (evenly spaced): CAMERA25 has 275k frames, a few hundred models
 
 
-def check_size_range(size_range: np.ndarray, what: str = "size range", n_categories: int = 6) -> np.ndarray:
+def check_size_range(size_range: np.ndarray, what: str = "size range", n_categories: int = len(NOCS)) -> np.ndarray:
     """``size_range`` as (K, 2) float64 with 0 < lo <= hi (or nan rows), else ValueError naming ``what``."""
     r = np.asarray(size_range, dtype=np.float64)
     if r.shape != (n_categories, 2):
@@ -47,7 +48,7 @@ def training_size_range(sources: Sequence[FrameSource], max_frames: int = MAX_FR
     """
     if max_frames < 1:
         raise ValueError(f"max_frames must be >= 1, got {max_frames}")
-    sizes: list[list[float]] = [[] for _ in (sources[0].categories if sources else range(6))]
+    sizes: list[list[float]] = [[] for _ in (sources[0].categories if sources else NOCS)]
     seen: set[tuple[str, str]] = set()
     for src in sources:
         if (src.name, str(src.root)) in seen:  # a weighted source is repeated: read it once
@@ -78,7 +79,7 @@ def admissible(size_range: np.ndarray, cat: int, margin: float = SIZE_MARGIN) ->
     return float(lo / margin), float(hi * margin)
 
 
-def checkpoint_size_range(state: dict, what: str, n_categories: int = 6) -> np.ndarray | None:
+def checkpoint_size_range(state: dict, what: str, n_categories: int = len(NOCS)) -> np.ndarray | None:
     """The size range a checkpoint was trained with; None for a checkpoint from before ranges were stored."""
     r = state.get("size_range")
     return None if r is None else check_size_range(r, f"{what}: size_range", n_categories)
