@@ -12,6 +12,9 @@ mode, one warm-up and ``--train-steps`` timed Adam steps (forward, the full loss
 at ``--batch``; samples/s = batch / median step time. Inputs are random: the variant's crop size
 (or ``--img-size``), ``--n-pts`` points, ``--nv-prior`` prior points.
 
+``--precision bf16`` (or ``both``) runs the forwards under bfloat16 autocast, as ``train.precision: bf16``
+does in training (the losses in fp32).
+
 ``--straightforward`` adds, for each row, the same network evaluated the plain way (heads on the
 broadcast-and-concatenated features with all n_cat outputs, Pixelformer/PVT decoder in the
 paper's order on full-resolution maps then a gather, plain softmax in the channel attention):
@@ -45,6 +48,7 @@ import model.layers.channel_attention as channel_attention  # noqa: E402
 from bench.record import append_row, load_note  # noqa: E402
 from model.deformnet import DeformNet  # noqa: E402
 from model.losses import total_loss  # noqa: E402
+from model.outputs import NetOutput  # noqa: E402
 from model.registry import ModelConfig, build_model, count_parameters  # noqa: E402
 
 _FLUSHED_SOFTMAX = channel_attention.flushed_softmax
@@ -117,14 +121,17 @@ def _peak_bytes(device: torch.device) -> float:
     return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # kB on Linux
 
 
-def _train_step_fn(net: DeformNet, cfg: ModelConfig, batch: int, g: torch.Generator, device: torch.device):
+def _train_step_fn(net: DeformNet, cfg: ModelConfig, batch: int, g: torch.Generator, device: torch.device,
+                   amp: torch.dtype | None = None):
     xb = tuple(x.to(device) for x in _inputs(cfg, batch, g))
     model_gt = (torch.rand(batch, cfg.nv_prior, 3, generator=g) - 0.5).to(device)
     nocs_gt = (torch.rand(batch, cfg.n_pts, 3, generator=g) - 0.5).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=1e-4, weight_decay=1e-6)
 
-    def step() -> None:
-        terms = total_loss(net(*xb), xb[4], model_gt, nocs_gt)
+    def step() -> None:  # as pipelines.training.loop._forward_losses: autocast forward, fp32 losses
+        with torch.autocast(device.type, dtype=amp or torch.bfloat16, enabled=amp is not None):
+            out = net(*xb)
+        terms = total_loss(NetOutput(out.assign.float(), out.deform.float()), xb[4], model_gt, nocs_gt)
         opt.zero_grad(set_to_none=True)
         terms.total.backward()
         opt.step()
@@ -167,19 +174,21 @@ def largest_batch(net: DeformNet, cfg: ModelConfig, start: int, limit: int, trai
 
 
 def bench(cfg: ModelConfig, repeats: int, train_steps: int, batch: int, max_tries: int,
-          straightforward: bool = False, max_batch: int = 0, device: torch.device | None = None) -> dict:
+          straightforward: bool = False, max_batch: int = 0, device: torch.device | None = None,
+          amp: torch.dtype | None = None) -> dict:
     device = device or torch.device("cpu")
     g = torch.Generator().manual_seed(0)
     net = build_model(cfg, seed=0).to(device)
     if straightforward:
         make_straightforward(net)
-    row = {"rgb": cfg.rgb, "point": cfg.point, "variant": cfg.variant + (" (plain)" if straightforward else ""),
+    row = {"rgb": cfg.rgb, "point": cfg.point,
+           "variant": cfg.variant + (" (plain)" if straightforward else "") + (", bf16" if amp is not None else ""),
            "img_size": cfg.img_size, "n_pts": cfg.n_pts, "params": count_parameters(net).total}
     net.eval()
     x1 = tuple(x.to(device) for x in _inputs(cfg, 1, g))
 
     def forward() -> None:
-        with torch.inference_mode():
+        with torch.inference_mode(), torch.autocast(device.type, dtype=amp or torch.bfloat16, enabled=amp is not None):
             net(*x1)
         if device.type == "cuda":
             torch.cuda.synchronize(device)
@@ -188,7 +197,7 @@ def bench(cfg: ModelConfig, repeats: int, train_steps: int, batch: int, max_trie
     row["latency_ms"] = 1000 * t
     if train_steps > 0:
         net.train()
-        t, row["discarded_train"] = _timed(_train_step_fn(net, cfg, batch, g, device), train_steps, max_tries)
+        t, row["discarded_train"] = _timed(_train_step_fn(net, cfg, batch, g, device, amp), train_steps, max_tries)
         row["train_step_s"] = t
         row["train_samples_per_s"] = batch / t
         if max_batch > batch:
@@ -215,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-batch", type=int, default=64,
                    help="search the largest training batch that fits, doubling from 2 x --batch up to this (0: skip)")
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"], help="auto: CUDA when available")
+    p.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "both"],
+                   help="bf16: forward (and the training step's forward) under bfloat16 autocast, as train.precision")
     p.add_argument("--no-record", action="store_true", help="do not append the rows to BENCHMARKS.md")
     args = p.parse_args(argv)
     if args.threads:
@@ -227,12 +238,14 @@ def main(argv: list[str] | None = None) -> int:
         for variant in args.variants.split(","):
             cfg = ModelConfig(rgb=rgb, point=point, variant=variant, img_size=args.img_size,
                               n_pts=args.n_pts, nv_prior=args.nv_prior)
+            amps = {"fp32": (None,), "bf16": (torch.bfloat16,), "both": (None, torch.bfloat16)}[args.precision]
             for plain in (False, True) if args.straightforward else (False,):
-                row = bench(cfg, args.repeats, args.train_steps, args.batch, args.max_tries, plain,
-                            max_batch=0 if plain else args.max_batch, device=device)
-                rows.append(row)
-                if args.json:
-                    print(json.dumps(row), flush=True)
+                for amp in amps:
+                    row = bench(cfg, args.repeats, args.train_steps, args.batch, args.max_tries, plain,
+                                max_batch=0 if plain else args.max_batch, device=device, amp=amp)
+                    rows.append(row)
+                    if args.json:
+                        print(json.dumps(row), flush=True)
     if not args.json:
         print(f"torch {torch.__version__}, {device}, {torch.get_num_threads()} threads, {args.n_pts} points, "
               f"{args.nv_prior} prior points, training batch {args.batch}")

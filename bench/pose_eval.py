@@ -3,6 +3,9 @@
     .venv/bin/python bench/pose_eval.py                       # defaults below
     .venv/bin/python bench/pose_eval.py --instances 500 --images 1000
 
+Also times `pipeline evaluate-results` as a user runs it, the whole process (start-up and imports included),
+over the first 100 of those images: the median of five processes.
+
 Pose: 1024 points per instance (a CAMERA-like box of NOCS points), NOCS noise 0.01 NOCS units,
 depth noise 2 mm, 30% outliers (displaced by ~5 cm), identical wrap-padding as in the data loader
 (choose indices), timed through ``pipelines.pose.umeyama_ransac.recover_pose``; also the rotation / translation /
@@ -18,6 +21,7 @@ import argparse
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -31,6 +35,8 @@ from bench.record import append_row, load_note  # noqa: E402
 from pipelines.evaluation.metrics import evaluate  # noqa: E402
 from pipelines.evaluation.results import evaluate_results, load_results, write_results  # noqa: E402
 from pipelines.pose.umeyama_ransac import recover_pose, umeyama  # noqa: E402
+
+WHOLE_RUNS = 5  # `pipeline evaluate-results` processes timed; their median is reported
 
 
 def _instance(rng: np.random.Generator, n: int = 1024, outliers: float = 0.3):
@@ -114,7 +120,20 @@ def bench_eval(images: int, seed: int) -> dict:
         t0 = time.perf_counter()
         evaluate(results, formulas=("published",))
         one = time.perf_counter() - t0
-    return {"total_s": total, "load_s": load, "one_formula_s": one, "mAP": summary}
+        # the whole command as a user runs it, start-up and imports included, on the first 100 images
+        d100 = Path(tmp) / "results100"
+        d100.mkdir()
+        for p in sorted(d.iterdir())[:100]:
+            (d100 / p.name).write_bytes(p.read_bytes())
+        cmd = [str(Path(sys.executable).parent / "pipeline"), "evaluate-results", "--results", str(d100),
+               "--out", str(Path(tmp) / "metrics100.json")]
+        whole = []
+        for _ in range(WHOLE_RUNS):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            whole.append(time.perf_counter() - t0)
+    return {"total_s": total, "load_s": load, "one_formula_s": one, "mAP": summary,
+            "whole_100_s": statistics.median(whole)}
 
 
 def main() -> None:
@@ -136,6 +155,8 @@ def main() -> None:
     print(f"| evaluate-results, {args.images} images (load + published + corrected + JSON) | {e['total_s']:.2f} s |")
     print(f"| of which loading {args.images} pickles | {e['load_s']:.2f} s |")
     print(f"| metrics.evaluate, one formula, {args.images} images | {e['one_formula_s']:.2f} s |")
+    print(f"| `pipeline evaluate-results`, 100 images, the whole process (median of {WHOLE_RUNS}) | "
+          f"{e['whole_100_s']:.2f} s |")
     print()
     print(f"pose accuracy over {args.instances} instances (median): rotation {p['rot_deg']:.2f} deg, "
           f"translation {p['trans_cm']:.2f} cm, scale {p['scale_pct']:.2f} %")
@@ -148,6 +169,9 @@ def main() -> None:
                    [f"{p['median_ms']:.2f} / {p['mean_ms']:.2f} / {p['p95_ms']:.2f}", f"{p['umeyama_ms']:.3f}",
                     f"{e['total_s'] * 1000 / args.images:.2f}",
                     f"{p['rot_deg']:.2f} deg / {p['trans_cm']:.2f} cm / {p['scale_pct']:.2f} %", load_note()])
+        append_row("evaluate", ["pipeline evaluate-results, 100 images, whole process s (median of 5)",
+                                f"in process, {args.images} images, both formulas s", "load"],
+                   [f"{e['whole_100_s']:.2f}", f"{e['total_s']:.2f}", load_note()])
 
 
 if __name__ == "__main__":

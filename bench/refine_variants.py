@@ -9,7 +9,10 @@ checkpoint's training sizes); each variant then refines the same checked poses w
 ``none`` (no refinement), ``default`` (the module's constants) or ``+``-joined changes of them:
 ``headingsN``, ``itersN``, ``freeX`` (FREE_WEIGHT), ``marginX`` (metres), ``capX``, ``trimX``
 (each ICP step fits the nearest fraction X of the pairs; the default fits all) and ``spanC:X/C:X``
-(category C's heading search reaches X degrees, as ``eval.refine_span_deg``; 180 for the rest).
+(category C's heading search reaches X degrees, as ``eval.refine_span_deg``; 180 for the rest),
+``coarseP:I:K`` (every start first fitted to P points for I steps, the K best go on; K 0: every start on
+every point) and ``loop`` (the per-instance search on every point, ``heading_hypotheses``, one instance at a
+time: the refinement before the batch; ``trimX`` needs it).
 Prints one line per variant: its refinement seconds, 3D50, 5°5cm, 10°5cm, and per category 3D50 / 10°5cm /
 median rotation error.
 """
@@ -29,13 +32,15 @@ from pipelines.config import HeadingSpans, load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.evaluation.metrics import evaluate, is_symmetric, pose_errors  # noqa: E402
 from pipelines.evaluation.predictions import estimate_poses, gt_pose  # noqa: E402
-from pipelines.pose.refine import refine_pose  # noqa: E402
+from pipelines.pose.refine import heading_hypotheses, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402
 from pipelines.pose.size_prior import checkpoint_size_range  # noqa: E402
 from pipelines.training.loop import load_model, resolve_source  # noqa: E402
 
 KEYS = {"headings": ("headings", int), "iters": ("iterations", int), "free": ("free_weight", float),
         "margin": ("margin", float), "cap": ("cap", float), "trim": ("trim", float),
+        "coarse": ("coarse", lambda v: dict(zip(("coarse_points", "coarse_iterations", "keep"),
+                                                map(int, v.split(":"))))),
         "span": ("spans", lambda v: HeadingSpans(**{c: float(x) for c, x in (kv.split(":") for kv in v.split("/"))}))}
 
 
@@ -45,13 +50,15 @@ def parse(variant: str) -> tuple[dict, tuple[float, ...]] | None:
         return None
     kw: dict = {"spans": HeadingSpans()}
     for part in variant.split("+"):
-        if part == "default":
+        if part in ("default", "loop"):
+            kw["loop"] = kw.get("loop", False) or part == "loop"
             continue
         key = next((k for k in KEYS if part.startswith(k)), None)
         if key is None:
             raise SystemExit(f"unknown variant part {part!r} (expected default or one of {sorted(KEYS)} + a value)")
         name, cast = KEYS[key]
         kw[name] = cast(part[len(key):])
+    kw.update(kw.pop("coarse", {}))
     return kw, kw.pop("spans").as_tuple()
 
 
@@ -85,13 +92,24 @@ def main() -> None:
         hv = np.asarray(lab.get("handle_visibility", np.ones(len(gts))), np.int64).reshape(-1)
         for v, kw in variants.items():
             RTs, sizes_out = [], []
-            for i, smp, out in zip(kept, samples, outs):
-                est = out.estimate
-                if kw is not None:
-                    t0 = time.perf_counter()
-                    icp, spans = kw
-                    est = refine_pose(est, smp["points"], out.model, frame, **icp, span_deg=spans[int(smp["cat_id"])])
-                    secs[v] += time.perf_counter() - t0
+            refined = None
+            if kw is not None:
+                icp, spans = {k: x for k, x in kw[0].items() if k != "loop"}, kw[1]
+                t0 = time.perf_counter()
+                if kw[0].get("loop"):
+                    refined = []
+                    for smp, out in zip(samples, outs):
+                        hyp = heading_hypotheses(out.estimate, smp["points"], out.model, frame, **icp,
+                                                 span_deg=spans[int(smp["cat_id"])])
+                        refined.append(out.estimate if hyp is None else
+                                       hyp.pose(out.estimate, int(np.argmin(hyp.cost))))
+                else:
+                    refined = refine_poses([o.estimate for o in outs], [smp["points"] for smp in samples],
+                                           np.stack([o.model for o in outs]), frame,
+                                           [spans[int(smp["cat_id"])] for smp in samples], **icp)
+                secs[v] += time.perf_counter() - t0
+            for n_i, (i, out) in enumerate(zip(kept, outs)):
+                est = out.estimate if refined is None else refined[n_i]
                 RTs.append(est.sRT)
                 sizes_out.append(est.size)
                 sym = is_symmetric(np.array([lab["class_ids"][i]]), hv[i : i + 1])

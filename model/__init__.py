@@ -3,34 +3,32 @@
 Imports only torch, numpy and the standard library (never ``datagen`` or ``pipelines``).
 
 Entry points:
-- ``ModelConfig`` / ``build_model(cfg, seed)`` / ``count_parameters(net)`` (``model.registry``)
+- ``ModelConfig``, ``LossWeights`` (``model.config``: plain data, importing it never imports torch)
+- ``build_model(cfg, seed)`` / ``count_parameters(net)`` (``model.registry``)
 - ``NetOutput(assign (B, N, Nc), deform (B, Nc, 3))``, ``nocs_estimate``, ``reconstructed_model``
   (``model.outputs``)
-- ``LossWeights``, ``LossTerms``, ``total_loss`` and the four losses (``model.losses``)
+- ``LossTerms``, ``total_loss`` and the four losses (``model.losses``)
+
+The names are loaded on first use, so that ``import model.config`` stays free of torch.
 """
 
-from model.losses import (
-    LossTerms,
-    LossWeights,
-    chamfer_distance,
-    correspondence_loss,
-    deformation_loss,
-    entropy_loss,
-    total_loss,
-)
-from model.outputs import NetOutput, nocs_estimate, reconstructed_model
-from model.registry import (
-    POINT_BACKBONES,
-    RGB_BACKBONES,
-    VARIANTS,
-    ModelConfig,
-    ParameterCounts,
-    build_model,
-    count_parameters,
-)
+from __future__ import annotations
 
-__all__ = [
-    "POINT_BACKBONES", "RGB_BACKBONES", "VARIANTS", "LossTerms", "LossWeights", "ModelConfig", "NetOutput",
-    "ParameterCounts", "build_model", "chamfer_distance", "correspondence_loss", "count_parameters",
-    "deformation_loss", "entropy_loss", "nocs_estimate", "reconstructed_model", "total_loss",
-]
+import importlib
+
+from model.config import POINT_BACKBONES, RGB_BACKBONES, VARIANTS, LossWeights, ModelConfig
+
+_LAZY = {
+    "LossTerms": "model.losses", "chamfer_distance": "model.losses", "correspondence_loss": "model.losses",
+    "deformation_loss": "model.losses", "entropy_loss": "model.losses", "total_loss": "model.losses",
+    "NetOutput": "model.outputs", "nocs_estimate": "model.outputs", "reconstructed_model": "model.outputs",
+    "ParameterCounts": "model.registry", "build_model": "model.registry", "count_parameters": "model.registry",
+}
+
+__all__ = ["POINT_BACKBONES", "RGB_BACKBONES", "VARIANTS", "LossWeights", "ModelConfig", *sorted(_LAZY)]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'model' has no attribute {name!r}")

@@ -24,32 +24,13 @@ code uses deform 0.01 (``LossWeights.spd()`` or ``deform: 0.01`` in a config).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 
+from model.config import LossWeights
 from model.outputs import NetOutput
-
-
-@dataclass(frozen=True)
-class LossWeights:
-    cd: float = 5.0
-    cor: float = 1.0
-    deform: float = 1.0
-    spar: float = 1e-4
-    ce: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("cd", "cor", "deform", "spar", "ce"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"LossWeights.{name} must be non-negative, got {getattr(self, name)}")
-
-    @classmethod
-    def spd(cls) -> LossWeights:
-        """SPD's code: deformation weight 0.01 instead of the paper's 1.0."""
-        return cls(deform=0.01)
 
 
 class LossTerms(NamedTuple):

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import torch
 from torch import nn
 
+from model.config import POINT_BACKBONES, RGB_BACKBONES, ModelConfig
 from model.deformnet import HEADS_LITE, HEADS_PAPER, DeformNet, MultiSourceAggregation
 from model.init import init_parameters
 from model.pixelformer import PIXELFORMER_LITE, PIXELFORMER_PAPER, Pixelformer
@@ -39,45 +40,6 @@ from model.point_transformer import PT_LITE, PT_PAPER, PointTransformer
 from model.pointformer import POINTFORMER_LITE, POINTFORMER_PAPER, Pointformer
 from model.psp import PSP_LITE, PSP_PAPER, PSPNet
 from model.pvt import PVT, PVT_LITE, PVT_PAPER
-
-RGB_BACKBONES: tuple[str, ...] = ("pixelformer", "psp", "pvt")
-POINT_BACKBONES: tuple[str, ...] = ("pointformer", "mlp", "pt")
-VARIANTS: tuple[str, ...] = ("paper", "lite")
-DEFAULT_IMG_SIZE: dict[str, int] = {"paper": 256, "lite": 128}
-
-
-@dataclass(frozen=True)
-class ModelConfig:
-    """What network to build. ``img_size = 0`` means the variant's default (paper 256, lite 128);
-    after construction it always holds the resolved crop size. ``n_pts`` is the number of observed
-    points the data pipeline samples (the network accepts any N); ``nv_prior`` is the number of
-    prior points, which sizes the assignment head; ``pt_k`` is Point Transformer's neighbourhood.
-    ``center_points`` subtracts each instance's point centroid before the point backbone (SPD and
-    6D-ViT feed camera-frame points as they are; the NOCS target does not depend on the
-    translation, so centring only removes what the network would have to learn to ignore)."""
-
-    rgb: str = "pixelformer"
-    point: str = "pointformer"
-    variant: str = "paper"
-    img_size: int = 0
-    n_pts: int = 1024
-    nv_prior: int = 1024
-    n_cat: int = 6
-    pt_k: int = 16
-    center_points: bool = False
-
-    def __post_init__(self) -> None:
-        for key, value, known in (("rgb", self.rgb, RGB_BACKBONES), ("point", self.point, POINT_BACKBONES),
-                                  ("variant", self.variant, VARIANTS)):
-            if value not in known:
-                raise ValueError(f"ModelConfig.{key} must be one of {', '.join(known)}, got {value!r}")
-        if self.img_size == 0:
-            object.__setattr__(self, "img_size", DEFAULT_IMG_SIZE[self.variant])
-        if self.img_size < 32 or self.img_size % 32:
-            raise ValueError(f"ModelConfig.img_size must be a positive multiple of 32, got {self.img_size}")
-        for key in ("n_pts", "nv_prior", "n_cat", "pt_k"):
-            if getattr(self, key) < 1:
-                raise ValueError(f"ModelConfig.{key} must be at least 1, got {getattr(self, key)}")
 
 
 @dataclass(frozen=True)

@@ -30,8 +30,7 @@ from common.configtools import apply_overrides, from_dict, read_yaml_mapping
 from common.errors import UserError
 from datagen.categories import NOCS_NAMES
 from datagen.dataset_config import DatasetConfig, dataset_config_from_dict
-from model.losses import LossWeights
-from model.registry import ModelConfig
+from model.config import LossWeights, ModelConfig
 
 
 @dataclass(frozen=True)
@@ -194,6 +193,9 @@ class TrainConfig:
     workers: int = 2
     threads: int = 0  # torch intra-op threads in the main process (0: torch's default)
     device: Literal["auto", "cpu", "cuda"] = "auto"  # auto: CUDA when available
+    # bf16: the network's forward under bfloat16 autocast (weights, optimiser and losses in fp32); auto: bf16 where
+    # the CPU / GPU computes it natively (AMX, AVX512-BF16, CUDA), fp32 elsewhere
+    precision: Literal["auto", "fp32", "bf16"] = "fp32"
     seed: int = 0
     val_frames: int = 20  # frames of the eval split scored after each epoch (0: none)
     time_budget_min: float = 0.0  # stop at the step that reaches this budget, the epoch cut short (0: no budget)

@@ -16,14 +16,8 @@ import time
 import torch
 
 from common.errors import UserError
-from model.registry import (
-    POINT_BACKBONES,
-    RGB_BACKBONES,
-    VARIANTS,
-    ModelConfig,
-    build_model,
-    count_parameters,
-)
+from model.config import POINT_BACKBONES, RGB_BACKBONES, VARIANTS, ModelConfig
+from model.registry import build_model, count_parameters
 
 
 def _random_inputs(cfg: ModelConfig, batch: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:

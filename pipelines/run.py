@@ -153,7 +153,8 @@ def run_train_eval(config: str | Path, out: str | Path | None = None, workers: i
     else:
         from pipelines.training.loop import train
 
-        stage(f"train: {cfg.model.rgb} + {cfg.model.point} ({cfg.model.variant}), {cfg.train.epochs} epochs")
+        stage(f"train: {cfg.model.rgb} + {cfg.model.point} ({cfg.model.variant}), {cfg.train.epochs} epochs, "
+              f"precision {cfg.train.precision}")
         t0 = time.perf_counter()
         res = train(cfg, run_dir, priors, resume=True, validate=make_validator(cfg, priors), progress=progress)
         minutes = done.get("minutes", 0.0) + (time.perf_counter() - t0) / 60

@@ -44,7 +44,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from datagen.categories import NOCS, CategorySet
 
@@ -281,12 +280,16 @@ def match_by_pose(errors: np.ndarray, pred_class_ids: np.ndarray, gt_class_ids: 
     d = np.asarray(degree_thresholds, dtype=np.float64)
     s = np.asarray(shift_thresholds, dtype=np.float64)
     m, n, _ = errors.shape
-    pred_match = np.full((len(d), len(s), m), -1, dtype=np.int64)
-    gt_match = np.full((len(d), len(s), n), -1, dtype=np.int64)
-    deg_ok = errors[:, :, 0, None] <= d  # (M, N, D); NaN fails
-    cm_ok = errors[:, :, 1, None] <= s  # (M, N, S)
+    # thresholds between two consecutive error values pass the same pairs, so match once per such class and
+    # spread the result: class k of an axis holds the thresholds with k of its sorted error values at or below
+    d_cls, d_rep = _threshold_classes(errors[:, :, 0], d)
+    s_cls, s_rep = _threshold_classes(errors[:, :, 1], s)
+    pred_match = np.full((len(d_rep), len(s_rep), m), -1, dtype=np.int64)
+    gt_match = np.full((len(d_rep), len(s_rep), n), -1, dtype=np.int64)
+    deg_ok = errors[:, :, 0, None] <= d_rep  # (M, N, D'); NaN fails
+    cm_ok = errors[:, :, 1, None] <= s_rep  # (M, N, S')
     for i in range(m):
-        active = np.ones((len(d), len(s)), dtype=bool)
+        active = np.ones((len(d_rep), len(s_rep)), dtype=bool)
         for j in np.argsort(errors[i].sum(axis=-1)):
             if pred_class_ids[i] != gt_class_ids[j]:
                 continue
@@ -296,7 +299,17 @@ def match_by_pose(errors: np.ndarray, pred_class_ids: np.ndarray, gt_class_ids: 
             active &= ~hit
             if not active.any():
                 break
-    return pred_match, gt_match
+    return pred_match[d_cls][:, s_cls], gt_match[d_cls][:, s_cls]
+
+
+def _threshold_classes(values: np.ndarray, thresholds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each threshold's class (T,), the number of distinct ``values`` (NaN never passes) at or below it, and one
+    threshold per class that passes the same values (K,): -inf for none, else the largest value of the class."""
+    v = np.unique(values[~np.isnan(values)])
+    cls = np.searchsorted(v, thresholds, side="right")
+    used = np.unique(cls)
+    rep = np.where(used > 0, v[np.maximum(used - 1, 0)] if len(v) else 0.0, -np.inf)
+    return np.searchsorted(used, cls), rep
 
 
 def average_precision(matched: np.ndarray, scores: np.ndarray, n_gt: int) -> np.ndarray:
@@ -501,6 +514,14 @@ def evaluate(results: Sequence[Mapping], formulas: Sequence[str] = FORMULAS,
                                        cat["gt_scales"][g], sym, f).astype(np.float32)
         errors = pose_errors(cat["pred_RTs"][p], cat["gt_RTs"][g], sym)
 
+    # the (image, class) groups of one prediction and one GT, most of them, matched at once: the prediction takes
+    # the GT at an IoU threshold where its IoU exceeds it, and at a pose threshold where both errors pass
+    single = np.array([len(g[2]) == 1 and len(g[3]) == 1 for g in groups], dtype=bool)
+    single_off = np.array([g[4] for g, one in zip(groups, single) if one], dtype=np.int64)
+    err1 = errors[single_off]  # (G1, 2)
+    pose_ok1 = (err1[:, 0, None] <= deg_thr)[:, :, None] & (err1[:, 1, None] <= shift_thr)[:, None, :]  # (G1, D, S)
+    row1 = np.cumsum(single) - 1  # a single group's row in those arrays
+
     out = {}
     for f in formulas:
         iou_matched = [[] for _ in range(n_cls)]
@@ -508,8 +529,19 @@ def evaluate(results: Sequence[Mapping], formulas: Sequence[str] = FORMULAS,
         pose_matched = [[] for _ in range(n_cls)]
         pose_scores = [[] for _ in range(n_cls)]
         n_gt_pose = np.zeros(n_cls, dtype=np.int64)
-        for c, k, preds, gts, off in groups:
+        iou_hit1 = ious[f][single_off][:, None] > iou_thr  # (G1, T)
+        sel1 = iou_hit1[:, pose_idx[0]] if use_matches_for_pose else np.ones(len(single_off), dtype=bool)
+        for gi, (c, k, preds, gts, off) in enumerate(groups):
             m, n = len(preds), len(gts)
+            if single[gi]:
+                r, score = row1[gi], checked[k]["pred_scores"][preds]
+                iou_matched[c].append(iou_hit1[r][:, None])
+                iou_scores[c].append(score)
+                if sel1[r]:
+                    n_gt_pose[c] += 1
+                    pose_matched[c].append(pose_ok1[r][..., None])
+                    pose_scores[c].append(score)
+                continue
             block = ious[f][off:off + m * n].reshape(m, n)
             err = errors[off:off + m * n].reshape(m, n, 2)
             ones_p, ones_g = np.full(m, c), np.full(n, c)
@@ -553,6 +585,8 @@ def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
     b = np.asarray(b, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3 or b.ndim != 2 or b.shape[1] != 3 or not len(a) or not len(b):
         raise ValueError(f"a and b must have shapes (N, 3) and (M, 3) with N, M > 0, got {a.shape} and {b.shape}")
+    from scipy.spatial import cKDTree  # here: scipy.spatial costs a fifth of a second to import
+
     da, _ = cKDTree(b).query(a)
     db, _ = cKDTree(a).query(b)
     return float(np.mean(da ** 2) + np.mean(db ** 2))

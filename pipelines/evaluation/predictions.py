@@ -28,7 +28,7 @@ from pipelines.data.frames import Frame, FrameSource, detections_path, read_dete
 from pipelines.data.samples import crop_inputs
 from pipelines.evaluation.metrics import chamfer_distance
 from pipelines.evaluation.results import write_results
-from pipelines.pose.refine import TURNED_DEG, refine_pose, rotation_change
+from pipelines.pose.refine import TURNED_DEG, refine_poses, rotation_change
 from pipelines.pose.scale_check import FrameDepth, check_scale
 from pipelines.pose.size_prior import admissible
 from pipelines.pose.umeyama_ransac import PoseEstimate, model_size, recover_pose
@@ -107,7 +107,7 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
         raise ValueError(f"estimate_poses: expected spans of the {len(categories)} categories, got {len(spans)}")
     folds = categories.folds()
     device = next(net.parameters()).device
-    out_list = []
+    ests, checked_all, models = [], [], []
     for b0 in range(0, len(samples), batch_size):
         chunk = samples[b0 : b0 + batch_size]
         t = time.perf_counter()
@@ -123,14 +123,23 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
             bounds = None if size_range is None else admissible(size_range, int(smp["cat_id"]))
             checked = est if depth is None or not scale_check else \
                 check_scale(est, nocs[j], smp["points"], smp["raw_choose"], model[j], depth, size_bounds=bounds)
-            span = 180.0 if spans is None else float(spans[int(smp["cat_id"])])
-            final = refine_pose(checked, smp["points"], model[j], depth, span_deg=span) if refine else checked
-            turned = rotation_change(checked, final, folds=folds[int(smp["cat_id"])])
-            out_list.append(PoseOutput(final, model[j], checked.scale != est.scale, turned))
+            ests.append(est)
+            checked_all.append(checked)
+            models.append(model[j])
         if times is not None:
             times.network += t1 - t
             times.umeyama += time.perf_counter() - t1
-    return out_list
+    t1 = time.perf_counter()
+    finals = checked_all
+    if refine and samples:  # the frame's instances in one batch
+        cats = [int(smp["cat_id"]) for smp in samples]
+        finals = refine_poses(checked_all, [smp["points"] for smp in samples], np.stack(models), depth,
+                              [180.0 if spans is None else float(spans[c]) for c in cats])
+    if times is not None:
+        times.umeyama += time.perf_counter() - t1
+    return [PoseOutput(final, m, checked.scale != est.scale,
+                       rotation_change(checked, final, folds=folds[int(smp["cat_id"])]))
+            for smp, est, checked, final, m in zip(samples, ests, checked_all, finals, models)]
 
 
 @torch.inference_mode()

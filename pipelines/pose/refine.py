@@ -29,6 +29,17 @@ and the lens's, the very points that tell the heading. Each refined hypothesis c
   in BENCHMARKS.md, with the other constants).
 
 The hypothesis of least cost wins, ties to the smaller h (the network's own heading is h = 0).
+
+Coarse to fine, in one batch (``refine_poses``). The starts of every instance of a frame are fitted at
+once, and a hypothesis stops at its ICP fixed point (its pairs repeat: more steps would give the same fit).
+Each start is first fitted to COARSE_POINTS of the observed points, evenly strided through them, for
+COARSE_ITERATIONS steps; the KEEP of least cost go on from there with every point for ITERATIONS steps. On
+the demo's checkpoints that is several times faster than fitting all 12 starts to every point, and as
+accurate or more (BENCHMARKS.md, "Pose recovery"). ICP after 25 steps has not reached its fixed point for
+about 40 % of the starts, so the two searches' refined poses differ by more than a degree for most instances,
+in either direction; ``keep`` 0 gives the full search (``heading_hypotheses``, the per-instance reference)
+within rounding.
+
 Symmetric categories go through the same search; their heading does not matter, but the 12 starts are
 12 tries of ICP, and the least cost among them finds the up axis better than one.
 
@@ -65,6 +76,9 @@ CAP = 0.1  # NOCS units: an observed point farther than this from the model cost
 FREE_WEIGHT = 0.1
 MARGIN_M = 0.015
 MIN_POINTS = 32
+COARSE_POINTS = 64  # observed points every start is first fitted to ...
+COARSE_ITERATIONS = 8  # ... for this many ICP steps, ...
+KEEP = 2  # ... before the best few of an instance go on with every point
 TURNED_DEG = 15.0  # the predictions' summary and the report count the poses turned by more than this
 
 
@@ -145,14 +159,163 @@ def heading_hypotheses(est: PoseEstimate, points: np.ndarray, model: np.ndarray,
     return Hypotheses(R, t, np.minimum(d, cap).mean(1) + free_weight * seen_through(X, frame, margin))
 
 
+def kabsch_weighted(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted rigid fits dst ~ R src + t of H padded point-set pairs: src, dst (H, N, 3), weights w (H, N) (0 for
+    padding) -> R (H, 3, 3), t (H, 3); the fit of ``kabsch_batched`` on each pair's weight-1 rows."""
+    ws = w.sum(1)[:, None]  # (H, 1)
+    mu_s, mu_d = np.einsum("hn,hni->hi", w, src) / ws, np.einsum("hn,hni->hi", w, dst) / ws  # (H, 3)
+    cov = np.einsum("hn,hni,hnj->hij", w, dst - mu_d[:, None], src - mu_s[:, None])  # (H, 3, 3)
+    u, _, vt = np.linalg.svd(cov)
+    sign = np.ones((len(w), 3))
+    sign[np.linalg.det(u) * np.linalg.det(vt) < 0, 2] = -1.0
+    R = np.einsum("hij,hj,hjk->hik", u, sign, vt)  # U S V^T
+    return R, mu_d - np.einsum("hij,hj->hi", R, mu_s)
+
+
+class _Batch(NamedTuple):
+    """The hypotheses of several instances stacked: instance index (H,), observed points padded (H, N, 3) with
+    their weights (H, N), scale (H,), rotation (H, 3, 3), translation (H, 3)."""
+
+    inst: np.ndarray
+    P: np.ndarray
+    w: np.ndarray
+    s: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+
+
+def _icp(b: _Batch, trees: dict, models: np.ndarray, steps: np.ndarray) -> tuple[_Batch, np.ndarray]:
+    """ICP of every hypothesis of ``b``, ``steps`` (H,) steps each, the scale kept; a hypothesis whose pairs repeat
+    is at its fixed point and stops there (the same pairs give the same fit). Returns the refined batch and the
+    distances (H, N) of its observed points to the placed model, NOCS units (padding: 0)."""
+    R, t = b.R.copy(), b.t.copy()
+    pairs = np.full(b.w.shape, -1)
+    going = np.ones(len(R), dtype=bool)
+    valid = b.w > 0
+    d = np.zeros(b.w.shape)
+    for step in range(int(steps.max(initial=0)) + 1):
+        h = np.nonzero(going)[0]
+        if not len(h):
+            break
+        q = np.einsum("hnj,hji->hni", b.P[h] - t[h, None], R[h]) / b.s[h, None, None]  # (h, N, 3) model frame
+        j = np.zeros(q.shape[:2], dtype=np.int64)
+        for i in np.unique(b.inst[h]):  # one KD-tree a model
+            rows = b.inst[h] == i
+            sel = valid[h[rows]]
+            dd, jj = np.zeros(sel.shape), np.zeros(sel.shape, dtype=np.int64)
+            dd[sel], jj[sel] = trees[i].query(q[rows][sel])
+            d[h[rows]], j[rows] = dd, jj
+        done = (j == pairs[h]).all(1) | (steps[h] <= step)
+        pairs[h] = j
+        going[h[done]] = False
+        fit = h[~done]
+        if len(fit):
+            src = b.s[fit, None, None] * models[b.inst[fit, None], j[~done]]  # (f, N, 3)
+            R[fit], t[fit] = kabsch_weighted(src, b.P[fit], b.w[fit])
+    return b._replace(R=R, t=t), d
+
+
+def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.ndarray, frame: FrameDepth,
+                 spans: list[float] | None = None, headings: int = HEADINGS, iterations: int = ITERATIONS,
+                 free_weight: float = FREE_WEIGHT, margin: float = MARGIN_M, cap: float = CAP,
+                 coarse_points: int = COARSE_POINTS, coarse_iterations: int = COARSE_ITERATIONS,
+                 keep: int = KEEP) -> list[PoseEstimate]:
+    """The refined poses of the instances of one frame, fitted as one batch (module docstring): estimates (I,),
+    their observed points (I of (N_i, 3)), reconstructed models (I, Nc, 3), each instance's search span in
+    degrees (``spans``; None: 180). Failed estimates and those with fewer than MIN_POINTS distinct finite points
+    come back as they are; scale and size are kept.
+
+    Coarse to fine: an instance with more than ``keep`` starts fits every start to ``coarse_points`` of its
+    observed points (evenly strided through them) for ``coarse_iterations`` steps; the ``keep`` of least cost
+    go on from there to the fit of every point for ``iterations`` steps. ``keep`` 0 fits every start to every
+    point for ``iterations`` steps (``heading_hypotheses``' search, within rounding). The least final cost
+    wins, ties to the first start (the network's heading)."""
+    models = np.asarray(models, dtype=np.float64)
+    if models.ndim != 3 or models.shape[2] != 3 or models.shape[1] < 3 or len(models) != len(ests) \
+            or len(points) != len(ests):
+        raise ValueError(f"refine: expected I estimates, I point sets and models (I, Nc, 3) with Nc >= 3, got "
+                         f"{len(ests)}, {len(points)} and {models.shape}")
+    if headings < 1 or iterations < 0 or keep < 0 or (keep and not (coarse_points >= 3 and
+                                                                      0 <= coarse_iterations <= iterations)):
+        raise ValueError(f"refine: expected headings >= 1, iterations >= 0, keep >= 0 and, with keep, "
+                         f"coarse_points >= 3 and 0 <= coarse_iterations <= iterations; got {headings}, {iterations}, "
+                         f"{keep}, {coarse_points} and {coarse_iterations}")
+    spans = [180.0] * len(ests) if spans is None else [float(x) for x in spans]
+    if len(spans) != len(ests) or not all(0 <= x <= 180 for x in spans):
+        raise ValueError(f"refine: expected a span in [0, 180] degrees for each of the {len(ests)} instances, "
+                         f"got {spans}")
+    turn = (np.arange(headings) * 360.0 / headings + 180.0) % 360.0 - 180.0  # (H,) degrees in [-180, 180)
+    rows, sets = [], []  # (instance, estimate, starts (h, 3, 3)); its distinct points in input order
+    for i, (est, pts) in enumerate(zip(ests, points)):
+        pts = np.asarray(pts, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"refine: expected points (N, 3) of instance {i}, got shape {pts.shape}")
+        if not est.ok:
+            continue
+        pts = pts[np.isfinite(pts).all(1)]
+        first = np.sort(np.unique(pts, axis=0, return_index=True)[1]) if len(pts) else np.zeros(0, np.int64)
+        if len(first) < MIN_POINTS:
+            continue
+        rows.append((i, est, y_rotations(headings)[np.abs(turn) <= spans[i] + 1e-9]))
+        sets.append(pts[first])
+    if not rows:
+        return list(ests)
+    trees = {i: cKDTree(models[i]) for i, _, _ in rows}
+    n_h = np.array([len(st) for _, _, st in rows])
+    owner = np.repeat(np.arange(len(rows)), n_h)  # hypothesis -> row
+    inst = np.array([i for i, _, _ in rows])[owner]
+    s = np.array([est.scale for _, est, _ in rows])[owner]
+    R = np.concatenate([(est.sRT[:3, :3] / est.scale)[None] @ st for _, est, st in rows])
+    t = np.concatenate([np.repeat(est.sRT[None, :3, 3], len(st), 0) for _, est, st in rows])
+
+    def padded(owner: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each hypothesis's ``counts[row]`` observed points, evenly strided (the input subset lies in raster
+        order, so a stride covers the mask), padded: (H, N, 3) and weights (H, N)."""
+        P, w = np.zeros((len(owner), int(counts[owner].max()), 3)), np.zeros((len(owner), int(counts[owner].max())))
+        for h, r in enumerate(owner):
+            pick = np.linspace(0, len(sets[r]) - 1, counts[r]).round().astype(np.int64)
+            P[h, : counts[r]], w[h, : counts[r]] = sets[r][pick], 1.0
+        return P, w
+
+    def costs(b: _Batch, d: np.ndarray) -> np.ndarray:
+        X = b.s[:, None, None] * np.einsum("hij,hnj->hni", b.R, models[b.inst]) + b.t[:, None]  # (H, Nc, 3)
+        return (np.minimum(d, cap) * b.w).sum(1) / b.w.sum(1) + free_weight * seen_through(X, frame, margin)
+
+    full = np.array([len(x) for x in sets])
+    steps = np.full(len(owner), iterations)
+    coarse = (n_h > keep)[owner] if keep else np.zeros(len(owner), dtype=bool)
+    if coarse.any():  # every start on a subset, then the best few on every point
+        c = np.nonzero(coarse)[0]
+        P, w = padded(owner[c], np.minimum(full, coarse_points))
+        b, d = _icp(_Batch(inst[c], P, w, s[c], R[c], t[c]), trees, models, np.full(len(c), coarse_iterations))
+        R[c], t[c] = b.R, b.t
+        cost = np.full(len(owner), np.inf)
+        cost[c] = costs(b, d)
+        order = np.lexsort((np.arange(len(owner)), cost, owner))  # each row's least cost first, ties to the first
+        rank = np.empty(len(owner), dtype=np.int64)
+        rank[order] = np.arange(len(owner)) - np.repeat(np.cumsum(n_h) - n_h, n_h)
+        sel = ~coarse | (rank < keep)
+        owner, inst, s, R, t, steps = owner[sel], inst[sel], s[sel], R[sel], t[sel], steps[sel]
+    P, w = padded(owner, full)
+    b, d = _icp(_Batch(inst, P, w, s, R, t), trees, models, steps)
+    cost = costs(b, d)
+    out = list(ests)
+    for r, (i, est, _) in enumerate(rows):
+        hs = np.nonzero(owner == r)[0]
+        best = hs[int(np.argmin(cost[hs]))]
+        out[i] = PoseEstimate(similarity_matrix(est.scale, b.R[best], b.t[best]), est.scale, est.size, True)
+    return out
+
+
 def refine_pose(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame: FrameDepth,
-                **kwargs) -> PoseEstimate:
-    """``est`` with its rotation and translation refined against the observed ``points`` (N, 3) and the
-    frame's depth: the least-cost hypothesis of ``heading_hypotheses``, whose keyword arguments it takes (ties:
-    the first, the network's heading); its scale and size are kept. A failed estimate, or one with too few
-    points, is returned as it is."""
-    hyp = heading_hypotheses(est, points, model, frame, **kwargs)
-    return est if hyp is None else hyp.pose(est, int(np.argmin(hyp.cost)))
+                span_deg: float = 180.0, **kwargs) -> PoseEstimate:
+    """``est`` with its rotation and translation refined against the observed ``points`` (N, 3) and the frame's
+    depth: ``refine_poses`` of this one instance (its keyword arguments), the scale and size kept. A failed
+    estimate, or one with too few points, is returned as it is."""
+    model = np.asarray(model, dtype=np.float64)
+    if model.ndim != 2 or model.shape[1] != 3 or len(model) < 3:
+        raise ValueError(f"refine: expected model (Nc, 3) with Nc >= 3, got shape {model.shape}")
+    return refine_poses([est], [points], model[None], frame, [span_deg], **kwargs)[0]
 
 
 def rotation_change(before: PoseEstimate, after: PoseEstimate, symmetric: bool = False,

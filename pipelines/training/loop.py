@@ -160,11 +160,16 @@ def resolve_device(name: str) -> torch.device:
     return torch.device("cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available()) else "cpu")
 
 
-def _forward_losses(net, batch, weights, device):
+def _forward_losses(net, batch, weights, device, amp: torch.dtype | None = None):
+    """The losses of one batch; with ``amp`` the network's forward runs under autocast to it, its outputs are
+    cast back to fp32 before the losses."""
     from model.losses import total_loss
+    from model.outputs import NetOutput
 
     batch = {k: v.to(device, non_blocking=True) for k, v in batch.items() if torch.is_tensor(v)}
-    out = net(batch["rgb"], batch["points"], batch["choose"], batch["cat_id"], batch["prior"])
+    with torch.autocast(device.type, dtype=amp or torch.bfloat16, enabled=amp is not None):
+        out = net(batch["rgb"], batch["points"], batch["choose"], batch["cat_id"], batch["prior"])
+    out = NetOutput(out.assign.float(), out.deform.float())
     return total_loss(out, batch["prior"], batch["model"], batch["nocs"], weights)
 
 
@@ -230,6 +235,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     torch.manual_seed(tc.seed + d.rank)  # dropout (PSP) draws from torch's global generator: other masks per rank
     torch.set_flush_denormal(True)  # sharp softmaxes underflow into subnormals, which are slow on CPU
     net = build_model(cfg.model, seed=tc.seed).to(device)
+    amp = autocast_dtype(tc.precision, device)
     opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=tc.lr_step_epochs, gamma=tc.lr_gamma)
     start, history = 0, []
@@ -309,7 +315,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
                 continue
             for g in opt.param_groups:
                 g["lr"] = lr_at(tc, epoch, gstep, progress_now)
-            terms = _forward_losses(model, batch, tc.loss, device)
+            terms = _forward_losses(model, batch, tc.loss, device, amp)
             opt.zero_grad(set_to_none=True)
             terms.total.backward()
             if ddp.any_rank([not bool(torch.isfinite(terms.total))], d, device)[0]:

@@ -104,10 +104,11 @@ def ref_match_iou(ious, pcls, gcls, thr):
 def ref_match_pose(err, pcls, gcls, d, s):
     gt_match, pred_match = [-1] * err.shape[1], [-1] * err.shape[0]
     for i in range(err.shape[0]):
-        for j in sorted(range(err.shape[1]), key=lambda j: err[i, j, 0] + err[i, j, 1]):
+        # a NaN error (a degenerate pose) sorts last and passes no threshold
+        for j in sorted(range(err.shape[1]), key=lambda j: np.nan_to_num(err[i, j, 0] + err[i, j, 1], nan=np.inf)):
             if gt_match[j] > -1 or pcls[i] != gcls[j]:
                 continue
-            if err[i, j, 0] > d or err[i, j, 1] > s:
+            if not (err[i, j, 0] <= d and err[i, j, 1] <= s):
                 continue
             gt_match[j], pred_match[i] = i, j
             break
@@ -339,10 +340,12 @@ def test_pose_matching_is_inclusive_and_orders_by_degree_plus_cm() -> None:
 
 def test_pose_matching_equals_loop_reference() -> None:
     rng = np.random.default_rng(4)
-    d, s = [0.0, 2.0, 5.0, 10.0, 360.0], [0.0, 1.0, 5.0, 100.0]
-    for _ in range(30):
+    grids = ([0.0, 2.0, 5.0, 10.0, 360.0], [0.0, 1.0, 5.0, 100.0]), (DEGREE_THRESHOLDS, SHIFT_THRESHOLDS)
+    for it in range(60):
+        d, s = grids[it % 2]
         m, n = rng.integers(0, 5, 2)
-        err = np.round(rng.uniform(0, 12, (m, n, 2)), 0)
+        err = np.round(rng.uniform(0, 12, (m, n, 2)) * (1, 0.5), 0)  # on thresholds and between them
+        err[rng.random((m, n, 2)) < 0.1] = np.nan  # a degenerate pose passes nothing
         pc, gc = rng.integers(1, 3, m), rng.integers(1, 3, n)
         pm, gm = match_by_pose(err, pc, gc, d, s)
         for a in range(len(d)):

@@ -56,3 +56,29 @@ def test_a_few_steps_on_one_sample_reduce_the_loss(rgb: str, point: str) -> None
         losses.append(terms.total.item())
     assert all(torch.isfinite(torch.tensor(losses)))
     assert min(losses[-5:]) < 0.7 * losses[0], losses
+
+
+def test_bf16_autocast_step_keeps_fp32_weights_and_learns() -> None:
+    """train.precision bf16: the forward under autocast, the losses and weights in fp32, close to the fp32 loss."""
+    from model.config import LossWeights
+    from pipelines.training.loop import _forward_losses
+
+    net = build_model(_cfg(), seed=3)
+    inputs, model_gt, nocs_gt = _sample()
+    batch = dict(zip(("rgb", "points", "choose", "cat_id", "prior"), inputs), model=model_gt, nocs=nocs_gt)
+    cpu = torch.device("cpu")
+    fp32 = _forward_losses(net, batch, LossWeights(), cpu)
+    bf16 = _forward_losses(net, batch, LossWeights(), cpu, torch.bfloat16)
+    assert bf16.total.dtype == torch.float32 and torch.isfinite(bf16.total)
+    assert abs(bf16.total.item() - fp32.total.item()) < 0.05 * fp32.total.item()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    first = None
+    for _ in range(8):
+        terms = _forward_losses(net, batch, LossWeights(), cpu, torch.bfloat16)
+        first = terms.total.item() if first is None else first
+        opt.zero_grad()
+        terms.total.backward()
+        assert all(p.grad is None or torch.isfinite(p.grad).all() for p in net.parameters())
+        opt.step()
+    assert all(p.dtype == torch.float32 for p in net.parameters())
+    assert terms.total.item() < first

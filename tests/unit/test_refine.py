@@ -11,6 +11,7 @@ from pipelines.pose.refine import (
     heading_hypotheses,
     kabsch_batched,
     refine_pose,
+    refine_poses,
     rotation_change,
     y_rotations,
 )
@@ -181,3 +182,54 @@ def test_estimate_poses_wants_a_span_for_each_category() -> None:
 
     with pytest.raises(ValueError, match="spans of the 6 categories, got 5"):
         estimate_poses(None, [], 1, np.random.default_rng(0), spans=(180.0,) * 5)  # checked before the network runs
+
+
+def _frame_instances(rng: np.random.Generator, n: int = 3):
+    """n instances of the test model, each turned and shifted, started off its heading, and their points."""
+    ests, points, models, truth = [], [], [], []
+    for k in range(n):
+        model, s, R, t, seen = _scene(rng)
+        t = t + np.array([0.25 * (k - 1), 0.0, 0.1 * k])
+        start = R @ y_rotations(12)[(3 * k + 1) % 12]
+        ests.append(PoseEstimate(similarity_matrix(s, start, t), s, np.ones(3), True))
+        points.append(seen[rng.choice(len(seen), 200 + 20 * k, replace=False)] + (t - _scene_t()))
+        models.append(model)
+        truth.append(PoseEstimate(similarity_matrix(s, R, t), s, np.ones(3), True))
+    return ests, points, np.stack(models), truth
+
+
+def _scene_t() -> np.ndarray:
+    return np.array([0.02, 0.01, 0.8])
+
+
+def test_batched_full_search_equals_the_per_instance_loop() -> None:
+    """keep 0: every start of every instance on every point, in one batch, stopped at fixed points, gives the
+    loop's poses (heading_hypotheses, its least cost) within rounding; a failed estimate comes back as it is."""
+    rng = np.random.default_rng(5)
+    ests, points, models, _ = _frame_instances(rng)
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), K)
+    failed = PoseEstimate(np.eye(4), 1.0, np.ones(3), False)
+    spans = [180.0, 90.0, 30.0, 180.0]
+    got = refine_poses(ests + [failed], points + [points[0]], np.concatenate([models, models[:1]]), frame, spans,
+                       keep=0)
+    assert got[3] is failed
+    for est, pts, model, span, g in zip(ests, points, models, spans, got):
+        hyp = heading_hypotheses(est, pts, model, frame, span_deg=span)
+        want = hyp.pose(est, int(np.argmin(hyp.cost)))
+        assert rotation_change(g, want) < 1e-5
+        np.testing.assert_allclose(g.sRT, want.sRT, atol=1e-9)
+
+
+def test_coarse_to_fine_batch_equals_one_instance_at_a_time_and_finds_the_headings() -> None:
+    rng = np.random.default_rng(6)
+    ests, points, models, truth = _frame_instances(rng)
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), K)
+    got = refine_poses(ests, points, models, frame)
+    for est, pts, model, g, true in zip(ests, points, models, got, truth):
+        one = refine_pose(est, pts, model, frame)
+        np.testing.assert_allclose(g.sRT, one.sRT, atol=1e-9)  # padding to the batch changes nothing
+        assert rotation_change(g, true) < 3.0
+    with pytest.raises(ValueError, match="span"):
+        refine_poses(ests, points, models, frame, [180.0])
+    with pytest.raises(ValueError, match="coarse_points"):
+        refine_poses(ests, points, models, frame, coarse_points=2)

@@ -1,0 +1,122 @@
+"""Speed of the pose stages after the network, per frame: Umeyama + RANSAC, the scale check and the refinement.
+
+    .venv/bin/python bench/pose_stages.py --run runs/default [--frames 100]
+
+The run's network runs once per frame (ground-truth masks, the eval recipe); then, on the same network
+outputs, each stage is timed over the frames: Umeyama + RANSAC (``recover_pose``), the depth scale check
+(``check_scale`` within the checkpoint's training sizes), and the refinement twice: the frame's instances
+in one batch, coarse to fine (``refine_poses``, what ``pipeline predict`` and the evaluation run), and the
+per-instance search of every start on every point (``heading_hypotheses``, the refinement before the batch).
+Prints seconds and frames/s of each, the pose stages' frames/s with either refinement, and how far the two
+refinements' poses lie apart; appends a row to BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench.record import append_row, load_note  # noqa: E402
+from pipelines.config import load_pipeline_config  # noqa: E402
+from pipelines.data.datasets import EvalDataset  # noqa: E402
+from pipelines.evaluation.metrics import pose_errors  # noqa: E402
+from pipelines.pose.refine import heading_hypotheses, refine_poses  # noqa: E402
+from pipelines.pose.scale_check import FrameDepth, check_scale  # noqa: E402
+from pipelines.pose.size_prior import admissible, checkpoint_size_range  # noqa: E402
+from pipelines.pose.umeyama_ransac import recover_pose  # noqa: E402
+from pipelines.training.loop import load_model, resolve_source  # noqa: E402
+
+
+@torch.inference_mode()
+def network_outputs(net, samples: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """NOCS estimates (B, N, 3) and reconstructed models (B, Nc, 3) of a frame's samples."""
+    batch = {k: torch.from_numpy(np.stack([s[k] for s in samples])) for k in
+             ("rgb", "points", "choose", "cat_id", "prior")}
+    out = net(batch["rgb"], batch["points"], batch["choose"], batch["cat_id"], batch["prior"])
+    recon = batch["prior"] + out.deform
+    return (torch.softmax(out.assign, dim=-1) @ recon).numpy(), recon.numpy()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", required=True, help="a run folder (its config.yaml, priors.npy and checkpoint)")
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--no-record", action="store_true")
+    args = ap.parse_args()
+    run = Path(args.run)
+    cfg = load_pipeline_config(run / "config.yaml")
+    net, mcfg, state = load_model(run / "checkpoints" / "last.pt")
+    net.eval()
+    sizes = checkpoint_size_range(state, "checkpoint")
+    source = resolve_source(cfg.eval.source, cfg)
+    spans = cfg.eval.refine_span_deg.as_tuple(cfg.categories.names)
+    ds = EvalDataset(source, np.load(run / "priors.npy"), mcfg.img_size, mcfg.n_pts, args.frames)
+    frames = []
+    t0 = time.perf_counter()
+    for f in range(len(ds)):
+        item = ds[f]
+        if item is not None and item["samples"]:
+            frames.append((item, *network_outputs(net, item["samples"])))
+    t_net = time.perf_counter() - t0
+    secs = dict.fromkeys(("umeyama", "scale", "batch", "loop"), 0.0)
+    rng = np.random.default_rng(cfg.eval.seed)
+    a_all, b_all, folds = [], [], []
+    n_inst = 0
+    for item, nocs, model in frames:
+        samples = item["samples"]
+        n_inst += len(samples)
+        t = time.perf_counter()
+        depth = FrameDepth.from_mm(item["data"].depth, source.K)
+        ests = [recover_pose(nocs[j], s["points"], s["raw_choose"], model[j], rng) for j, s in enumerate(samples)]
+        t1 = time.perf_counter()
+        checked = [check_scale(e, nocs[j], s["points"], s["raw_choose"], model[j], depth,
+                               size_bounds=admissible(sizes, int(s["cat_id"]))) for j, (e, s) in
+                   enumerate(zip(ests, samples))]
+        t2 = time.perf_counter()
+        span = [float(spans[int(s["cat_id"])]) for s in samples]
+        batch = refine_poses(checked, [s["points"] for s in samples], model, depth, span)
+        t3 = time.perf_counter()
+        loop = []
+        for e, s, m, sp in zip(checked, samples, model, span):
+            hyp = heading_hypotheses(e, s["points"], m, depth, span_deg=sp)
+            loop.append(e if hyp is None else hyp.pose(e, int(np.argmin(hyp.cost))))
+        t4 = time.perf_counter()
+        for k, dt in zip(secs, (t1 - t, t2 - t1, t3 - t2, t4 - t3)):
+            secs[k] += dt
+        a_all += [e.sRT for e in batch]
+        b_all += [e.sRT for e in loop]
+        folds += [cfg.categories.folds()[int(s["cat_id"])] for s in samples]
+    err = pose_errors(np.stack(a_all), np.stack(b_all), np.array(folds))
+    n = len(frames)
+    fps = {k: n / v for k, v in secs.items()}
+    pose_batch = n / (secs["umeyama"] + secs["scale"] + secs["batch"])
+    pose_loop = n / (secs["umeyama"] + secs["scale"] + secs["loop"])
+    print(f"{run}: {n} frames, {n_inst} instances; network {t_net:.1f} s ({n / t_net:.1f} frames/s, "
+          f"{torch.get_num_threads()} threads)")
+    print("| stage | s | frames/s |\n|---|---|---|")
+    names = {"umeyama": "Umeyama + RANSAC", "scale": "scale check", "batch": "refinement, batch (coarse to fine)",
+             "loop": "refinement, per instance (every start, every point)"}
+    for k, name in names.items():
+        print(f"| {name} | {secs[k]:.2f} | {fps[k]:.1f} |")
+    print(f"| pose stages, batch refinement | {n / pose_batch:.2f} | {pose_batch:.1f} |")
+    print(f"| pose stages, per-instance refinement | {n / pose_loop:.2f} | {pose_loop:.1f} |")
+    within = float(np.mean((err[:, 0] <= 1.0) & (err[:, 1] <= 0.5)))
+    print(f"batch vs per-instance refinement: median {np.nanmedian(err[:, 0]):.2f} deg / {np.nanmedian(err[:, 1]):.2f}"
+          f" cm apart; {100 * within:.0f} % of the poses within 1 deg and 5 mm")
+    if not args.no_record:
+        append_row("pose-stages", ["run", "frames / instances", "Umeyama + RANSAC frames/s", "scale check frames/s",
+                                   "refinement frames/s, batch / per instance",
+                                   "pose stages frames/s, batch / per instance", "threads", "load"],
+                   [str(run), f"{n} / {n_inst}", f"{fps['umeyama']:.1f}", f"{fps['scale']:.1f}",
+                    f"{fps['batch']:.1f} / {fps['loop']:.1f}", f"{pose_batch:.1f} / {pose_loop:.1f}",
+                    torch.get_num_threads(), load_note()])
+
+
+if __name__ == "__main__":
+    main()
