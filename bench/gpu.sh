@@ -1,17 +1,20 @@
 #!/usr/bin/env bash
-# The paper-size 6D-ViT on one NVIDIA GPU, from a bare machine: set-up, meshes, priors, frames,
-# about 8 minutes of training, evaluation on unseen instances; 12 minutes in all on a 16-core host.
+# The GPU rows, from a bare machine, under 10 minutes on a 16-core host: set-up, meshes, priors, frames,
+# the paper-size 6D-ViT trained for 5 minutes and evaluated on unseen instances; then rendering with every
+# core (EGL where NVIDIA's driver is there: bench/render.py), the paper-size training step and forward in
+# fp32 and bf16 on the GPU (bench/model.py), and the pose stages of the trained run with its network on the
+# GPU (bench/pose_stages.py). Each appends its row to BENCHMARKS.md.
 #
 #   bash bench/gpu.sh                      # results in runs/gpu/, a summary in runs/gpu/gpu_bench.md
-#   GPU_BENCH_TRAIN_MIN=8 GPU_BENCH_FRAMES=4000 GPU_BENCH_OUT=/tmp/out bash bench/gpu.sh
+#   GPU_BENCH_TRAIN_MIN=5 GPU_BENCH_FRAMES=3000 GPU_BENCH_OUT=/tmp/out bash bench/gpu.sh
 #   GPU_BENCH_TRAIN_MIN=5 GPU_BENCH_DET_MIN=3 bash bench/gpu.sh    # + the paper-size detector, poses on detections
 #   GPU_BENCH_ALLOW_CPU=1 GPU_BENCH_NO_RECORD=1 GPU_BENCH_SET="..." bash bench/gpu.sh   # a CPU dry run
 #
 # Model: configs/paper.yaml as it is (46,695,764 parameters, 256 x 256 crops, 1024 points and
-# prior points, batch 32). What changes for a 12-minute run, each with --set: a 50 / 10 instance
+# prior points, batch 32). What changes for a 5-minute training run, each with --set: a 50 / 10 instance
 # library per category instead of CAMERA's 1085 / 184 models (meshes take time on the CPU), as
 # many frames as the budget can use, 200-step epochs so that the time budget stops the run close
-# to its mark, and lr 1e-3 halved every 3 epochs (the paper's 1e-4 suits 100 epochs, not 8 min).
+# to its mark, and lr 1e-3 halved every 3 epochs (the paper's 1e-4 suits 100 epochs, not 5 min).
 #
 # Python, in this order: .venv if it holds a CUDA torch; else python3 if it imports everything
 # (wheels from $GPU_BENCH_WHEELS, default .whl/, are installed offline into /tmp/gpu-site first);
@@ -21,8 +24,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 T0=$(date +%s)
 OUT=${GPU_BENCH_OUT:-runs/gpu}
-TRAIN_MIN=${GPU_BENCH_TRAIN_MIN:-8}
-FRAMES=${GPU_BENCH_FRAMES:-4000}
+TRAIN_MIN=${GPU_BENCH_TRAIN_MIN:-5}
+FRAMES=${GPU_BENCH_FRAMES:-3000}
 EVAL_FRAMES=${GPU_BENCH_EVAL_FRAMES:-300}
 WHEELS=${GPU_BENCH_WHEELS:-.whl}
 DATA=${GPU_BENCH_DATA:-data/gpu}
@@ -102,4 +105,16 @@ append_row("gpu", ["GPU", "training", "published 3D50 / 5°5cm / 10°5cm", "corr
             " / ".join(f"{100 * m['published'][k]:.1f}" for k in ("3D50", "5deg5cm", "10deg5cm")),
             f"{100 * m['corrected']['3D50']:.1f}", f"{seconds / 60:.1f} min"])
 EOF
+NOREC=()
+[ -n "${GPU_BENCH_NO_RECORD:-}" ] && NOREC=(--no-record)
+DEV=cuda
+[ -n "${GPU_BENCH_ALLOW_CPU:-}" ] && ! $PY -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)" && DEV=cpu
+log "rendering, ${PYOPENGL_PLATFORM:-osmesa}, $NPROC processes"
+$PY bench/render.py --frames "${GPU_BENCH_RENDER_FRAMES:-600}" --workers "$NPROC" --meshes "$DATA-meshes" "${NOREC[@]}" \
+    | grep -v "render shard"
+log "the paper-size 6D-ViT: forward (batch 1) and training step (batch 8), fp32 and bf16, on $DEV"
+$PY bench/model.py --pairs pixelformer+pointformer --variants paper --device "$DEV" --precision both \
+    --train-steps "${GPU_BENCH_MODEL_STEPS:-10}" --repeats 20 --max-batch 0 "${NOREC[@]}"
+log "pose stages of $OUT, its network on $DEV"
+$PY bench/pose_stages.py --run "$OUT" --frames "${GPU_BENCH_POSE_FRAMES:-100}" --device "$DEV" "${NOREC[@]}"
 log "done: $OUT/gpu_bench.md"

@@ -26,33 +26,36 @@ from bench.record import append_row, load_note  # noqa: E402
 from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.evaluation.metrics import pose_errors  # noqa: E402
+from pipelines.evaluation.predictions import scale_checked  # noqa: E402
 from pipelines.pose.refine import heading_hypotheses, refine_poses  # noqa: E402
-from pipelines.pose.scale_check import FrameDepth, check_scale  # noqa: E402
-from pipelines.pose.size_prior import admissible, checkpoint_size_range  # noqa: E402
+from pipelines.pose.scale_check import FrameDepth  # noqa: E402
+from pipelines.pose.size_prior import checkpoint_size_range  # noqa: E402
 from pipelines.pose.umeyama_ransac import recover_pose  # noqa: E402
 from pipelines.training.loop import load_model, resolve_source  # noqa: E402
 
 
 @torch.inference_mode()
-def network_outputs(net, samples: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+def network_outputs(net, samples: list[dict], device: torch.device) -> tuple[np.ndarray, np.ndarray]:
     """NOCS estimates (B, N, 3) and reconstructed models (B, Nc, 3) of a frame's samples."""
-    batch = {k: torch.from_numpy(np.stack([s[k] for s in samples])) for k in
+    batch = {k: torch.from_numpy(np.stack([s[k] for s in samples])).to(device) for k in
              ("rgb", "points", "choose", "cat_id", "prior")}
     out = net(batch["rgb"], batch["points"], batch["choose"], batch["cat_id"], batch["prior"])
     recon = batch["prior"] + out.deform
-    return (torch.softmax(out.assign, dim=-1) @ recon).numpy(), recon.numpy()
+    return (torch.softmax(out.assign, dim=-1) @ recon).cpu().numpy(), recon.cpu().numpy()
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", required=True, help="a run folder (its config.yaml, priors.npy and checkpoint)")
     ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="where the network runs")
     ap.add_argument("--no-record", action="store_true")
     args = ap.parse_args()
     run = Path(args.run)
     cfg = load_pipeline_config(run / "config.yaml")
     net, mcfg, state = load_model(run / "checkpoints" / "last.pt")
-    net.eval()
+    device = torch.device(args.device)
+    net = net.to(device).eval()
     sizes = checkpoint_size_range(state, "checkpoint")
     source = resolve_source(cfg.eval.source, cfg)
     spans = cfg.eval.refine_span_deg.as_tuple(cfg.categories.names)
@@ -62,7 +65,7 @@ def main() -> None:
     for f in range(len(ds)):
         item = ds[f]
         if item is not None and item["samples"]:
-            frames.append((item, *network_outputs(net, item["samples"])))
+            frames.append((item, *network_outputs(net, item["samples"], device)))
     t_net = time.perf_counter() - t0
     secs = dict.fromkeys(("umeyama", "scale", "batch", "loop"), 0.0)
     rng = np.random.default_rng(cfg.eval.seed)
@@ -75,9 +78,7 @@ def main() -> None:
         depth = FrameDepth.from_mm(item["data"].depth, source.K)
         ests = [recover_pose(nocs[j], s["points"], s["raw_choose"], model[j], rng) for j, s in enumerate(samples)]
         t1 = time.perf_counter()
-        checked = [check_scale(e, nocs[j], s["points"], s["raw_choose"], model[j], depth,
-                               size_bounds=admissible(sizes, int(s["cat_id"]))) for j, (e, s) in
-                   enumerate(zip(ests, samples))]
+        checked = [scale_checked(e, nocs[j], s, model[j], depth, sizes) for j, (e, s) in enumerate(zip(ests, samples))]
         t2 = time.perf_counter()
         span = [float(spans[int(s["cat_id"])]) for s in samples]
         batch = refine_poses(checked, [s["points"] for s in samples], model, depth, span)
@@ -97,8 +98,9 @@ def main() -> None:
     fps = {k: n / v for k, v in secs.items()}
     pose_batch = n / (secs["umeyama"] + secs["scale"] + secs["batch"])
     pose_loop = n / (secs["umeyama"] + secs["scale"] + secs["loop"])
-    print(f"{run}: {n} frames, {n_inst} instances; network {t_net:.1f} s ({n / t_net:.1f} frames/s, "
-          f"{torch.get_num_threads()} threads)")
+    where = torch.cuda.get_device_name(device) if device.type == "cuda" else f"{torch.get_num_threads()} threads"
+    print(f"{run}: {n} frames, {n_inst} instances; network with its input crops {t_net:.1f} s ({n / t_net:.1f} "
+          f"frames/s, {where})")
     print("| stage | s | frames/s |\n|---|---|---|")
     names = {"umeyama": "Umeyama + RANSAC", "scale": "scale check", "batch": "refinement, batch (coarse to fine)",
              "loop": "refinement, per instance (every start, every point)"}
@@ -110,10 +112,12 @@ def main() -> None:
     print(f"batch vs per-instance refinement: median {np.nanmedian(err[:, 0]):.2f} deg / {np.nanmedian(err[:, 1]):.2f}"
           f" cm apart; {100 * within:.0f} % of the poses within 1 deg and 5 mm")
     if not args.no_record:
-        append_row("pose-stages", ["run", "frames / instances", "Umeyama + RANSAC frames/s", "scale check frames/s",
+        append_row("pose-stages", ["run", "frames / instances", "network (and input crops) frames/s",
+                                   "Umeyama + RANSAC frames/s", "scale check frames/s",
                                    "refinement frames/s, batch / per instance",
                                    "pose stages frames/s, batch / per instance", "threads", "load"],
-                   [str(run), f"{n} / {n_inst}", f"{fps['umeyama']:.1f}", f"{fps['scale']:.1f}",
+                   [str(run), f"{n} / {n_inst}", f"{n / t_net:.1f} ({where})", f"{fps['umeyama']:.1f}",
+                    f"{fps['scale']:.1f}",
                     f"{fps['batch']:.1f} / {fps['loop']:.1f}", f"{pose_batch:.1f} / {pose_loop:.1f}",
                     torch.get_num_threads(), load_note()])
 

@@ -21,12 +21,13 @@ train:
   val_frames: 30
   time_budget_min: 60
 # The detector benchmark (bench/detection.py): the demo's depth detector on the 3000 training frames,
-# 4 x 650 steps of 64 crops (about 2.5 passes over the samples), fp32.
+# 16 x 650 steps of 64 crops (about 10 passes over the samples; 4 x 650 held the frames of its own look but
+# not those over photographs, BENCHMARKS.md), fp32.
 detector:
   kind: depth
   crop: 64
   classifier_width: 32
-  epochs: 4
+  epochs: 16
   iters_per_epoch: 650
   batch_size: 64
   optimizer: adamw

@@ -250,6 +250,19 @@ def load_instance_assets(library, meta) -> InstanceAssets:
     return InstanceAssets(colour, nocs, ModelGeometry.from_vertices(allv), 2 * np.abs(allv).max(0))
 
 
+def _read_colour(renderer, flags) -> np.ndarray:
+    """The colour half of pyrender's ``Renderer._read_main_framebuffer`` (0.1.45): the same blit, read and flip,
+    so the same bytes, without the depth buffer's read-back and conversion."""
+    width, height = renderer._main_fb_dims[0], renderer._main_fb_dims[1]
+    GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, renderer._main_fb_ms)
+    GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, renderer._main_fb)
+    GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR)
+    GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, renderer._main_fb)
+    rgba = bool(flags & pyrender.RenderFlags.RGBA)
+    buf = GL.glReadPixels(0, 0, width, height, GL.GL_RGBA if rgba else GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
+    return np.flip(np.frombuffer(buf, dtype=np.uint8).reshape((height, width, 4 if rgba else 3)), axis=0)
+
+
 def _light_pose(direction: np.ndarray) -> np.ndarray:
     """A pose whose -z axis points along ``direction`` (pyrender's directional lights shine along -z)."""
     z = -np.asarray(direction, dtype=np.float64)
@@ -441,11 +454,18 @@ class SceneRenderer:
         if self._room_mesh is not None:
             self._room_mesh.is_visible = colour
 
-    def _pass(self, name: str, flags=pyrender.RenderFlags.NONE, seg=None):
-        """One render call; multisampling off except for the colour pass; GL errors raise."""
+    def _pass(self, name: str, flags=pyrender.RenderFlags.NONE, seg=None, depth: bool = False):
+        """One render call; multisampling off except for the colour pass; GL errors raise. Without ``depth`` the
+        depth buffer is not read back (its conversion to metres costs as much as a flat pass's drawing)."""
         single = self._single_sample and name != "colour" and not flags & pyrender.RenderFlags.SEG
-        with _single_sample() if single else contextlib.nullcontext():
-            out = self._r.render(self._scene, flags=flags, seg_node_map=seg)
+        inner = self._r._renderer
+        if not depth:
+            inner._read_main_framebuffer = lambda scene, flags: (_read_colour(inner, flags), None)
+        try:
+            with _single_sample() if single else contextlib.nullcontext():
+                out = self._r.render(self._scene, flags=flags, seg_node_map=seg)
+        finally:
+            inner.__dict__.pop("_read_main_framebuffer", None)  # pyrender's own method again
         err = GL.glGetError()
         if err != GL.GL_NO_ERROR:
             raise RuntimeError(f"OpenGL error {err:#x} in the {name} pass")
@@ -465,7 +485,7 @@ class SceneRenderer:
         times["pass_colour"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        seg, depth = self._pass("ids", pyrender.RenderFlags.SEG, self._seg)
+        seg, depth = self._pass("ids", pyrender.RenderFlags.SEG, self._seg, depth=True)
         inst = seg[:, :, 0].copy()
         inst[inst == PROP_SEG[0]] = 0
         handle = (seg[:, :, 1] == 1) & (inst > 0)

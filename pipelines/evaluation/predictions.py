@@ -83,6 +83,14 @@ class StageTimes:
     umeyama: float = 0.0
 
 
+def scale_checked(est: PoseEstimate, nocs: np.ndarray, smp: dict, model: np.ndarray, depth: FrameDepth,
+                  size_range: np.ndarray | None) -> PoseEstimate:
+    """``check_scale`` of one sample's estimate: its NOCS estimate (N, 3), the sample, its model (Nc, 3), the
+    frame's depth, the categories' size range (K, 2) or None."""
+    bounds = None if size_range is None else admissible(size_range, int(smp["cat_id"]))
+    return check_scale(est, nocs, smp["points"], smp["raw_choose"], model, depth, size_bounds=bounds)
+
+
 @torch.inference_mode()
 def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
                    times: StageTimes | None = None, depth: FrameDepth | None = None,
@@ -118,14 +126,13 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
         model = recon.float().cpu().numpy()
         nocs = (torch.softmax(out.assign, dim=-1) @ recon).float().cpu().numpy()  # (B, N, 3)
         t1 = time.perf_counter()
-        for j, smp in enumerate(chunk):
-            est = recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)
-            bounds = None if size_range is None else admissible(size_range, int(smp["cat_id"]))
-            checked = est if depth is None or not scale_check else \
-                check_scale(est, nocs[j], smp["points"], smp["raw_choose"], model[j], depth, size_bounds=bounds)
-            ests.append(est)
-            checked_all.append(checked)
-            models.append(model[j])
+        chunk_ests = [recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)  # draws: in order
+                      for j, smp in enumerate(chunk)]
+        checked_all += chunk_ests if depth is None or not scale_check else \
+            [scale_checked(est, nocs[j], smp, model[j], depth, size_range) for j, (est, smp) in
+             enumerate(zip(chunk_ests, chunk))]
+        ests += chunk_ests
+        models += list(model)
         if times is not None:
             times.network += t1 - t
             times.umeyama += time.perf_counter() - t1

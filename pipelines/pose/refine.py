@@ -34,11 +34,11 @@ Coarse to fine, in one batch (``refine_poses``). The starts of every instance of
 once, and a hypothesis stops at its ICP fixed point (its pairs repeat: more steps would give the same fit).
 Each start is first fitted to COARSE_POINTS of the observed points, evenly strided through them, for
 COARSE_ITERATIONS steps; the KEEP of least cost go on from there with every point for ITERATIONS steps. On
-the demo's checkpoints that is several times faster than fitting all 12 starts to every point, and as
-accurate or more (BENCHMARKS.md, "Pose recovery"). ICP after 25 steps has not reached its fixed point for
-about 40 % of the starts, so the two searches' refined poses differ by more than a degree for most instances,
-in either direction; ``keep`` 0 gives the full search (``heading_hypotheses``, the per-instance reference)
-within rounding.
+the demo's checkpoints that is 4 x faster than fitting all 12 starts to every point, about as accurate on
+detections and more with ground-truth masks (docs/experiments.md, "The refinement fits a frame's starts in
+one batch"). ICP after 25 steps has not reached its fixed point for about 40 % of the starts, so the two
+searches' refined poses differ by more than a degree for most instances, in either direction; ``keep`` 0
+gives the full search (``heading_hypotheses``, the per-instance reference) within rounding.
 
 Symmetric categories go through the same search; their heading does not matter, but the 12 starts are
 12 tries of ICP, and the least cost among them finds the up axis better than one.
@@ -78,7 +78,7 @@ MARGIN_M = 0.015
 MIN_POINTS = 32
 COARSE_POINTS = 64  # observed points every start is first fitted to ...
 COARSE_ITERATIONS = 8  # ... for this many ICP steps, ...
-KEEP = 2  # ... before the best few of an instance go on with every point
+KEEP = 3  # ... before the best few of an instance go on with every point
 TURNED_DEG = 15.0  # the predictions' summary and the report count the poses turned by more than this
 
 
@@ -163,8 +163,8 @@ def kabsch_weighted(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np
     """Weighted rigid fits dst ~ R src + t of H padded point-set pairs: src, dst (H, N, 3), weights w (H, N) (0 for
     padding) -> R (H, 3, 3), t (H, 3); the fit of ``kabsch_batched`` on each pair's weight-1 rows."""
     ws = w.sum(1)[:, None]  # (H, 1)
-    mu_s, mu_d = np.einsum("hn,hni->hi", w, src) / ws, np.einsum("hn,hni->hi", w, dst) / ws  # (H, 3)
-    cov = np.einsum("hn,hni,hnj->hij", w, dst - mu_d[:, None], src - mu_s[:, None])  # (H, 3, 3)
+    mu_s, mu_d = (w[:, None] @ src)[:, 0] / ws, (w[:, None] @ dst)[:, 0] / ws  # (H, 3)
+    cov = ((dst - mu_d[:, None]) * w[..., None]).transpose(0, 2, 1) @ (src - mu_s[:, None])  # (H, 3, 3)
     u, _, vt = np.linalg.svd(cov)
     sign = np.ones((len(w), 3))
     sign[np.linalg.det(u) * np.linalg.det(vt) < 0, 2] = -1.0
@@ -197,7 +197,7 @@ def _icp(b: _Batch, trees: dict, models: np.ndarray, steps: np.ndarray) -> tuple
         h = np.nonzero(going)[0]
         if not len(h):
             break
-        q = np.einsum("hnj,hji->hni", b.P[h] - t[h, None], R[h]) / b.s[h, None, None]  # (h, N, 3) model frame
+        q = (b.P[h] - t[h, None]) @ R[h] / b.s[h, None, None]  # (h, N, 3) model frame: R^T (p - t) / s
         j = np.zeros(q.shape[:2], dtype=np.int64)
         for i in np.unique(b.inst[h]):  # one KD-tree a model
             rows = b.inst[h] == i

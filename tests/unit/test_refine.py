@@ -233,3 +233,4 @@ def test_coarse_to_fine_batch_equals_one_instance_at_a_time_and_finds_the_headin
         refine_poses(ests, points, models, frame, [180.0])
     with pytest.raises(ValueError, match="coarse_points"):
         refine_poses(ests, points, models, frame, coarse_points=2)
+
