@@ -181,3 +181,14 @@ def test_write_results_validates(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="missing key 'gt_scales'"):
         write_results(tmp_path / "x.pkl", r)
     assert not (tmp_path / "x.pkl").exists()
+
+
+def test_evaluate_results_starts_without_torch_or_scipy() -> None:
+    """The command's start-up is most of its time: reading a config and scoring results import neither."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import pipelines.cli, pipelines.config, pipelines.evaluation.results, model; "
+            "heavy = [m for m in ('torch', 'scipy.spatial') if m in sys.modules]; print(heavy); sys.exit(bool(heavy))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
