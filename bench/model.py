@@ -48,7 +48,7 @@ import model.layers.channel_attention as channel_attention  # noqa: E402
 from bench.record import append_row, load_note  # noqa: E402
 from model.deformnet import DeformNet  # noqa: E402
 from model.losses import total_loss  # noqa: E402
-from model.outputs import NetOutput  # noqa: E402
+from model.outputs import autocast_forward  # noqa: E402
 from model.registry import ModelConfig, build_model, count_parameters  # noqa: E402
 
 _FLUSHED_SOFTMAX = channel_attention.flushed_softmax
@@ -129,9 +129,7 @@ def _train_step_fn(net: DeformNet, cfg: ModelConfig, batch: int, g: torch.Genera
     opt = torch.optim.Adam(net.parameters(), lr=1e-4, weight_decay=1e-6)
 
     def step() -> None:  # as pipelines.training.loop._forward_losses: autocast forward, fp32 losses
-        with torch.autocast(device.type, dtype=amp or torch.bfloat16, enabled=amp is not None):
-            out = net(*xb)
-        terms = total_loss(NetOutput(out.assign.float(), out.deform.float()), xb[4], model_gt, nocs_gt)
+        terms = total_loss(autocast_forward(net, xb, amp), xb[4], model_gt, nocs_gt)
         opt.zero_grad(set_to_none=True)
         terms.total.backward()
         opt.step()
@@ -188,8 +186,8 @@ def bench(cfg: ModelConfig, repeats: int, train_steps: int, batch: int, max_trie
     x1 = tuple(x.to(device) for x in _inputs(cfg, 1, g))
 
     def forward() -> None:
-        with torch.inference_mode(), torch.autocast(device.type, dtype=amp or torch.bfloat16, enabled=amp is not None):
-            net(*x1)
+        with torch.inference_mode():
+            autocast_forward(net, x1, amp)
         if device.type == "cuda":
             torch.cuda.synchronize(device)
 

@@ -24,7 +24,7 @@ sys.path[0] = str(Path(__file__).resolve().parents[1])  # bench/model.py would s
 from bench.model import _inputs  # noqa: E402
 from model.config import ModelConfig  # noqa: E402
 from model.losses import total_loss  # noqa: E402
-from model.outputs import NetOutput  # noqa: E402
+from model.outputs import autocast_forward  # noqa: E402
 from model.registry import build_model  # noqa: E402
 
 
@@ -71,9 +71,7 @@ def main() -> None:
 
     def step() -> None:
         with record_function("step::forward"):
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp is not None):
-                out = net(*xb)
-            terms = total_loss(NetOutput(out.assign.float(), out.deform.float()), xb[4], model_gt, nocs_gt)
+            terms = total_loss(autocast_forward(net, xb, amp), xb[4], model_gt, nocs_gt)
         opt.zero_grad(set_to_none=True)
         with record_function("step::backward"):
             terms.total.backward()

@@ -6,7 +6,7 @@ The run's network runs once per frame (ground-truth masks, the eval recipe); the
 outputs, each stage is timed over the frames: Umeyama + RANSAC (``recover_pose``), the depth scale check
 (``check_scale`` within the checkpoint's training sizes), and the refinement twice: the frame's instances
 in one batch, coarse to fine (``refine_poses``, what ``pipeline predict`` and the evaluation run), and the
-per-instance search of every start on every point (``heading_hypotheses``, the refinement before the batch).
+per-instance search of every start on every point (``full_search_pose``, the refinement before the batch).
 Prints seconds and frames/s of each, the pose stages' frames/s with either refinement, and how far the two
 refinements' poses lie apart; appends a row to BENCHMARKS.md.
 """
@@ -27,7 +27,7 @@ from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.evaluation.metrics import pose_errors  # noqa: E402
 from pipelines.evaluation.predictions import scale_checked  # noqa: E402
-from pipelines.pose.refine import heading_hypotheses, refine_poses  # noqa: E402
+from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402
 from pipelines.pose.size_prior import checkpoint_size_range  # noqa: E402
 from pipelines.pose.umeyama_ransac import recover_pose  # noqa: E402
@@ -85,8 +85,7 @@ def main() -> None:
         t3 = time.perf_counter()
         loop = []
         for e, s, m, sp in zip(checked, samples, model, span):
-            hyp = heading_hypotheses(e, s["points"], m, depth, span_deg=sp)
-            loop.append(e if hyp is None else hyp.pose(e, int(np.argmin(hyp.cost))))
+            loop.append(full_search_pose(e, s["points"], m, depth, span_deg=sp))
         t4 = time.perf_counter()
         for k, dt in zip(secs, (t1 - t, t2 - t1, t3 - t2, t4 - t3)):
             secs[k] += dt

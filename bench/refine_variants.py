@@ -11,7 +11,7 @@ checkpoint's training sizes); each variant then refines the same checked poses w
 (each ICP step fits the nearest fraction X of the pairs; the default fits all) and ``spanC:X/C:X``
 (category C's heading search reaches X degrees, as ``eval.refine_span_deg``; 180 for the rest),
 ``coarseP:I:K`` (every start first fitted to P points for I steps, the K best go on; K 0: every start on
-every point) and ``loop`` (the per-instance search on every point, ``heading_hypotheses``, one instance at a
+every point) and ``loop`` (the per-instance search on every point, ``full_search_pose``, one instance at a
 time: the refinement before the batch; ``trimX`` needs it).
 Prints one line per variant: its refinement seconds, 3D50, 5°5cm, 10°5cm, and per category 3D50 / 10°5cm /
 median rotation error.
@@ -32,7 +32,7 @@ from pipelines.config import HeadingSpans, load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.evaluation.metrics import evaluate, is_symmetric, pose_errors  # noqa: E402
 from pipelines.evaluation.predictions import estimate_poses, gt_pose  # noqa: E402
-from pipelines.pose.refine import heading_hypotheses, refine_poses  # noqa: E402
+from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402
 from pipelines.pose.size_prior import checkpoint_size_range  # noqa: E402
 from pipelines.training.loop import load_model, resolve_source  # noqa: E402
@@ -97,12 +97,8 @@ def main() -> None:
                 icp, spans = {k: x for k, x in kw[0].items() if k != "loop"}, kw[1]
                 t0 = time.perf_counter()
                 if kw[0].get("loop"):
-                    refined = []
-                    for smp, out in zip(samples, outs):
-                        hyp = heading_hypotheses(out.estimate, smp["points"], out.model, frame, **icp,
-                                                 span_deg=spans[int(smp["cat_id"])])
-                        refined.append(out.estimate if hyp is None else
-                                       hyp.pose(out.estimate, int(np.argmin(hyp.cost))))
+                    refined = [full_search_pose(out.estimate, smp["points"], out.model, frame, **icp,
+                                                span_deg=spans[int(smp["cat_id"])]) for smp, out in zip(samples, outs)]
                 else:
                     refined = refine_poses([o.estimate for o in outs], [smp["points"] for smp in samples],
                                            np.stack([o.model for o in outs]), frame,

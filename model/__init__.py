@@ -21,7 +21,8 @@ from model.config import POINT_BACKBONES, RGB_BACKBONES, VARIANTS, LossWeights, 
 _LAZY = {
     "LossTerms": "model.losses", "chamfer_distance": "model.losses", "correspondence_loss": "model.losses",
     "deformation_loss": "model.losses", "entropy_loss": "model.losses", "total_loss": "model.losses",
-    "NetOutput": "model.outputs", "nocs_estimate": "model.outputs", "reconstructed_model": "model.outputs",
+    "NetOutput": "model.outputs", "autocast_forward": "model.outputs", "nocs_estimate": "model.outputs",
+    "reconstructed_model": "model.outputs",
     "ParameterCounts": "model.registry", "build_model": "model.registry", "count_parameters": "model.registry",
 }
 

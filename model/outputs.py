@@ -40,3 +40,11 @@ def nocs_estimate(out: NetOutput, prior: torch.Tensor) -> torch.Tensor:
     """softmax(A) @ (prior + D): (B, N, 3)."""
     _check(out, prior)
     return torch.softmax(out.assign, dim=-1) @ (prior + out.deform)
+
+
+def autocast_forward(net: torch.nn.Module, inputs: tuple[torch.Tensor, ...], amp: torch.dtype | None) -> NetOutput:
+    """``net(*inputs)`` under autocast to ``amp`` on the inputs' device (None: as it is), its outputs in fp32, so
+    that the losses and the pose recovery after it run in fp32 (``train.precision``)."""
+    with torch.autocast(inputs[0].device.type, dtype=amp or torch.bfloat16, enabled=amp is not None):
+        out = net(*inputs)
+    return NetOutput(out.assign.float(), out.deform.float())

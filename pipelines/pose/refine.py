@@ -68,7 +68,7 @@ from scipy.spatial import cKDTree
 
 from pipelines.evaluation.metrics import pose_errors
 from pipelines.pose.scale_check import FrameDepth, seen_through
-from pipelines.pose.umeyama_ransac import PoseEstimate, similarity_matrix, umeyama_batched
+from pipelines.pose.umeyama_ransac import PoseEstimate, rotation_from_covariance, similarity_matrix, umeyama_batched
 
 HEADINGS = 12  # start headings, 30 degrees apart
 ITERATIONS = 25
@@ -159,16 +159,21 @@ def heading_hypotheses(est: PoseEstimate, points: np.ndarray, model: np.ndarray,
     return Hypotheses(R, t, np.minimum(d, cap).mean(1) + free_weight * seen_through(X, frame, margin))
 
 
+def full_search_pose(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame: FrameDepth,
+                     **kwargs) -> PoseEstimate:
+    """The per-instance reference search: the least-cost hypothesis of ``heading_hypotheses`` (its keyword
+    arguments; ties: the first, the network's heading), or ``est`` where there is none."""
+    hyp = heading_hypotheses(est, points, model, frame, **kwargs)
+    return est if hyp is None else hyp.pose(est, int(np.argmin(hyp.cost)))
+
+
 def kabsch_weighted(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Weighted rigid fits dst ~ R src + t of H padded point-set pairs: src, dst (H, N, 3), weights w (H, N) (0 for
     padding) -> R (H, 3, 3), t (H, 3); the fit of ``kabsch_batched`` on each pair's weight-1 rows."""
     ws = w.sum(1)[:, None]  # (H, 1)
     mu_s, mu_d = (w[:, None] @ src)[:, 0] / ws, (w[:, None] @ dst)[:, 0] / ws  # (H, 3)
     cov = ((dst - mu_d[:, None]) * w[..., None]).transpose(0, 2, 1) @ (src - mu_s[:, None])  # (H, 3, 3)
-    u, _, vt = np.linalg.svd(cov)
-    sign = np.ones((len(w), 3))
-    sign[np.linalg.det(u) * np.linalg.det(vt) < 0, 2] = -1.0
-    R = np.einsum("hij,hj,hjk->hik", u, sign, vt)  # U S V^T
+    R = rotation_from_covariance(cov)[0]
     return R, mu_d - np.einsum("hij,hj->hi", R, mu_s)
 
 
@@ -271,11 +276,12 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
     def padded(owner: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each hypothesis's ``counts[row]`` observed points, evenly strided (the input subset lies in raster
         order, so a stride covers the mask), padded: (H, N, 3) and weights (H, N)."""
-        P, w = np.zeros((len(owner), int(counts[owner].max()), 3)), np.zeros((len(owner), int(counts[owner].max())))
-        for h, r in enumerate(owner):
+        width = int(counts[owner].max())
+        P, w = np.zeros((len(sets), width, 3)), np.zeros((len(sets), width))  # per row, then per hypothesis
+        for r in np.unique(owner):
             pick = np.linspace(0, len(sets[r]) - 1, counts[r]).round().astype(np.int64)
-            P[h, : counts[r]], w[h, : counts[r]] = sets[r][pick], 1.0
-        return P, w
+            P[r, : counts[r]], w[r, : counts[r]] = sets[r][pick], 1.0
+        return P[owner], w[owner]
 
     def costs(b: _Batch, d: np.ndarray) -> np.ndarray:
         X = b.s[:, None, None] * np.einsum("hij,hnj->hni", b.R, models[b.inst]) + b.t[:, None]  # (H, Nc, 3)

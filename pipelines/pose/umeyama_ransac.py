@@ -75,6 +75,15 @@ def _check_points(name: str, a: np.ndarray, batched: bool = False) -> np.ndarray
     return a
 
 
+def rotation_from_covariance(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The least-squares rotations of B cross-covariances (B, 3, 3) = sum target x source^T: R = U S V^T with
+    the reflection fix; returns R (B, 3, 3), the singular values (B, 3) and the signs S (B, 3)."""
+    u, d, vt = np.linalg.svd(cov)
+    sign = np.ones_like(d)
+    sign[np.linalg.det(u) * np.linalg.det(vt) < 0, 2] = -1.0
+    return np.einsum("bij,bj,bjk->bik", u, sign, vt), d, sign
+
+
 def umeyama_batched(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Umeyama fits of B point-set pairs at once.
 
@@ -91,11 +100,7 @@ def umeyama_batched(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray,
     xc = source - mu_x[:, None, :]
     yc = target - mu_y[:, None, :]
     cov = np.einsum("bni,bnj->bij", yc, xc) / n  # (B, 3, 3) = Y^T X / N
-    u, d, vt = np.linalg.svd(cov)
-    flip = np.linalg.det(u) * np.linalg.det(vt) < 0
-    sign = np.ones_like(d)
-    sign[flip, 2] = -1.0
-    rot = np.einsum("bij,bj,bjk->bik", u, sign, vt)  # U S V^T
+    rot, d, sign = rotation_from_covariance(cov)
     var = np.einsum("bni,bni->b", xc, xc) / n  # sum of per-axis population variances
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(var > 0, (d * sign).sum(axis=1) / np.where(var > 0, var, 1.0), np.nan)

@@ -164,12 +164,10 @@ def _forward_losses(net, batch, weights, device, amp: torch.dtype | None = None)
     """The losses of one batch; with ``amp`` the network's forward runs under autocast to it, its outputs are
     cast back to fp32 before the losses."""
     from model.losses import total_loss
-    from model.outputs import NetOutput
+    from model.outputs import autocast_forward
 
     batch = {k: v.to(device, non_blocking=True) for k, v in batch.items() if torch.is_tensor(v)}
-    with torch.autocast(device.type, dtype=amp or torch.bfloat16, enabled=amp is not None):
-        out = net(batch["rgb"], batch["points"], batch["choose"], batch["cat_id"], batch["prior"])
-    out = NetOutput(out.assign.float(), out.deform.float())
+    out = autocast_forward(net, tuple(batch[k] for k in ("rgb", "points", "choose", "cat_id", "prior")), amp)
     return total_loss(out, batch["prior"], batch["model"], batch["nocs"], weights)
 
 

@@ -8,6 +8,7 @@ import pytest
 
 from pipelines.pose.refine import (
     MIN_POINTS,
+    full_search_pose,
     heading_hypotheses,
     kabsch_batched,
     refine_pose,
@@ -214,8 +215,7 @@ def test_batched_full_search_equals_the_per_instance_loop() -> None:
                        keep=0)
     assert got[3] is failed
     for est, pts, model, span, g in zip(ests, points, models, spans, got):
-        hyp = heading_hypotheses(est, pts, model, frame, span_deg=span)
-        want = hyp.pose(est, int(np.argmin(hyp.cost)))
+        want = full_search_pose(est, pts, model, frame, span_deg=span)
         assert rotation_change(g, want) < 1e-5
         np.testing.assert_allclose(g.sRT, want.sRT, atol=1e-9)
 
