@@ -73,18 +73,18 @@ def test_the_global_batch_gradient_is_the_mean_of_the_ranks_gradients(tiny_world
         torch.testing.assert_close((first[k] + second[k]) / 2, g, rtol=1e-3, atol=atol, msg=k)
 
 
-def test_two_processes_equal_one_with_the_same_global_batch_and_resume(tiny_world):
+def test_two_processes_equal_one_with_the_same_global_batch_and_resume(tiny_world, tmp_path):
     overrides = dict(model={"img_size": 32, "n_pts": 64},
                      train={"epochs": 2, "iters_per_epoch": 2, "batch_size": 4, "val_frames": 2, "workers": 0})
     cfg_path = write_config(tiny_world, **overrides)
     cfg = load_pipeline_config(cfg_path)
     priors, _ = ensure_priors(cfg)
-    one = tiny_world / "ddp_one"
+    one = tmp_path / "ddp_one"
     train(load_pipeline_config(cfg_path, ["train.epochs=1"]), one, priors, progress=False)
     one_epoch1 = read_checkpoint(one / "checkpoints" / "last.pt")["model"]
     train(cfg, one, priors, resume=True, progress=False)
 
-    two = tiny_world / "ddp_two"
+    two = tmp_path / "ddp_two"
     proc = torchrun(2, "train", "--config", str(cfg_path), "--out", str(two), "--set", "train.epochs=1")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.count("trained 1 epochs") == 1 and "(2 processes)" in proc.stdout  # rank 0 prints
@@ -118,19 +118,19 @@ def test_two_processes_equal_one_with_the_same_global_batch_and_resume(tiny_worl
         assert abs(float(r["loss"]) - float(q["loss"])) < 1e-4 * max(1.0, abs(float(q["loss"])))
 
 
-def test_a_failing_rank_fails_the_job_with_one_line(tiny_world):
+def test_a_failing_rank_fails_the_job_with_one_line(tiny_world, tmp_path):
     cfg_path = write_config(tiny_world, model={"img_size": 32, "n_pts": 64},
                             train={"epochs": 1, "iters_per_epoch": 1, "batch_size": 3, "val_frames": 0, "workers": 0})
-    proc = torchrun(2, "train", "--config", str(cfg_path), "--out", str(tiny_world / "ddp_bad"))
+    proc = torchrun(2, "train", "--config", str(cfg_path), "--out", str(tmp_path / "ddp_bad"))
     assert proc.returncode != 0
     assert "error: train.batch_size (3) is the global batch and must be a multiple of the number of processes (2)" \
         in proc.stderr
-    assert not (tiny_world / "ddp_bad" / "checkpoints" / "last.pt").exists()
+    assert not (tmp_path / "ddp_bad" / "checkpoints" / "last.pt").exists()
 
 
-def test_the_detector_trains_under_torchrun(tiny_world):
+def test_the_detector_trains_under_torchrun(tiny_world, tmp_path):
     cfg_path = write_config(tiny_world, detector={"epochs": 1, "iters_per_epoch": 2, "batch_size": 2})
-    out = tiny_world / "ddp_detector"
+    out = tmp_path / "ddp_detector"
     proc = torchrun(2, "train-detector", "--config", str(cfg_path), "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.count("trained the detector 1 epochs") == 1

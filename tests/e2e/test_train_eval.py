@@ -22,9 +22,9 @@ REPORT_FILES = ("config.yaml", "metrics.json", "report.md", "ap_iou.png", "ap_ro
 KEYS = {"3D25", "3D50", "3D75", "5deg2cm", "5deg5cm", "5deg10cm", "10deg2cm", "10deg5cm", "10deg10cm"}
 
 
-def test_train_eval_writes_every_report_file_and_resumes(tiny_world):
+def test_train_eval_writes_every_report_file_and_resumes(tiny_world, tmp_path):
     cfg_path = write_config(tiny_world)
-    run = tiny_world / "run"
+    run = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "run", "train-eval", "--config", str(cfg_path),
                            "--out", str(run)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -95,29 +95,29 @@ def quick_config(folder, **train):
                                                     "val_frames": 0, **train}))
 
 
-def test_resumed_training_equals_uninterrupted(tiny_world):
+def test_resumed_training_equals_uninterrupted(tiny_world, tmp_path):
     cfg = quick_config(tiny_world, epochs=2)
     priors, _ = ensure_priors(cfg)
-    train(cfg, tiny_world / "straight", priors, progress=False)
-    train(quick_config(tiny_world), tiny_world / "resumed", priors, progress=False)  # "interrupted" after epoch 1
-    assert read_checkpoint(tiny_world / "resumed" / "checkpoints" / "last.pt")["epoch"] == 0
-    train(cfg, tiny_world / "resumed", priors, resume=True, progress=False)
-    a = read_checkpoint(tiny_world / "straight" / "checkpoints" / "last.pt")
-    b = read_checkpoint(tiny_world / "resumed" / "checkpoints" / "last.pt")
+    train(cfg, tmp_path / "straight", priors, progress=False)
+    train(quick_config(tiny_world), tmp_path / "resumed", priors, progress=False)  # "interrupted" after epoch 1
+    assert read_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")["epoch"] == 0
+    train(cfg, tmp_path / "resumed", priors, resume=True, progress=False)
+    a = read_checkpoint(tmp_path / "straight" / "checkpoints" / "last.pt")
+    b = read_checkpoint(tmp_path / "resumed" / "checkpoints" / "last.pt")
     assert a["epoch"] == b["epoch"] == 1
     for k in a["model"]:
         torch.testing.assert_close(a["model"][k], b["model"][k], rtol=0, atol=1e-6)
-    net, mcfg, _ = load_model(tiny_world / "resumed" / "checkpoints" / "last.pt")  # from the file alone
+    net, mcfg, _ = load_model(tmp_path / "resumed" / "checkpoints" / "last.pt")  # from the file alone
     assert mcfg == cfg.model and not net.training
 
 
-def test_time_budget_ends_the_run_at_a_step_within_its_epoch(tiny_world):
+def test_time_budget_ends_the_run_at_a_step_within_its_epoch(tiny_world, tmp_path):
     """A budget far shorter than one epoch: the epoch is cut at the step that reaches it, and saved."""
     import time
 
     cfg = quick_config(tiny_world, iters_per_epoch=2000, epochs=2, time_budget_min=0.05)  # 3 s of steps
     priors, _ = ensure_priors(cfg)
-    run = tiny_world / "cut"
+    run = tmp_path / "cut"
     t0 = time.perf_counter()
     res = train(cfg, run, priors, progress=False)
     assert time.perf_counter() - t0 < 60  # 2000 steps would take minutes
@@ -129,10 +129,10 @@ def test_time_budget_ends_the_run_at_a_step_within_its_epoch(tiny_world):
     assert res.stopped_by_budget and read_checkpoint(run / "checkpoints" / "last.pt")["history"] == state["history"]
 
 
-def test_time_budget_counts_the_epochs_of_earlier_invocations(tiny_world):
+def test_time_budget_counts_the_epochs_of_earlier_invocations(tiny_world, tmp_path):
     cfg = quick_config(tiny_world)
     priors, _ = ensure_priors(cfg)
-    run = tiny_world / "budget"
+    run = tmp_path / "budget"
     train(cfg, run, priors, progress=False)
     last = run / "checkpoints" / "last.pt"
     state = read_checkpoint(last)
@@ -145,10 +145,10 @@ def test_time_budget_counts_the_epochs_of_earlier_invocations(tiny_world):
     assert not res.stopped_by_budget and res.epochs == 3
 
 
-def test_non_finite_loss_stops_with_clear_error_and_keeps_checkpoint(tiny_world):
+def test_non_finite_loss_stops_with_clear_error_and_keeps_checkpoint(tiny_world, tmp_path):
     cfg = quick_config(tiny_world, epochs=2)
     priors, _ = ensure_priors(cfg)
-    run = tiny_world / "nan"
+    run = tmp_path / "nan"
     train(quick_config(tiny_world), run, priors, progress=False)
     good = (run / "checkpoints" / "last.pt").read_bytes()
     bad = priors.copy()
@@ -161,7 +161,7 @@ def test_non_finite_loss_stops_with_clear_error_and_keeps_checkpoint(tiny_world)
 def test_checkpoint_of_another_architecture_is_one_clear_error(tiny_world, tmp_path):
     cfg = quick_config(tiny_world)
     priors, _ = ensure_priors(cfg)
-    run = tiny_world / "arch"
+    run = tmp_path / "arch"
     train(cfg, run, priors, progress=False)
     state = read_checkpoint(run / "checkpoints" / "last.pt")
     state["model_config"]["point"] = "mlp"
@@ -223,7 +223,7 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
             "model": {"img_size": 32, "n_pts": 64}}
     cfg = load_pipeline_config(write_config(tiny_world, **over))
     priors, _ = ensure_priors(cfg)
-    res = train(cfg, tiny_world / "det", priors, progress=False)
+    res = train(cfg, tmp_path / "det", priors, progress=False)
     net, mcfg, _ = load_model(res.checkpoint)
     source = open_source(cfg.dataset_root, "val")
     det_dir = tmp_path / "mrcnn"
@@ -353,7 +353,7 @@ def test_camera25_layout_reads_like_the_rendered_frames(tiny_world, tmp_path):
     assert any(int(s["cat_id"]) == 5 for k in range(len(a)) for s in a[k]["samples"]), "no mug in the frames"
 
 
-def test_a_checkpoint_scored_with_other_priors_is_one_clear_error(tiny_world):
+def test_a_checkpoint_scored_with_other_priors_is_one_clear_error(tiny_world, tmp_path):
     """The assignment head has one channel per prior point: other priors would give a silent wrong result."""
     from pipelines.run import evaluate_run
 
@@ -361,7 +361,7 @@ def test_a_checkpoint_scored_with_other_priors_is_one_clear_error(tiny_world):
                                             train={"epochs": 1, "iters_per_epoch": 1, "batch_size": 2,
                                                    "val_frames": 0}))
     priors, _ = ensure_priors(cfg)
-    run = tiny_world / "priors_run"
+    run = tmp_path / "priors_run"
     train(cfg, run, priors, progress=False)
     assert read_checkpoint(run / "checkpoints" / "last.pt")["priors_sha"]
     with pytest.raises(UserError, match="trained with other priors"):
@@ -384,17 +384,17 @@ def test_learning_rate_schedules():
         TrainConfig(final_lr_ratio=0.0)
 
 
-def test_cosine_schedule_over_steps_reaches_its_floor(tiny_world):
+def test_cosine_schedule_over_steps_reaches_its_floor(tiny_world, tmp_path):
     import csv
 
     cfg = quick_config(tiny_world, epochs=3, iters_per_epoch=2, schedule="cosine", lr=1e-3, final_lr_ratio=0.1)
     priors, _ = ensure_priors(cfg)
-    train(cfg, tiny_world / "cosine", priors, progress=False)
-    lrs = [float(r["lr"]) for r in csv.DictReader((tiny_world / "cosine" / "train_log.csv").open())]
+    train(cfg, tmp_path / "cosine", priors, progress=False)
+    lrs = [float(r["lr"]) for r in csv.DictReader((tmp_path / "cosine" / "train_log.csv").open())]
     assert len(lrs) == 3 and lrs[0] > lrs[1] > lrs[2] >= 1e-4  # the last step of each epoch, falling
 
 
-def test_train_eval_after_training_elsewhere_reports_the_checkpoints_minutes(tiny_world):
+def test_train_eval_after_training_elsewhere_reports_the_checkpoints_minutes(tiny_world, tmp_path):
     """As after a torchrun training: train-eval finds the checkpoint finished and reports its epochs' time."""
     from pipelines.run import run_train_eval
 
@@ -402,7 +402,7 @@ def test_train_eval_after_training_elsewhere_reports_the_checkpoints_minutes(tin
                             train={"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0})
     cfg = load_pipeline_config(cfg_path)
     priors, _ = ensure_priors(cfg)
-    run = tiny_world / "trained_elsewhere"
+    run = tmp_path / "trained_elsewhere"
     train(cfg, run, priors, progress=False)
     seconds = read_checkpoint(run / "checkpoints" / "last.pt")["history"][0]["seconds"]
     run_train_eval(cfg_path, out=run, progress=False)
