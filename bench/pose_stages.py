@@ -27,6 +27,7 @@ from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.evaluation.metrics import pose_errors  # noqa: E402
 from pipelines.evaluation.predictions import scale_checked  # noqa: E402
+from pipelines.pose.depth_stages import MIN_POOL_FRAMES, DepthJob, DepthMM, DepthStages, resolve_workers  # noqa: E402
 from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402
 from pipelines.pose.size_prior import checkpoint_size_range  # noqa: E402
@@ -44,11 +45,23 @@ def network_outputs(net, samples: list[dict], device: torch.device) -> tuple[np.
     return (torch.softmax(out.assign, dim=-1) @ recon).cpu().numpy(), recon.cpu().numpy()
 
 
+def run_depth_job(frame: tuple, source, sizes, spans, rng: np.random.Generator) -> DepthJob:
+    """Umeyama + RANSAC of a frame's network outputs, here, and its depth stages' job."""
+    item, nocs, model = frame
+    samples = item["samples"]
+    ests = [recover_pose(nocs[j], s["points"], s["raw_choose"], model[j], rng) for j, s in enumerate(samples)]
+    cats = [int(s["cat_id"]) for s in samples]
+    return DepthJob(ests, nocs, [s["points"] for s in samples], [s["raw_choose"] for s in samples], cats, model,
+                    DepthMM(item["data"].depth, tuple(source.K)), sizes, True, True,
+                    [float(spans[c]) for c in cats])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", required=True, help="a run folder (its config.yaml, priors.npy and checkpoint)")
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="where the network runs")
+    ap.add_argument("--workers", default="auto", help="worker processes of the pooled row (auto: one a core)")
     ap.add_argument("--no-record", action="store_true")
     args = ap.parse_args()
     run = Path(args.run)
@@ -92,6 +105,20 @@ def main() -> None:
         a_all += [e.sRT for e in batch]
         b_all += [e.sRT for e in loop]
         folds += [cfg.categories.folds()[int(s["cat_id"])] for s in samples]
+    # the pose stages with the scale check and refinement in worker processes, frame after frame (what
+    # `pipeline predict` and the evaluation run): Umeyama here, the pool started before the clock
+    workers = resolve_workers(args.workers, MIN_POOL_FRAMES) if args.workers == "auto" else int(args.workers)
+    pooled = []
+    with DepthStages(workers) as stages:
+        stages.submit(run_depth_job(frames[0], source, sizes, spans, np.random.default_rng(0)), lambda r: None)
+        stages.drain()
+        rng = np.random.default_rng(cfg.eval.seed)
+        t = time.perf_counter()
+        for fr in frames:
+            stages.submit(run_depth_job(fr, source, sizes, spans, rng), lambda r: pooled.extend(r.final))
+        stages.drain()
+        t_pool = time.perf_counter() - t
+    same = all(np.array_equal(a, e.sRT) for a, e in zip(a_all, pooled)) and len(pooled) == len(a_all)
     err = pose_errors(np.stack(a_all), np.stack(b_all), np.array(folds))
     n = len(frames)
     fps = {k: n / v for k, v in secs.items()}
@@ -107,6 +134,8 @@ def main() -> None:
         print(f"| {name} | {secs[k]:.2f} | {fps[k]:.1f} |")
     print(f"| pose stages, batch refinement | {n / pose_batch:.2f} | {pose_batch:.1f} |")
     print(f"| pose stages, per-instance refinement | {n / pose_loop:.2f} | {pose_loop:.1f} |")
+    print(f"| pose stages, batch refinement, {workers} worker processes | {t_pool:.2f} | {n / t_pool:.1f} |")
+    print(f"the workers' poses {'are' if same else 'are NOT'} the same bytes as this process's")
     within = float(np.mean((err[:, 0] <= 1.0) & (err[:, 1] <= 0.5)))
     print(f"batch vs per-instance refinement: median {np.nanmedian(err[:, 0]):.2f} deg / {np.nanmedian(err[:, 1]):.2f}"
           f" cm apart; {100 * within:.0f} % of the poses within 1 deg and 5 mm")
@@ -114,10 +143,12 @@ def main() -> None:
         append_row("pose-stages", ["run", "frames / instances", "network (and input crops) frames/s",
                                    "Umeyama + RANSAC frames/s", "scale check frames/s",
                                    "refinement frames/s, batch / per instance",
-                                   "pose stages frames/s, batch / per instance", "threads", "load"],
+                                   "pose stages frames/s, batch / per instance",
+                                   "pose stages frames/s, worker processes", "threads", "load"],
                    [str(run), f"{n} / {n_inst}", f"{n / t_net:.1f} ({where})", f"{fps['umeyama']:.1f}",
                     f"{fps['scale']:.1f}",
                     f"{fps['batch']:.1f} / {fps['loop']:.1f}", f"{pose_batch:.1f} / {pose_loop:.1f}",
+                    f"{n / t_pool:.1f} ({workers})",
                     torch.get_num_threads(), load_note()])
 
 

@@ -139,13 +139,21 @@ def _detect(args: argparse.Namespace) -> None:
               f"({coco['frames']} frames; {out / 'coco_metrics.json'})")
 
 
+def _workers(text: str) -> int | str:
+    if text == "auto":
+        return text
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"expected 'auto' or an integer >= 0, got {text!r}")
+    return int(text)
+
+
 def _predict(args: argparse.Namespace) -> None:
     from pipelines.predict.user_frames import predict_frames
 
     flags = (args.fx, args.fy, args.cx, args.cy)
     s = predict_frames(args.run, args.input, args.out, intrinsics=args.intrinsics, flags=flags, depth=args.depth,
                        depth_scale=args.depth_scale, masks=args.masks, min_score=args.min_score, device=args.device,
-                       batch_size=args.batch_size)
+                       batch_size=args.batch_size, pose_workers=args.pose_workers)
     for name, why in s.failed:
         print(f"failed: {name}: {why}")
     print(s.table())
@@ -234,6 +242,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "detector.min_score; 0 with --masks)")
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"], help="where the networks run")
     p.add_argument("--batch-size", type=int, default=4, help="frames per detector batch")
+    p.add_argument("--pose-workers", type=_workers, default=None, metavar="N|auto",
+                   help="processes for the scale check and refinement (default: the run's eval.pose_workers)")
     p.set_defaults(func=_predict)
 
     p = sub.add_parser("eval", help="poses, NOCS metrics and report of a checkpoint on the config's eval split",

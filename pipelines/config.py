@@ -361,8 +361,13 @@ class EvalConfig:
     refine: bool = False
     # how far from the network's heading, in degrees, each category's heading search reaches (pipelines/pose/refine.py)
     refine_span_deg: HeadingSpans = field(default_factory=HeadingSpans)
+    # processes for the scale check and the refinement, which take the frames in turn (pipelines/pose/depth_stages.py;
+    # the same poses with any number): auto = one a core where there are 16 frames or more; 0 = in this process
+    pose_workers: int | Literal["auto"] = "auto"
 
     def __post_init__(self) -> None:
+        if isinstance(self.pose_workers, int) and self.pose_workers < 0:
+            raise ValueError(f"eval.pose_workers must be 'auto' or >= 0, got {self.pose_workers}")
         if self.masks == "detections" and not self.detections:
             raise ValueError("eval.detections must name a folder when eval.masks is 'detections'")
 

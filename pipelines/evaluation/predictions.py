@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import NamedTuple
 
@@ -28,7 +29,8 @@ from pipelines.data.frames import Frame, FrameSource, detections_path, read_dete
 from pipelines.data.samples import crop_inputs
 from pipelines.evaluation.metrics import chamfer_distance
 from pipelines.evaluation.results import write_results
-from pipelines.pose.refine import TURNED_DEG, refine_poses, rotation_change
+from pipelines.pose.depth_stages import DepthJob, DepthMM, DepthResult, DepthStages, resolve_workers, run_depth_stages
+from pipelines.pose.refine import TURNED_DEG, rotation_change
 from pipelines.pose.scale_check import FrameDepth, check_scale
 from pipelines.pose.size_prior import admissible
 from pipelines.pose.umeyama_ransac import PoseEstimate, model_size, recover_pose
@@ -77,7 +79,8 @@ class PoseOutput(NamedTuple):
 
 @dataclass
 class StageTimes:
-    """Seconds spent in the pose network and in Umeyama + RANSAC (``estimate_poses`` adds to it)."""
+    """Seconds this process spent in the pose network and in the pose stages after it (Umeyama + RANSAC, and the
+    scale check and refinement where they run here, or the wait for them where workers run them)."""
 
     network: float = 0.0
     umeyama: float = 0.0
@@ -91,31 +94,24 @@ def scale_checked(est: PoseEstimate, nocs: np.ndarray, smp: dict, model: np.ndar
     return check_scale(est, nocs, smp["points"], smp["raw_choose"], model, depth, size_bounds=bounds)
 
 
-@torch.inference_mode()
-def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
-                   times: StageTimes | None = None, depth: FrameDepth | None = None,
-                   size_range: np.ndarray | None = None, scale_check: bool = True,
-                   refine: bool = False, spans: Sequence[float] | None = None,
-                   categories: CategorySet = NOCS) -> list[PoseOutput]:
-    """The pose of each network-input sample, in batches.
+class NetworkEstimates(NamedTuple):
+    """The network's outputs for a frame's I samples and Umeyama's poses from them: estimates (I,), NOCS
+    estimates (I, N, 3), reconstructed models (I, Nc, 3)."""
 
-    A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
-    With ``depth`` (the samples' frame's depth and intrinsics): if ``scale_check``, each Umeyama scale
-    is checked against the depth (``pipelines.pose.scale_check``), among the sizes ``size_range`` (K, 2)
-    admits for the sample's category (``pipelines.pose.size_prior``) where it is given; then if ``refine``,
-    each pose is refined against the sample's points and the depth (``pipelines.pose.refine``), its heading
-    search reaching ``spans[category]`` degrees (one per category of ``categories``, in its order; None: all
-    headings).
-    """
+    estimates: list[PoseEstimate]
+    nocs: np.ndarray
+    models: np.ndarray
+
+
+@torch.inference_mode()
+def network_estimates(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
+                      times: StageTimes | None = None) -> NetworkEstimates:
+    """The network in batches over the samples (rgb, points, choose, raw_choose, cat_id and prior: ``crop_inputs``
+    + class and prior), then Umeyama + RANSAC of each (drawing from ``rng`` in sample order)."""
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    if refine and depth is None:
-        raise ValueError("estimate_poses: refine needs the frame's depth")
-    if spans is not None and len(spans) != len(categories):
-        raise ValueError(f"estimate_poses: expected spans of the {len(categories)} categories, got {len(spans)}")
-    folds = categories.folds()
     device = next(net.parameters()).device
-    ests, checked_all, models = [], [], []
+    ests, nocs_all, models = [], [], []
     for b0 in range(0, len(samples), batch_size):
         chunk = samples[b0 : b0 + batch_size]
         t = time.perf_counter()
@@ -126,27 +122,70 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
         model = recon.float().cpu().numpy()
         nocs = (torch.softmax(out.assign, dim=-1) @ recon).float().cpu().numpy()  # (B, N, 3)
         t1 = time.perf_counter()
-        chunk_ests = [recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)  # draws: in order
-                      for j, smp in enumerate(chunk)]
-        checked_all += chunk_ests if depth is None or not scale_check else \
-            [scale_checked(est, nocs[j], smp, model[j], depth, size_range) for j, (est, smp) in
-             enumerate(zip(chunk_ests, chunk))]
-        ests += chunk_ests
+        ests += [recover_pose(nocs[j], smp["points"], smp["raw_choose"], model[j], rng)  # draws: in order
+                 for j, smp in enumerate(chunk)]
+        nocs_all += list(nocs)
         models += list(model)
         if times is not None:
             times.network += t1 - t
             times.umeyama += time.perf_counter() - t1
-    t1 = time.perf_counter()
-    finals = checked_all
-    if refine and samples:  # the frame's instances in one batch
-        cats = [int(smp["cat_id"]) for smp in samples]
-        finals = refine_poses(checked_all, [smp["points"] for smp in samples], np.stack(models), depth,
-                              [180.0 if spans is None else float(spans[c]) for c in cats])
+    if not samples:
+        return NetworkEstimates([], np.zeros((0, 0, 3), np.float32), np.zeros((0, 0, 3), np.float32))
+    return NetworkEstimates(ests, np.stack(nocs_all), np.stack(models))
+
+
+def _check_stages(depth: FrameDepth | DepthMM | None, refine: bool, spans: Sequence[float] | None,
+                  categories: CategorySet) -> None:
+    if refine and depth is None:
+        raise ValueError("estimate_poses: refine needs the frame's depth")
+    if spans is not None and len(spans) != len(categories):
+        raise ValueError(f"estimate_poses: expected spans of the {len(categories)} categories, got {len(spans)}")
+
+
+def depth_job(samples: list[dict], found: NetworkEstimates, depth: FrameDepth | DepthMM | None,
+              size_range: np.ndarray | None = None, scale_check: bool = True, refine: bool = False,
+              spans: Sequence[float] | None = None, categories: CategorySet = NOCS) -> DepthJob:
+    """The depth stages' job of a frame's samples (``estimate_poses`` says which stages run); ``spans``: one per
+    category of ``categories``, in its order (None: all headings)."""
+    _check_stages(depth, refine, spans, categories)
+    cats = [int(smp["cat_id"]) for smp in samples]
+    return DepthJob(found.estimates, found.nocs, [smp["points"] for smp in samples],
+                    [smp["raw_choose"] for smp in samples], cats, found.models, depth, size_range, scale_check,
+                    refine, None if spans is None else [float(spans[c]) for c in cats])
+
+
+def pose_outputs(found: NetworkEstimates, done: DepthResult, cat_ids: Sequence[int],
+                 categories: CategorySet = NOCS) -> list[PoseOutput]:
+    """Each sample's ``PoseOutput``: its final pose, model, whether the scale check changed the scale, and how far
+    the refinement turned it."""
+    folds = categories.folds()
+    return [PoseOutput(final, m, checked.scale != est.scale, rotation_change(checked, final, folds=folds[int(c)]))
+            for c, est, checked, final, m in zip(cat_ids, found.estimates, done.checked, done.final, found.models)]
+
+
+def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, rng: np.random.Generator,
+                   times: StageTimes | None = None, depth: FrameDepth | None = None,
+                   size_range: np.ndarray | None = None, scale_check: bool = True,
+                   refine: bool = False, spans: Sequence[float] | None = None,
+                   categories: CategorySet = NOCS) -> list[PoseOutput]:
+    """The pose of each network-input sample, all stages in this process.
+
+    A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
+    With ``depth`` (the samples' frame's depth and intrinsics): if ``scale_check``, each Umeyama scale
+    is checked against the depth (``pipelines.pose.scale_check``), among the sizes ``size_range`` (K, 2)
+    admits for the sample's category (``pipelines.pose.size_prior``) where it is given; then if ``refine``,
+    each pose is refined against the sample's points and the depth (``pipelines.pose.refine``), its heading
+    search reaching ``spans[category]`` degrees (one per category of ``categories``, in its order; None: all
+    headings).
+    """
+    _check_stages(depth, refine, spans, categories)  # before the network runs
+    found = network_estimates(net, samples, batch_size, rng, times)
+    t = time.perf_counter()
+    job = depth_job(samples, found, depth, size_range, scale_check, refine, spans, categories)
+    done = run_depth_stages(job)
     if times is not None:
-        times.umeyama += time.perf_counter() - t1
-    return [PoseOutput(final, m, checked.scale != est.scale,
-                       rotation_change(checked, final, folds=folds[int(smp["cat_id"])]))
-            for smp, est, checked, final, m in zip(samples, ests, checked_all, finals, models)]
+        times.umeyama += time.perf_counter() - t
+    return pose_outputs(found, done, job.cat_ids, categories)
 
 
 @torch.inference_mode()
@@ -154,7 +193,7 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
             max_frames: int | None = None, batch_size: int = 16, seed: int = 0, results_dir: str | Path | None = None,
             progress: bool = True, detections: str | Path | None = None, scale_check: bool = False,
             size_range: np.ndarray | None = None, refine: bool = False,
-            spans: Sequence[float] | None = None) -> PredictionSummary:
+            spans: Sequence[float] | None = None, pose_workers: int | str = 0) -> PredictionSummary:
     """Runs the network over the frames of ``source``; writes one results pickle per frame if asked.
 
     Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
@@ -164,6 +203,8 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     the category sizes of ``size_range`` (K, 2) where given (``pipelines.pose.size_prior``). ``refine``
     then refines each pose against the frame's depth (``pipelines.pose.refine``; not in the paper), the heading
     search of each category reaching its ``spans`` degrees (``estimate_poses``). Categories are the source's.
+    ``pose_workers``: processes for the scale check and refinement (``depth_stages.resolve_workers``; the same
+    results with any number).
     """
     t0 = time.perf_counter()
     net.eval()
@@ -171,55 +212,67 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     rng = np.random.default_rng(seed)
     summary = PredictionSummary(results=[], chamfer={c: [] for c in source.categories.names})
     out_dir = Path(results_dir) if results_dir is not None else None
-    for f in tqdm(range(len(ds)), desc="predict", unit="frame", disable=not progress, leave=False):
-        item = ds[f]
-        if item is None:
-            summary.skipped_frames += 1
-            continue
-        lab, samples, kept = item["label"], item["samples"], item["kept"]
-        pred_cls = np.asarray([lab["class_ids"][i] for i in kept], dtype=np.int64)
-        pred_boxes = np.asarray([lab["bboxes"][i] for i in kept], dtype=np.int64).reshape(-1, 4)
-        scores = np.ones(len(kept))
-        if detections is not None:
-            samples, pred_cls, pred_boxes, scores = _detection_samples(
-                item["data"], source.prefixes[item["frame"]], source, priors, img_size, n_pts, detections)
-        n_gt = len(lab["instance_ids"])
-        gts = [gt_pose(lab, i, source) for i in range(n_gt)]
-        pred_RTs, pred_scales = [], []
-        depth = FrameDepth.from_mm(item["data"].depth, source.K) if scale_check or refine else None
-        for smp, (est, model, corrected, turned) in zip(samples, estimate_poses(
-                net, samples, batch_size, rng, depth=depth, size_range=size_range, scale_check=scale_check,
-                refine=refine, spans=spans, categories=source.categories)):
-            summary.pose_failures += int(not est.ok)
-            summary.scales_corrected += int(corrected)
-            summary.poses_turned += int(turned > TURNED_DEG)
-            pred_RTs.append(est.sRT)
-            pred_scales.append(est.size)
-            if "model" in smp:
-                name = source.categories.names[int(smp["cat_id"])]
-                summary.chamfer.setdefault(name, []).append(chamfer_distance(model, smp["model"]))
-        hv = lab.get("handle_visibility", np.ones(n_gt))
-        result = {
-            "image_path": item["prefix"],
-            "gt_class_ids": np.asarray(lab["class_ids"], dtype=np.int64),
-            "gt_bboxes": np.asarray(lab["bboxes"], dtype=np.int64).reshape(-1, 4),
-            "gt_RTs": np.stack([g[0] for g in gts]) if gts else np.zeros((0, 4, 4)),
-            "gt_scales": np.stack([g[1] for g in gts]) if gts else np.zeros((0, 3)),
-            "gt_handle_visibility": np.asarray(hv, dtype=np.int64).reshape(-1),
-            "pred_class_ids": pred_cls,
-            "pred_bboxes": pred_boxes,
-            "pred_scores": scores,
-            "pred_RTs": np.stack(pred_RTs) if pred_RTs else np.zeros((0, 4, 4)),
-            "pred_scales": np.stack(pred_scales) if pred_scales else np.zeros((0, 3)),
-        }
-        summary.results.append(result)
-        summary.frames += 1
-        summary.instances += len(pred_cls)
-        if out_dir is not None:
-            name = source.prefixes[item["frame"]].replace("/", "_")
-            write_results(out_dir / f"{name}.pkl", result)
+    workers = resolve_workers(pose_workers, len(ds)) if scale_check or refine else 0
+    with DepthStages(workers) as stages:  # the frames' depth stages: in order, here or in workers
+        for f in tqdm(range(len(ds)), desc="predict", unit="frame", disable=not progress, leave=False):
+            item = ds[f]
+            if item is None:
+                summary.skipped_frames += 1
+                continue
+            lab, samples, kept = item["label"], item["samples"], item["kept"]
+            pred_cls = np.asarray([lab["class_ids"][i] for i in kept], dtype=np.int64)
+            pred_boxes = np.asarray([lab["bboxes"][i] for i in kept], dtype=np.int64).reshape(-1, 4)
+            scores = np.ones(len(kept))
+            if detections is not None:
+                samples, pred_cls, pred_boxes, scores = _detection_samples(
+                    item["data"], source.prefixes[item["frame"]], source, priors, img_size, n_pts, detections)
+            depth = DepthMM(item["data"].depth, tuple(source.K)) if scale_check or refine else None
+            found = network_estimates(net, samples, batch_size, rng)
+            job = depth_job(samples, found, depth, size_range, scale_check, refine, spans, source.categories)
+            stages.submit(job, partial(_finish_frame, summary, item, source, samples, found, pred_cls, pred_boxes,
+                                       scores, out_dir))
     summary.seconds = time.perf_counter() - t0
     return summary
+
+
+def _finish_frame(summary: PredictionSummary, item: dict, source: FrameSource, samples: list[dict],
+                  found: NetworkEstimates, pred_cls: np.ndarray, pred_boxes: np.ndarray, scores: np.ndarray,
+                  out_dir: Path | None, done: DepthResult) -> None:
+    """A frame's results dict from its final poses, into the summary (and its pickle into ``out_dir``)."""
+    lab = item["label"]
+    n_gt = len(lab["instance_ids"])
+    gts = [gt_pose(lab, i, source) for i in range(n_gt)]
+    pred_RTs, pred_scales = [], []
+    cats = [int(smp["cat_id"]) for smp in samples]
+    for smp, (est, model, corrected, turned) in zip(samples, pose_outputs(found, done, cats, source.categories)):
+        summary.pose_failures += int(not est.ok)
+        summary.scales_corrected += int(corrected)
+        summary.poses_turned += int(turned > TURNED_DEG)
+        pred_RTs.append(est.sRT)
+        pred_scales.append(est.size)
+        if "model" in smp:
+            name = source.categories.names[int(smp["cat_id"])]
+            summary.chamfer.setdefault(name, []).append(chamfer_distance(model, smp["model"]))
+    hv = lab.get("handle_visibility", np.ones(n_gt))
+    result = {
+        "image_path": item["prefix"],
+        "gt_class_ids": np.asarray(lab["class_ids"], dtype=np.int64),
+        "gt_bboxes": np.asarray(lab["bboxes"], dtype=np.int64).reshape(-1, 4),
+        "gt_RTs": np.stack([g[0] for g in gts]) if gts else np.zeros((0, 4, 4)),
+        "gt_scales": np.stack([g[1] for g in gts]) if gts else np.zeros((0, 3)),
+        "gt_handle_visibility": np.asarray(hv, dtype=np.int64).reshape(-1),
+        "pred_class_ids": pred_cls,
+        "pred_bboxes": pred_boxes,
+        "pred_scores": scores,
+        "pred_RTs": np.stack(pred_RTs) if pred_RTs else np.zeros((0, 4, 4)),
+        "pred_scales": np.stack(pred_scales) if pred_scales else np.zeros((0, 3)),
+    }
+    summary.results.append(result)
+    summary.frames += 1
+    summary.instances += len(pred_cls)
+    if out_dir is not None:
+        name = source.prefixes[item["frame"]].replace("/", "_")
+        write_results(out_dir / f"{name}.pkl", result)
 
 
 def _detection_samples(frame: Frame, prefix: str, source: FrameSource, priors: np.ndarray, img_size: int,

@@ -79,6 +79,7 @@ MIN_POINTS = 32
 COARSE_POINTS = 64  # observed points every start is first fitted to ...
 COARSE_ITERATIONS = 8  # ... for this many ICP steps, ...
 KEEP = 3  # ... before the best few of an instance go on with every point
+PAIR_GUARD = 1e-9  # NOCS units: a pair stands only where it wins by more than rounding
 TURNED_DEG = 15.0  # the predictions' summary and the report count the poses turned by more than this
 
 
@@ -192,31 +193,55 @@ class _Batch(NamedTuple):
 def _icp(b: _Batch, trees: dict, models: np.ndarray, steps: np.ndarray) -> tuple[_Batch, np.ndarray]:
     """ICP of every hypothesis of ``b``, ``steps`` (H,) steps each, the scale kept; a hypothesis whose pairs repeat
     is at its fixed point and stops there (the same pairs give the same fit). Returns the refined batch and the
-    distances (H, N) of its observed points to the placed model, NOCS units (padding: 0)."""
+    distances (H, N) of its observed points to the placed model, NOCS units (padding: 0).
+
+    A point's pair is looked up again only where it may have changed. A lookup finds the nearest model point and
+    the second nearest, at d1 < d2: the pair stands while the point has moved by less than (d2 - d1) / 2 in the
+    model frame. Each step bounds every point's move by its hypothesis's change of pose: q = R^T (p - mu) / s +
+    R^T (mu - t) / s (mu: the observed points' mean) moves by at most (|R' - R| |p - mu| + |c' - c|) / s, with
+    c = R^T (mu - t) and |R' - R| = sqrt(3 - tr(R'^T R)). The steps move the points less and less, and most pairs
+    stand: the same pairs as a lookup of every point at every step, with fewer queries."""
     R, t = b.R.copy(), b.t.copy()
     pairs = np.full(b.w.shape, -1)
     going = np.ones(len(R), dtype=bool)
     valid = b.w > 0
     d = np.zeros(b.w.shape)
+    mu = (b.w[:, None] @ b.P)[:, 0] / b.w.sum(1)[:, None]  # (H, 3)
+    reach = np.sqrt(((b.P - mu[:, None]) ** 2).sum(-1)) * (1 + PAIR_GUARD)  # (H, N) |p - mu|, rounded up
+    J = np.zeros(b.w.shape, dtype=np.int64)  # each point's pair, and by how much more it may move: ...
+    slack = np.full(b.w.shape, -1.0)  # ... (d2 - d1) / 2 at its lookup, less the moves since (< 0: look up)
+    last_R, last_c = R.copy(), np.zeros(t.shape)
     for step in range(int(steps.max(initial=0)) + 1):
         h = np.nonzero(going)[0]
         if not len(h):
             break
-        q = (b.P[h] - t[h, None]) @ R[h] / b.s[h, None, None]  # (h, N, 3) model frame: R^T (p - t) / s
-        j = np.zeros(q.shape[:2], dtype=np.int64)
-        for i in np.unique(b.inst[h]):  # one KD-tree a model
-            rows = b.inst[h] == i
-            sel = valid[h[rows]]
-            dd, jj = np.zeros(sel.shape), np.zeros(sel.shape, dtype=np.int64)
-            dd[sel], jj[sel] = trees[i].query(q[rows][sel])
-            d[h[rows]], j[rows] = dd, jj
-        done = (j == pairs[h]).all(1) | (steps[h] <= step)
-        pairs[h] = j
+        rows = slice(None) if len(h) == len(R) else h  # views while every hypothesis goes on
+        q = (b.P[rows] - t[rows, None]) @ R[rows] / b.s[rows, None, None]  # (h, N, 3) model frame: R^T (p - t) / s
+        c = np.einsum("hji,hj->hi", R[rows], mu[rows] - t[rows])  # (h, 3) R^T (mu - t)
+        if step:
+            turn = np.sqrt(np.maximum(3.0 - np.einsum("hij,hij->h", R[rows], last_R[rows]), 0.0))
+            shift = np.sqrt(((c - last_c[rows]) ** 2).sum(-1))
+            move = (turn[:, None] * reach[rows] + shift[:, None] * (1 + PAIR_GUARD) + PAIR_GUARD) / b.s[rows, None]
+            slack[rows] -= move
+        last_R[rows], last_c[rows] = R[rows], c
+        J_h, slack_h = J[rows], slack[rows]
+        hl, nl = np.nonzero(valid[rows] & (slack_h < 0))
+        owner = b.inst[h[hl]]
+        for i in np.unique(owner):  # one KD-tree a model
+            k = owner == i
+            dd, jj = trees[i].query(q[hl[k], nl[k]], k=2)
+            J_h[hl[k], nl[k]], slack_h[hl[k], nl[k]] = jj[:, 0], (dd[:, 1] - dd[:, 0]) / 2 - PAIR_GUARD
+        if len(hl) and not isinstance(rows, slice):  # copies: back into the batch's arrays
+            J[h], slack[h] = J_h, slack_h
+        done = (J_h == pairs[h]).all(1) | (steps[h] <= step)
+        pairs[h] = J_h
         going[h[done]] = False
-        fit = h[~done]
-        if len(fit):
-            src = b.s[fit, None, None] * models[b.inst[fit, None], j[~done]]  # (f, N, 3)
-            R[fit], t[fit] = kabsch_weighted(src, b.P[fit], b.w[fit])
+        paired = models[b.inst[h, None], J_h]  # (h, N, 3) each point's model point
+        if done.any():
+            d[h[done]] = np.sqrt(((q[done] - paired[done]) ** 2).sum(-1)) * valid[h[done]]
+        fit = ~done
+        if fit.any():
+            R[h[fit]], t[h[fit]] = kabsch_weighted(b.s[h[fit], None, None] * paired[fit], b.P[h[fit]], b.w[h[fit]])
     return b._replace(R=R, t=t), d
 
 

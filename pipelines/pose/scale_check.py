@@ -60,6 +60,7 @@ RIM_PX = 2
 COVERAGE_WEIGHT = 0.5
 UNEXPLAINED_FRACTION = 0.1
 NO_FIT_COST = 0.2  # with a size range: above this least cost no scale fits the depth (a wrong rotation, a cut object)
+_GUARD = 1e-9  # metres, and relative: what rounding cannot reach
 FLAT_COST = 0.02  # with a size range: costs this close say nothing (a sliver at the border, no depth around it)
 STEP = 0.04  # log step of the scale factors: 4 %
 K_GRID = np.exp(STEP * np.arange(-35, 7))  # 0.247 ... 1.27, k = 1 included
@@ -126,11 +127,29 @@ def scale_costs(placed_unit: np.ndarray, center: np.ndarray, observed: np.ndarra
         raise ValueError(f"scale check: expected positive scale factors ks, got {ks}")
     X = center + ks[:, None, None] * placed_unit[None]  # (K, Nc, 3)
     violated = np.maximum(seen_through(X, frame, margin) - VIOLATION_TOLERANCE, 0.0)  # (K,)
-    # |q - k p| > f k s  <=>  |q / k - p| > f s: one tree of the k = 1 model answers every k
-    q = (observed - center)[None, :, :] / ks[:, None, None]  # (K, N, 3)
-    d, _ = cKDTree(placed_unit).query(q.reshape(-1, 3))
-    unexplained = (d.reshape(len(ks), -1) > UNEXPLAINED_FRACTION * scale).mean(1)  # (K,)
-    return violated + COVERAGE_WEIGHT * unexplained
+    return violated + COVERAGE_WEIGHT * _unexplained(placed_unit, observed - center, ks, UNEXPLAINED_FRACTION * scale)
+
+
+def _unexplained(model: np.ndarray, offsets: np.ndarray, ks: np.ndarray, far: float) -> np.ndarray:
+    """(K,) for each k of ``ks``: the fraction of the observed ``offsets`` (N, 3) whose distance to the placed
+    model k * ``model`` (Nc, 3) exceeds k * ``far``.
+
+    |q - k p| > far k  <=>  |q / k - p| > far: one tree of the k = 1 model answers every k. The k go in order,
+    and a point is looked up only where the answer may differ from its last lookup's: its distance d(k) to the
+    model is 1-Lipschitz in q / k, so it lies within |q| |1 / k - 1 / k'| of d(k') (the same answers as a lookup
+    of every point at every k, with a fraction of the queries)."""
+    tree = cKDTree(model)
+    reach = np.sqrt((offsets**2).sum(1)) * (1 + _GUARD)  # (N,) |q|, rounded up
+    d_at, inv_at = np.full(len(offsets), np.nan), np.zeros(len(offsets))  # each point's last lookup: d and 1 / k
+    out = np.zeros(len(ks))
+    for a, k in enumerate(ks):
+        spread = reach * np.abs(1.0 / k - inv_at) + _GUARD  # (N,) how far d(k) may lie from d_at
+        beyond, within = d_at - spread > far, d_at + spread < far  # decided (neither while d_at is NaN)
+        look = ~(beyond | within)
+        dd, _ = tree.query(offsets[look] / k)  # the bits of q / k as a lookup of every point would have them
+        out[a] = (beyond.sum() + (dd > far).sum()) / len(offsets)
+        d_at[look], inv_at[look] = dd, 1.0 / k
+    return out
 
 
 def scale_grid(bounds: tuple[float, float] | None, diagonal: float, ks: np.ndarray = K_GRID) -> np.ndarray:

@@ -28,6 +28,7 @@ import json
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -42,9 +43,9 @@ from datagen.nocs_io import decode_depth
 from pipelines.data.frames import detections_path, read_detections
 from pipelines.data.samples import crop_inputs
 from pipelines.evaluation.drawing import box_corners, category_color, draw_pose, project
-from pipelines.evaluation.predictions import StageTimes, estimate_poses
+from pipelines.evaluation.predictions import StageTimes, depth_job, network_estimates, pose_outputs
 from pipelines.evaluation.results import write_results
-from pipelines.pose.scale_check import FrameDepth
+from pipelines.pose.depth_stages import DepthMM, DepthResult, DepthStages, resolve_workers
 
 
 @dataclass(frozen=True)
@@ -163,8 +164,8 @@ class PredictRun:
     failed: list[tuple[str, str]] = field(default_factory=list)
     objects: Counter = field(default_factory=Counter)
     names: tuple[str, ...] = NOCS_NAMES  # the run's categories, in class-id order
-    seconds: dict = field(default_factory=lambda: {"read": 0.0, "detection": 0.0, "network": 0.0, "umeyama": 0.0,
-                                                   "write": 0.0})
+    seconds: dict = field(default_factory=lambda: {"read": 0.0, "detection": 0.0, "network": 0.0,
+                                                   "pose stages": 0.0, "write": 0.0})
 
     def table(self) -> str:
         n = max(self.frames, 1)
@@ -291,8 +292,10 @@ def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
 def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsics: str | None = None,
                    flags: tuple | None = None, depth: str | None = None, depth_scale: float = 1.0,
                    masks: str | None = None, min_score: float | None = None, device: str = "auto",
-                   batch_size: int = 4, seed: int = 0, progress: bool = True) -> PredictRun:
-    """Runs detection (or given masks), the pose network and Umeyama on every input frame; see the module doc."""
+                   batch_size: int = 4, seed: int = 0, progress: bool = True,
+                   pose_workers: int | str | None = None) -> PredictRun:
+    """Runs detection (or given masks), the pose network and Umeyama on every input frame; see the module doc.
+    ``pose_workers``: processes for the depth stages (None: the run's ``eval.pose_workers``)."""
     if not depth_scale > 0:
         raise UserError(f"--depth-scale must be positive, got {depth_scale}")
     if batch_size < 1:
@@ -308,6 +311,21 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
     summary = PredictRun(names=cats.names)
     rng = np.random.default_rng(seed)
     times = StageTimes()
+    workers = resolve_workers(cfg.eval.pose_workers if pose_workers is None else pose_workers, len(frames)) \
+        if cfg.eval.scale_check or cfg.eval.refine else 0
+    with DepthStages(workers) as stages:
+        _predict_loop(frames, batch_size, depth_scale, intr, det_net, masks, thr, net, mcfg, priors, root, out,
+                      models, rng, times, summary, cfg, sizes, cats, stages, progress)
+        t, w0 = time.perf_counter(), summary.seconds["write"]
+        stages.close()  # the last frames' depth stages
+        times.umeyama += time.perf_counter() - t - (summary.seconds["write"] - w0)
+    summary.seconds["pose stages"] = times.umeyama
+    summary.seconds["network"] = times.network
+    return summary
+
+
+def _predict_loop(frames, batch_size, depth_scale, intr, det_net, masks, thr, net, mcfg, priors, root, out, models,
+                  rng, times, summary, cfg, sizes, cats, stages: DepthStages, progress: bool) -> None:
     for b0 in tqdm(range(0, len(frames), batch_size), desc="predict", unit="batch", disable=not progress):
         batch, loaded = frames[b0 : b0 + batch_size], []
         t = time.perf_counter()
@@ -341,18 +359,23 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
             try:
                 _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
                            cfg.eval.scale_check, sizes if cfg.eval.size_range else None, cfg.eval.refine,
-                           cfg.eval.refine_span_deg.as_tuple(cats.names), cats)
-            except UserError as e:
-                summary.failed.append((f.name, str(e)))
-            except (ValueError, KeyError, IndexError) as e:  # a malformed masks or label file
-                summary.failed.append((f.name, f"{type(e).__name__}: {e}"))
-    summary.seconds["network"], summary.seconds["umeyama"] = times.network, times.umeyama
-    return summary
+                           cfg.eval.refine_span_deg.as_tuple(cats.names), cats, stages)
+            except FRAME_ERRORS as e:
+                summary.failed.append((f.name, _reason(e)))
+
+
+FRAME_ERRORS = (UserError, ValueError, KeyError, IndexError)  # the last three: a malformed masks or label file
+
+
+def _reason(e: Exception) -> str:
+    return str(e) if isinstance(e, UserError) else f"{type(e).__name__}: {e}"
 
 
 def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models, rng, times, summary,
                scale_check: bool, size_range: np.ndarray | None, refine: bool, spans: tuple[float, ...],
-               cats) -> None:
+               cats, stages: DepthStages) -> None:
+    """A frame's instances through the network and Umeyama, then its depth stages (``stages``), whose result
+    ``_write_frame`` writes."""
     insts = _instances(det, thr, len(cats))
     if any(m.shape != dep.shape for _, _, _, m in insts):
         raise UserError(f"{f.name}: its masks are not {dep.shape[1]} x {dep.shape[0]}")
@@ -364,10 +387,27 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
         smp.update({"cat_id": np.int64(c - 1), "prior": priors[c - 1].astype(np.float32)})
         samples.append(smp)
         kept.append((c, score, roi, m))
-    depth = FrameDepth.from_mm(dep, intr.K) if scale_check or refine else None
-    ests = estimate_poses(net, samples, 16, rng, times, depth=depth, size_range=size_range, scale_check=scale_check,
-                          refine=refine, spans=spans, categories=cats)
+    depth = DepthMM(dep, intr.K) if scale_check or refine else None
+    found = network_estimates(net, samples, 16, rng, times)
+    job = depth_job(samples, found, depth, size_range, scale_check, refine, spans, cats)
+    t, w0 = time.perf_counter(), summary.seconds["write"]
+    stages.submit(job, partial(_write_frame, f, rgb, kept, samples, found, intr, root, out, models, summary, cats),
+                  on_error=lambda e: summary.failed.append((f.name, _reason(e))))
+    times.umeyama += time.perf_counter() - t - (summary.seconds["write"] - w0)  # a frame's stages here, or a wait
+
+
+def _write_frame(f, rgb, kept, samples, found, intr, root, out, models, summary, cats, done: DepthResult) -> None:
+    """The frame's poses (JSON), its drawn boxes (PNG) and its results pickle; a failure is the frame's."""
     t = time.perf_counter()
+    try:
+        _write_outputs(f, rgb, kept, pose_outputs(found, done, [int(s["cat_id"]) for s in samples], cats), intr,
+                       root, out, models, summary, cats)
+    except FRAME_ERRORS as e:
+        summary.failed.append((f.name, _reason(e)))
+    summary.seconds["write"] += time.perf_counter() - t
+
+
+def _write_outputs(f, rgb, kept, ests, intr, root, out, models, summary, cats) -> None:
     objects, img = [], rgb
     for (c, score, _roi, m), (est, *_) in zip(kept, ests):
         sRT, size = est.sRT, est.size
@@ -395,6 +435,5 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
               "pred_RTs": np.stack([o.estimate.sRT for o in ests]) if ests else np.zeros((0, 4, 4)),
               "pred_scales": np.stack([o.estimate.size for o in ests]) if ests else np.zeros((0, 3))}
     write_results(out / "results" / f"{f.name.replace('/', '_')}.pkl", result)
-    summary.seconds["write"] += time.perf_counter() - t
     summary.frames += 1
 

@@ -191,7 +191,7 @@ def test_cli_prints_the_summary_and_one_line_errors(run_folder, plain_input, tmp
     assert main(["predict", "--run", str(run), "--input", str(inp), "--out", str(tmp_path / "o"),
                  "--masks", str(masks)]) == 0
     out = capsys.readouterr().out
-    assert "frames: 3 done, 0 failed" in out and "| umeyama |" in out
+    assert "frames: 3 done, 0 failed" in out and "| pose stages |" in out
     assert main(["predict", "--run", str(run), "--input", str(tmp_path / "nothing"), "--out", str(tmp_path)]) == 2
     assert "error: input not found" in capsys.readouterr().err
 
