@@ -116,6 +116,15 @@ def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_inpu
         assert len(doc["objects"]) == len(r["pred_RTs"])
         for o, sRT in zip(doc["objects"], r["pred_RTs"]):
             np.testing.assert_allclose(o["cam_T_obj"], sRT, atol=2e-6)
+    # the depth stages in two worker processes: the same poses, the same files
+    pooled = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False,
+                     scale_check=True, size_range=sizes, refine=True, pose_workers=2)
+    for a, b in zip(pooled.results, ref.results, strict=True):
+        np.testing.assert_array_equal(a["pred_RTs"], b["pred_RTs"])
+    s2 = predict_frames(checked, inp, tmp_path / "out2", masks=str(masks), progress=False, pose_workers=2)
+    assert s2.frames == s.frames and not s2.failed
+    for f in sorted((tmp_path / "out").rglob("*_poses.json")) + sorted((tmp_path / "out").rglob("*.pkl")):
+        assert (tmp_path / "out2" / f.relative_to(tmp_path / "out")).read_bytes() == f.read_bytes(), f
 
 
 def test_the_runs_detector_and_a_frame_without_detections(run_folder, plain_input, tmp_path):

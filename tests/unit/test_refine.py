@@ -11,6 +11,7 @@ from pipelines.pose.refine import (
     full_search_pose,
     heading_hypotheses,
     kabsch_batched,
+    kabsch_weighted,
     refine_pose,
     refine_poses,
     rotation_change,
@@ -234,3 +235,55 @@ def test_coarse_to_fine_batch_equals_one_instance_at_a_time_and_finds_the_headin
     with pytest.raises(ValueError, match="coarse_points"):
         refine_poses(ests, points, models, frame, coarse_points=2)
 
+
+
+def _icp_looking_up_every_pair(b, models, steps):
+    """ICP as ``_icp`` does it, each hypothesis alone, every point's pair looked up at every step."""
+    from scipy.spatial import cKDTree
+
+    R, t = b.R.copy(), b.t.copy()
+    d = np.zeros(b.w.shape)
+    for h in range(len(R)):
+        tree, keep, pairs = cKDTree(models[b.inst[h]]), b.w[h] > 0, None
+        for step in range(int(steps[h]) + 1):
+            q = (b.P[h] - t[h]) @ R[h] / b.s[h]
+            dist, j = tree.query(q[keep])
+            if (pairs is not None and np.array_equal(j, pairs)) or step == steps[h]:
+                d[h, keep] = dist
+                break
+            pairs = j
+            src = np.zeros(b.P[h].shape)
+            src[keep] = b.s[h] * models[b.inst[h]][j]
+            R[h:h + 1], t[h:h + 1] = kabsch_weighted(src[None], b.P[h][None], b.w[h][None])
+    return R, t, d
+
+
+def test_icp_keeps_a_pair_only_where_it_must_stand() -> None:
+    """The pairs that ``_icp`` does not look up again are those a lookup would find: the same fits and distances
+    as looking up every pair at every step, over starts far from and near the truth, with padding."""
+    from scipy.spatial import cKDTree
+
+    from pipelines.pose.refine import _Batch, _icp
+
+    rng = np.random.default_rng(11)
+    models = rng.normal(0, 0.2, (3, 300, 3))
+    H, N = 9, 120
+    inst = np.arange(H) % 3
+    s = rng.uniform(0.1, 0.3, H)
+    R_true = np.stack([_random_rotation(rng) for _ in range(H)])
+    t_true = rng.normal(0, 0.1, (H, 3)) + [0, 0, 0.8]
+    pick = rng.integers(0, 300, (H, N))
+    P = s[:, None, None] * np.einsum("hij,hnj->hni", R_true, models[inst[:, None], pick]) + t_true[:, None]
+    P += rng.normal(0, 0.002, P.shape)
+    w = np.ones((H, N))
+    w[::2, 100:] = 0.0  # padding
+    P[w == 0] = 0.0
+    turn = np.stack([y_rotations(12)[k] for k in rng.integers(0, 12, H)])  # starts up to half a turn off
+    b = _Batch(inst, P, w, s, R_true @ turn, t_true + rng.normal(0, 0.01, (H, 3)))
+    steps = np.array([0, 1, 3, 8, 25, 25, 40, 40, 40])
+    trees = {i: cKDTree(models[i]) for i in range(3)}
+    got, d = _icp(b, trees, models, steps)
+    R, t, d_ref = _icp_looking_up_every_pair(b, models, steps)
+    np.testing.assert_allclose(got.R, R, atol=1e-12)
+    np.testing.assert_allclose(got.t, t, atol=1e-12)
+    np.testing.assert_allclose(d, d_ref, atol=1e-12)

@@ -169,3 +169,23 @@ def test_size_bounds_hold_where_the_depth_says_nothing() -> None:
     assert check_scale(true, front, pts, choose, model, frame, size_bounds=bounds).scale == pytest.approx(s_true)
     fixed = check_scale(big, nocs, pts, choose, model, frame, size_bounds=(0.5 * diag, 2 * diag))
     assert 0.75 * s_true < fixed.scale < 1.33 * s_true
+
+
+def test_unexplained_fraction_equals_a_lookup_of_every_point_at_every_k() -> None:
+    """The scale grid's 4 % steps let most points be decided without a lookup; the fractions are the same as
+    those of every point looked up at every k (points near and far from the model, crossing the threshold)."""
+    from scipy.spatial import cKDTree
+
+    from pipelines.pose.scale_check import K_GRID, _unexplained
+
+    rng = np.random.default_rng(4)
+    model = rng.normal(0, 0.05, (200, 3))
+    offsets = np.concatenate([model[rng.integers(0, 200, 150)] * rng.uniform(0.3, 1.2, (150, 1)),
+                              rng.normal(0, 0.08, (50, 3))])
+    for far in (0.002, 0.01, 0.03):
+        for ks in (K_GRID, K_GRID[::-1], np.array([0.5]), np.exp(0.001 * np.arange(30))):
+            got = _unexplained(model, offsets, ks, far)
+            d, _ = cKDTree(model).query((offsets[None] / ks[:, None, None]).reshape(-1, 3))
+            want = (d.reshape(len(ks), -1) > far).mean(1)
+            np.testing.assert_array_equal(got, want)
+            assert 0 < want.mean() < 1 or len(ks) == 1
