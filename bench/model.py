@@ -13,7 +13,8 @@ at ``--batch``; samples/s = batch / median step time. Inputs are random: the var
 (or ``--img-size``), ``--n-pts`` points, ``--nv-prior`` prior points.
 
 ``--precision bf16`` (or ``both``) runs the forwards under bfloat16 autocast, as ``train.precision: bf16``
-does in training (the losses in fp32).
+does in training (the losses in fp32). ``--compile`` adds each row again under ``torch.compile`` (the first
+forward in each of eval and train mode compiles; its seconds are printed apart, not timed).
 
 ``--straightforward`` adds, for each row, the same network evaluated the plain way (heads on the
 broadcast-and-concatenated features with all n_cat outputs, Pixelformer/PVT decoder in the
@@ -121,6 +122,24 @@ def _peak_bytes(device: torch.device) -> float:
     return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # kB on Linux
 
 
+class _Compiled(torch.nn.Module):
+    """``torch.compile`` of a network; the seconds of the first call in each of eval and train mode (the
+    compilation) go to ``row["compile_s"]``, outside the timed runs."""
+
+    def __init__(self, net: torch.nn.Module, row: dict) -> None:
+        super().__init__()
+        self.net, self.fn, self.row, self.seen = net, torch.compile(net), row, set()
+
+    def forward(self, *args):
+        if self.training not in self.seen:
+            self.seen.add(self.training)
+            t = time.perf_counter()
+            out = self.fn(*args)
+            self.row["compile_s"] += time.perf_counter() - t
+            return out
+        return self.fn(*args)
+
+
 def _train_step_fn(net: DeformNet, cfg: ModelConfig, batch: int, g: torch.Generator, device: torch.device,
                    amp: torch.dtype | None = None):
     xb = tuple(x.to(device) for x in _inputs(cfg, batch, g))
@@ -173,15 +192,19 @@ def largest_batch(net: DeformNet, cfg: ModelConfig, start: int, limit: int, trai
 
 def bench(cfg: ModelConfig, repeats: int, train_steps: int, batch: int, max_tries: int,
           straightforward: bool = False, max_batch: int = 0, device: torch.device | None = None,
-          amp: torch.dtype | None = None) -> dict:
+          amp: torch.dtype | None = None, compiled: bool = False) -> dict:
     device = device or torch.device("cpu")
     g = torch.Generator().manual_seed(0)
     net = build_model(cfg, seed=0).to(device)
     if straightforward:
         make_straightforward(net)
     row = {"rgb": cfg.rgb, "point": cfg.point,
-           "variant": cfg.variant + (" (plain)" if straightforward else "") + (", bf16" if amp is not None else ""),
+           "variant": cfg.variant + (" (plain)" if straightforward else "") + (", bf16" if amp is not None else "")
+           + (", compiled" if compiled else ""),
            "img_size": cfg.img_size, "n_pts": cfg.n_pts, "params": count_parameters(net).total}
+    if compiled:  # torch.compile (inductor); its first call of each mode compiles, timed apart
+        row["compile_s"] = 0.0
+        net = _Compiled(net, row)
     net.eval()
     x1 = tuple(x.to(device) for x in _inputs(cfg, 1, g))
 
@@ -224,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"], help="auto: CUDA when available")
     p.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "both"],
                    help="bf16: forward (and the training step's forward) under bfloat16 autocast, as train.precision")
+    p.add_argument("--compile", action="store_true",
+                   help="also time each row under torch.compile (inductor); the compilation is timed apart")
     p.add_argument("--no-record", action="store_true", help="do not append the rows to BENCHMARKS.md")
     args = p.parse_args(argv)
     if args.threads:
@@ -239,11 +264,13 @@ def main(argv: list[str] | None = None) -> int:
             amps = {"fp32": (None,), "bf16": (torch.bfloat16,), "both": (None, torch.bfloat16)}[args.precision]
             for plain in (False, True) if args.straightforward else (False,):
                 for amp in amps:
-                    row = bench(cfg, args.repeats, args.train_steps, args.batch, args.max_tries, plain,
-                                max_batch=0 if plain else args.max_batch, device=device, amp=amp)
-                    rows.append(row)
-                    if args.json:
-                        print(json.dumps(row), flush=True)
+                    for compiled in (False, True) if args.compile else (False,):
+                        row = bench(cfg, args.repeats, args.train_steps, args.batch, args.max_tries, plain,
+                                    max_batch=0 if plain else args.max_batch, device=device, amp=amp,
+                                    compiled=compiled)
+                        rows.append(row)
+                        if args.json:
+                            print(json.dumps(row), flush=True)
     if not args.json:
         print(f"torch {torch.__version__}, {device}, {torch.get_num_threads()} threads, {args.n_pts} points, "
               f"{args.nv_prior} prior points, training batch {args.batch}")
@@ -257,7 +284,8 @@ def main(argv: list[str] | None = None) -> int:
             name = f"{r['rgb']}+{r['point']}"
             discarded = f"{r['discarded_fwd']}/{r.get('discarded_train', 0)}"
             print(f"{name:<24} {r['variant']:<15} {r['img_size']:>4} {r['params']:>11,} "
-                  f"{r['latency_ms']:>12.1f} {train} {big} {discarded:>10}")
+                  f"{r['latency_ms']:>12.1f} {train} {big} {discarded:>10}"
+                  + (f"  (compiling: {r['compile_s']:.0f} s)" if "compile_s" in r else ""))
     if not args.no_record:
         for r in rows:
             append_row("network", ["network", "variant", "S", "points", "forward ms / instance",

@@ -37,7 +37,8 @@ import queue as queue_mod
 import sys
 import time
 from collections import OrderedDict
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from pathlib import Path
 
 import numpy as np
@@ -198,6 +199,12 @@ class FrameMaker:
     def write(self, root: str | Path, split: str, index: int) -> dict:
         """Renders, encodes and writes one frame; returns its summary (with stage times)."""
         frame, times = self.make(split, index)
+        return self.store(root, split, index, frame, times)
+
+    def store(self, root: str | Path, split: str, index: int, frame: nocs_io.FrameData,
+              times: dict[str, float]) -> dict:
+        """Encodes and writes a made frame (``make``); returns its summary (with stage times). Reads only
+        ``frame``: another thread may run it while this maker makes the next frame."""
         t = time.perf_counter()
         files = nocs_io.encode_frame(frame, self.cfg.output.png_compression)
         times["encode"] = time.perf_counter() - t
@@ -237,13 +244,31 @@ def _init_worker(cfg: DatasetConfig, splits: list[str], root: str, progress, lp_
     _WORKER["progress"] = progress
 
 
+def write_frames(maker: FrameMaker, root: str | Path, split: str, indices: list[int],
+                 done: Callable[[dict], None]) -> None:
+    """Makes the frames in order, each one's encoding and writing (a thread: PNG encoding and file writes let go
+    of the GIL) overlapping the next one's rendering, the same bytes; ``done`` gets each summary in order. A
+    frame already made when an error stops the loop is still written whole."""
+    with ThreadPoolExecutor(1, thread_name_prefix="frame-writer") as writer:
+        pending = None
+        for i in indices:
+            frame, times = maker.make(split, i)
+            if pending is not None:
+                done(pending.result())
+            pending = writer.submit(maker.store, root, split, i, frame, times)
+        if pending is not None:
+            done(pending.result())
+
+
 def _run_group(split: str, indices: list[int]) -> list[dict]:
     maker, root, progress = _WORKER["maker"], _WORKER["root"], _WORKER["progress"]
-    out = []
-    for i in indices:
-        s = maker.write(root, split, i)
+    out: list[dict] = []
+
+    def done(s: dict) -> None:
         progress.put(1)
         out.append(s)
+
+    write_frames(maker, root, split, indices, done)
     return out
 
 
@@ -265,11 +290,14 @@ def _run(cfg: DatasetConfig, root: Path, jobs: list[tuple[str, list[int]]], work
         cv2.setNumThreads(1)
         maker = FrameMaker(cfg, splits=splits)
         try:
-            out = []
+            out: list[dict] = []
+
+            def done(s: dict) -> None:
+                out.append(s)
+                bar.update(1)
+
             for split, indices in jobs:
-                for i in indices:
-                    out.append(maker.write(root, split, i))
-                    bar.update(1)
+                write_frames(maker, root, split, indices, done)
             return out
         finally:
             maker.renderer.close()
