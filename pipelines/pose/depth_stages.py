@@ -11,9 +11,10 @@ process, since no draw is made after Umeyama.
 
 ``DepthStages(workers)`` runs them: ``submit(job, then, on_error)`` hands ``then`` the frame's ``DepthResult`` (or
 ``on_error`` the job's error), at once with 0 workers, else once the frame is done and every frame before it
-has been handed on; ``close`` (or leaving the
-``with`` block) waits for the rest. At most PENDING_PER_WORKER frames a worker are in flight, so that a long
-evaluation holds a few frames in memory, not all. ``resolve_workers`` turns ``eval.pose_workers`` into a count.
+has been handed on; ``close`` (or leaving the ``with`` block) waits for the rest. At most PENDING_PER_WORKER
+frames a worker are in flight, so that a long evaluation holds a few frames in memory, not all. Each worker
+runs its BLAS and OpenMP on one thread (a second would only contend with the other workers), and so does
+this process's BLAS while the stages run. ``resolve_workers`` turns ``eval.pose_workers`` into a count.
 
 Conventions: as in ``scale_check`` and ``refine`` (OpenCV camera frame, metres; models in NOCS units).
 """
