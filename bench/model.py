@@ -14,7 +14,8 @@ at ``--batch``; samples/s = batch / median step time. Inputs are random: the var
 
 ``--precision bf16`` (or ``both``) runs the forwards under bfloat16 autocast, as ``train.precision: bf16``
 does in training (the losses in fp32). ``--compile`` adds each row again under ``torch.compile`` (the first
-forward in each of eval and train mode compiles; its seconds are printed apart, not timed).
+forward in each of eval and train mode compiles; its seconds are printed apart, not timed). Each row also
+gives the batch-1 forward's floating-point operations (torch's FlopCounterMode) and the rate it ran at.
 
 ``--straightforward`` adds, for each row, the same network evaluated the plain way (heads on the
 broadcast-and-concatenated features with all n_cat outputs, Pixelformer/PVT decoder in the
@@ -216,6 +217,13 @@ def bench(cfg: ModelConfig, repeats: int, train_steps: int, batch: int, max_trie
 
     t, row["discarded_fwd"] = _timed(forward, repeats, max_tries)
     row["latency_ms"] = 1000 * t
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        forward()
+    row["gflop"] = counter.get_total_flops() / 1e9  # a batch-1 forward's multiply-adds x 2
+    row["gflops"] = row["gflop"] / t
     if train_steps > 0:
         net.train()
         t, row["discarded_train"] = _timed(_train_step_fn(net, cfg, batch, g, device, amp), train_steps, max_tries)
@@ -285,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
             discarded = f"{r['discarded_fwd']}/{r.get('discarded_train', 0)}"
             print(f"{name:<24} {r['variant']:<15} {r['img_size']:>4} {r['params']:>11,} "
                   f"{r['latency_ms']:>12.1f} {train} {big} {discarded:>10}"
+                  + f"  {r['gflop']:.1f} GFLOP a forward, {r['gflops']:.0f} GFLOP/s"
                   + (f"  (compiling: {r['compile_s']:.0f} s)" if "compile_s" in r else ""))
     if not args.no_record:
         for r in rows:

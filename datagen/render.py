@@ -34,6 +34,7 @@ import contextlib
 import os
 import sys
 import time
+import types
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -126,8 +127,42 @@ class _StableProgramCache(pyrender.shader_program.ShaderProgramCache):
         program = self._stable.get(key)
         if program is None:
             program = super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
+            program.set_uniform = types.MethodType(_set_uniform_at_known_location, program)
             self._stable[key] = program
         return program
+
+
+def _set_uniform_at_known_location(program, name: str, value, unsigned: bool = False) -> None:
+    """pyrender's ``ShaderProgram.set_uniform`` with each uniform's location looked up once per program.
+
+    pyrender asks GL for the location at every call: some 1100 calls a frame (its lights are set again for
+    every primitive), a quarter of the uniforms' Python time. A linked program's locations do not change.
+    The GL calls made are pyrender's own: its table of uniform functions, the same conversions, an unknown
+    name or a failing call ignored as pyrender ignores them."""
+    locations = program.__dict__.setdefault("_known_locations", {})
+    loc = locations.get(name)
+    if loc is None:
+        loc = locations[name] = int(GL.glGetUniformLocation(program._program_id, name))
+    if loc == -1:
+        return
+    try:
+        if isinstance(value, np.ndarray):
+            if value.ndim == 1:
+                if np.issubdtype(value.dtype, np.unsignedinteger) or unsigned:
+                    kind, value = "u", value.astype(np.uint32)
+                elif np.issubdtype(value.dtype, np.integer):
+                    kind, value = "i", value.astype(np.int32)
+                else:
+                    kind, value = "f", value.astype(np.float32)
+                program._FUNC_MAP[(value.shape[0], kind)](loc, 1, value)
+            else:
+                program._FUNC_MAP[(value.shape[0], value.shape[1])](loc, 1, GL.GL_TRUE, value)
+        elif isinstance(value, float):
+            GL.glUniform1f(loc, value)
+        elif isinstance(value, int):  # bools too, as in pyrender
+            (GL.glUniform1ui if unsigned else GL.glUniform1i)(loc, int(value))
+    except Exception:  # noqa: BLE001 - pyrender's own contract: a uniform that cannot be set is skipped
+        pass
 
 
 class _Scene(pyrender.Scene):
@@ -456,20 +491,41 @@ class SceneRenderer:
 
     def _pass(self, name: str, flags=pyrender.RenderFlags.NONE, seg=None, depth: bool = False):
         """One render call; multisampling off except for the colour pass; GL errors raise. Without ``depth`` the
-        depth buffer is not read back (its conversion to metres costs as much as a flat pass's drawing)."""
+        depth buffer is not read back (its conversion to metres costs as much as a flat pass's drawing): on
+        framebuffer platforms (EGL) the colour half of pyrender's read, on OSMesa pyrender's render steps with
+        the colour read alone."""
         single = self._single_sample and name != "colour" and not flags & pyrender.RenderFlags.SEG
-        inner = self._r._renderer
-        if not depth:
-            inner._read_main_framebuffer = lambda scene, flags: (_read_colour(inner, flags), None)
-        try:
-            with _single_sample() if single else contextlib.nullcontext():
-                out = self._r.render(self._scene, flags=flags, seg_node_map=seg)
-        finally:
-            inner.__dict__.pop("_read_main_framebuffer", None)  # pyrender's own method again
+        r, inner = self._r, self._r._renderer
+        if not r._platform.supports_framebuffers():  # OSMesa
+            out = self._pass_without_framebuffers(flags, seg, depth)
+        else:
+            if not depth:
+                inner._read_main_framebuffer = lambda scene, flags: (_read_colour(inner, flags), None)
+            try:
+                with _single_sample() if single else contextlib.nullcontext():
+                    out = r.render(self._scene, flags=flags, seg_node_map=seg)
+            finally:
+                inner.__dict__.pop("_read_main_framebuffer", None)  # pyrender's own method again
         err = GL.glGetError()
         if err != GL.GL_NO_ERROR:
             raise RuntimeError(f"OpenGL error {err:#x} in the {name} pass")
         return out
+
+    def _pass_without_framebuffers(self, flags, seg, depth: bool):
+        """``OffscreenRenderer.render`` where the platform has no framebuffers (OSMesa: pyrender draws into the
+        context's own buffer, then reads its depth and colour back), the depth read only where asked for."""
+        r, inner = self._r, self._r._renderer
+        if (r._platform.viewport_width, r._platform.viewport_height) != (r.viewport_width, r.viewport_height):
+            return r.render(self._scene, flags=flags, seg_node_map=seg)  # pyrender's resize path
+        r._platform.make_current()
+        try:
+            inner.viewport_width, inner.viewport_height = r.viewport_width, r.viewport_height
+            inner.point_size = r.point_size
+            inner.render(self._scene, flags, seg)
+            d = inner.read_depth_buf() if depth else None
+            return inner.read_color_buf(), d
+        finally:
+            r._platform.make_uncurrent()
 
     def render(self, layout: Layout, view: View, metas: dict) -> RenderResult:
         """Renders one frame of ``layout`` seen from ``view``."""
