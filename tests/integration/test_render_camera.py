@@ -149,3 +149,54 @@ def test_px_count_all_is_each_object_rendered_alone(tiny_config):
         assert checked >= 9
     finally:
         maker.renderer.close()
+
+
+def test_uniforms_set_at_known_locations_hold_what_pyrenders_own_setter_sets(renderer):
+    """Every active uniform of every program a frame used, set by pyrender's ``set_uniform`` and by the
+    renderer's (locations looked up once): GL holds the same values afterwards, for floats, vectors, matrices,
+    ints and unsigned ints; an unknown name is skipped by both."""
+    import pyrender
+    from OpenGL import GL
+
+    from datagen.render import _set_uniform_at_known_location
+
+    renderer.render(_layout([_box(1, (-0.1, 0.1), (-0.1, 0.1), 0.2)]), _view(DOWN), {})
+    rng = np.random.default_rng(0)
+    shapes = {GL.GL_FLOAT: (), GL.GL_FLOAT_VEC2: (2,), GL.GL_FLOAT_VEC3: (3,), GL.GL_FLOAT_VEC4: (4,),
+              GL.GL_FLOAT_MAT4: (4, 4), GL.GL_FLOAT_MAT3: (3, 3), GL.GL_INT: "int", GL.GL_BOOL: "int",
+              GL.GL_SAMPLER_2D: "int", GL.GL_SAMPLER_CUBE: "int", GL.GL_UNSIGNED_INT: "uint"}
+    renderer._r._platform.make_current()
+    checked = 0
+    try:
+        for program in renderer._r._renderer._program_cache._stable.values():
+            pid = program._program_id
+            program._bind()
+            for i in range(GL.glGetProgramiv(pid, GL.GL_ACTIVE_UNIFORMS)):
+                raw, size, kind = GL.glGetActiveUniform(pid, i)
+                name = raw.decode() if isinstance(raw, bytes) else str(raw)
+                shape = shapes.get(kind)
+                if shape is None or size != 1:
+                    continue
+                if shape == "int":
+                    value, read = int(rng.integers(0, 5)), GL.glGetUniformiv
+                elif shape == "uint":
+                    value, read = np.array([int(rng.integers(0, 5))], np.uint32), GL.glGetUniformuiv
+                elif shape == ():
+                    value, read = float(rng.random()), GL.glGetUniformfv
+                else:
+                    value, read = rng.random(shape), GL.glGetUniformfv
+                out = []
+                for setter in (pyrender.shader_program.ShaderProgram.set_uniform, _set_uniform_at_known_location):
+                    setter(program, name, value * 0 if isinstance(value, np.ndarray) else type(value)(0))
+                    setter(program, name, value)
+                    buf = np.zeros(16, np.uint32 if read is GL.glGetUniformuiv else
+                                   np.int32 if read is GL.glGetUniformiv else np.float32)
+                    read(pid, GL.glGetUniformLocation(pid, name), buf)
+                    out.append(buf)
+                np.testing.assert_array_equal(out[0], out[1], err_msg=name)
+                checked += 1
+            _set_uniform_at_known_location(program, "no_such_uniform", 1.0)
+            program._unbind()
+    finally:
+        renderer._r._platform.make_uncurrent()
+    assert checked >= 20
