@@ -153,7 +153,7 @@ def _predict(args: argparse.Namespace) -> None:
     flags = (args.fx, args.fy, args.cx, args.cy)
     s = predict_frames(args.run, args.input, args.out, intrinsics=args.intrinsics, flags=flags, depth=args.depth,
                        depth_scale=args.depth_scale, masks=args.masks, min_score=args.min_score, device=args.device,
-                       batch_size=args.batch_size, pose_workers=args.pose_workers)
+                       batch_size=args.batch_size, pose_workers=args.pose_workers, threads=args.threads)
     for name, why in s.failed:
         print(f"failed: {name}: {why}")
     print(s.table())
@@ -244,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=4, help="frames per detector batch")
     p.add_argument("--pose-workers", type=_workers, default=None, metavar="N|auto",
                    help="processes for the scale check and refinement (default: the run's eval.pose_workers)")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="torch's intra-op threads of the networks (default: the run's eval.threads; 0: torch's)")
     p.set_defaults(func=_predict)
 
     p = sub.add_parser("eval", help="poses, NOCS metrics and report of a checkpoint on the config's eval split",

@@ -364,10 +364,16 @@ class EvalConfig:
     # processes for the scale check and the refinement, which take the frames in turn (pipelines/pose/depth_stages.py;
     # the same poses with any number): auto = one a core where there are 16 frames or more; 0 = in this process
     pose_workers: int | Literal["auto"] = "auto"
+    # torch's intra-op threads while the networks run here (0: torch's default, one a core). Beside two pose
+    # workers on two cores, 1 is about 1.2 x faster end to end (the threads stop contending with the workers),
+    # but the network's float sums then differ from two threads' in the last bits
+    threads: int = 0
 
     def __post_init__(self) -> None:
         if isinstance(self.pose_workers, int) and self.pose_workers < 0:
             raise ValueError(f"eval.pose_workers must be 'auto' or >= 0, got {self.pose_workers}")
+        if self.threads < 0:
+            raise ValueError(f"eval.threads must be >= 0, got {self.threads}")
         if self.masks == "detections" and not self.detections:
             raise ValueError("eval.detections must name a folder when eval.masks is 'detections'")
 

@@ -308,7 +308,8 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     common = dict(net=net, source=source, priors=priors, img_size=mcfg.img_size, n_pts=mcfg.n_pts,
                   max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress,
                   scale_check=cfg.eval.scale_check, size_range=size_range, refine=cfg.eval.refine,
-                  spans=cfg.eval.refine_span_deg.as_tuple(cfg.categories.names), pose_workers=cfg.eval.pose_workers)
+                  spans=cfg.eval.refine_span_deg.as_tuple(cfg.categories.names), pose_workers=cfg.eval.pose_workers,
+                  threads=cfg.eval.threads)
     check = f", scales checked against depth ({sizes_from})" if cfg.eval.scale_check else ""
     check += ", poses refined against depth" if cfg.eval.refine else ""
     stage(f"eval: {n_frames} frames of {source.name}, ground-truth masks{check}")

@@ -12,6 +12,7 @@ size of the GT model points (2 max |p| per axis, mugs in the mug frame).
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -75,6 +76,21 @@ class PoseOutput(NamedTuple):
     model: np.ndarray
     scale_corrected: bool
     turned_deg: float = 0.0
+
+
+@contextlib.contextmanager
+def intra_op_threads(n: int):
+    """torch's intra-op threads set to ``n`` (0: left as they are) inside the block, then set back."""
+    if n < 0:
+        raise ValueError(f"threads must be >= 0, got {n}")
+    before = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if n:
+            torch.set_num_threads(before)
 
 
 @dataclass
@@ -193,7 +209,8 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
             max_frames: int | None = None, batch_size: int = 16, seed: int = 0, results_dir: str | Path | None = None,
             progress: bool = True, detections: str | Path | None = None, scale_check: bool = False,
             size_range: np.ndarray | None = None, refine: bool = False,
-            spans: Sequence[float] | None = None, pose_workers: int | str = 0) -> PredictionSummary:
+            spans: Sequence[float] | None = None, pose_workers: int | str = 0,
+            threads: int = 0) -> PredictionSummary:
     """Runs the network over the frames of ``source``; writes one results pickle per frame if asked.
 
     Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
@@ -204,7 +221,7 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     then refines each pose against the frame's depth (``pipelines.pose.refine``; not in the paper), the heading
     search of each category reaching its ``spans`` degrees (``estimate_poses``). Categories are the source's.
     ``pose_workers``: processes for the scale check and refinement (``depth_stages.resolve_workers``; the same
-    results with any number).
+    results with any number). ``threads``: torch's intra-op threads meanwhile (0: as they are).
     """
     t0 = time.perf_counter()
     net.eval()
@@ -213,7 +230,7 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     summary = PredictionSummary(results=[], chamfer={c: [] for c in source.categories.names})
     out_dir = Path(results_dir) if results_dir is not None else None
     workers = resolve_workers(pose_workers, len(ds)) if scale_check or refine else 0
-    with DepthStages(workers) as stages:  # the frames' depth stages: in order, here or in workers
+    with intra_op_threads(threads), DepthStages(workers) as stages:  # depth stages in order, here or in workers
         for f in tqdm(range(len(ds)), desc="predict", unit="frame", disable=not progress, leave=False):
             item = ds[f]
             if item is None:

@@ -43,7 +43,7 @@ from datagen.nocs_io import decode_depth
 from pipelines.data.frames import detections_path, read_detections
 from pipelines.data.samples import crop_inputs
 from pipelines.evaluation.drawing import box_corners, category_color, draw_pose, project
-from pipelines.evaluation.predictions import StageTimes, depth_job, network_estimates, pose_outputs
+from pipelines.evaluation.predictions import StageTimes, depth_job, intra_op_threads, network_estimates, pose_outputs
 from pipelines.evaluation.results import write_results
 from pipelines.pose.depth_stages import DepthMM, DepthResult, DepthStages, resolve_workers
 
@@ -293,13 +293,16 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
                    flags: tuple | None = None, depth: str | None = None, depth_scale: float = 1.0,
                    masks: str | None = None, min_score: float | None = None, device: str = "auto",
                    batch_size: int = 4, seed: int = 0, progress: bool = True,
-                   pose_workers: int | str | None = None) -> PredictRun:
+                   pose_workers: int | str | None = None, threads: int | None = None) -> PredictRun:
     """Runs detection (or given masks), the pose network and Umeyama on every input frame; see the module doc.
-    ``pose_workers``: processes for the depth stages (None: the run's ``eval.pose_workers``)."""
+    ``pose_workers``: processes for the depth stages, ``threads``: torch's intra-op threads of the networks (None:
+    the run's ``eval.pose_workers`` and ``eval.threads``)."""
     if not depth_scale > 0:
         raise UserError(f"--depth-scale must be positive, got {depth_scale}")
     if batch_size < 1:
         raise UserError(f"--batch-size must be >= 1, got {batch_size}")
+    if threads is not None and threads < 0:
+        raise UserError(f"--threads must be >= 0, got {threads}")
     root, frames = find_frames(input, depth)
     intr = resolve_intrinsics(root, intrinsics, flags)
     cfg, net, mcfg, priors, det_net, dc, sizes, cats = load_run(run, device, detector=masks is None)
@@ -313,7 +316,7 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
     times = StageTimes()
     workers = resolve_workers(cfg.eval.pose_workers if pose_workers is None else pose_workers, len(frames)) \
         if cfg.eval.scale_check or cfg.eval.refine else 0
-    with DepthStages(workers) as stages:
+    with intra_op_threads(cfg.eval.threads if threads is None else threads), DepthStages(workers) as stages:
         _predict_loop(frames, batch_size, depth_scale, intr, det_net, masks, thr, net, mcfg, priors, root, out,
                       models, rng, times, summary, cfg, sizes, cats, stages, progress)
         t, w0 = time.perf_counter(), summary.seconds["write"]

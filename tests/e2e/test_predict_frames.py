@@ -198,9 +198,12 @@ def test_cli_prints_the_summary_and_one_line_errors(run_folder, plain_input, tmp
     cfg, run, _ = run_folder
     source, inp, masks = plain_input
     assert main(["predict", "--run", str(run), "--input", str(inp), "--out", str(tmp_path / "o"),
-                 "--masks", str(masks)]) == 0
+                 "--masks", str(masks), "--threads", "1", "--pose-workers", "0"]) == 0
     out = capsys.readouterr().out
     assert "frames: 3 done, 0 failed" in out and "| pose stages |" in out
+    assert main(["predict", "--run", str(run), "--input", str(inp), "--out", str(tmp_path / "o"),
+                 "--threads", "-1"]) == 2
+    assert "error: --threads must be >= 0, got -1" in capsys.readouterr().err
     assert main(["predict", "--run", str(run), "--input", str(tmp_path / "nothing"), "--out", str(tmp_path)]) == 2
     assert "error: input not found" in capsys.readouterr().err
 

@@ -79,3 +79,26 @@ def test_the_worker_count() -> None:
             resolve_workers(bad, 100)
     with pytest.raises(ValueError, match="workers >= 0"):
         DepthStages(-1)
+
+
+def test_intra_op_threads_are_set_inside_and_set_back(tmp_path) -> None:
+    import torch
+
+    from common.errors import UserError
+    from pipelines.config import load_pipeline_config
+    from pipelines.evaluation.predictions import intra_op_threads
+    from tests.e2e.conftest import write_config
+
+    before = torch.get_num_threads()
+    with intra_op_threads(1):
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+    with intra_op_threads(0):
+        assert torch.get_num_threads() == before
+    with pytest.raises(ValueError, match="threads must be >= 0"):
+        with intra_op_threads(-1):
+            pass
+    with pytest.raises(UserError, match="eval.threads must be >= 0"):
+        load_pipeline_config(write_config(tmp_path, eval={"threads": -1}))
+    with pytest.raises(UserError, match="eval.pose_workers"):
+        load_pipeline_config(write_config(tmp_path, eval={"pose_workers": "many"}))
