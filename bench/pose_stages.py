@@ -26,8 +26,7 @@ from bench.record import append_row, load_note  # noqa: E402
 from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.evaluation.metrics import pose_errors  # noqa: E402
-from pipelines.evaluation.predictions import scale_checked  # noqa: E402
-from pipelines.pose.depth_stages import MIN_POOL_FRAMES, DepthJob, DepthMM, DepthStages, resolve_workers  # noqa: E402
+from pipelines.pose.depth_stages import MIN_POOL_FRAMES, DepthJob, DepthMM, DepthStages, check_scales, resolve_workers  # noqa: E402
 from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402
 from pipelines.pose.size_prior import checkpoint_size_range  # noqa: E402
@@ -45,14 +44,16 @@ def network_outputs(net, samples: list[dict], device: torch.device) -> tuple[np.
     return (torch.softmax(out.assign, dim=-1) @ recon).cpu().numpy(), recon.cpu().numpy()
 
 
-def run_depth_job(frame: tuple, source, sizes, spans, rng: np.random.Generator) -> DepthJob:
-    """Umeyama + RANSAC of a frame's network outputs, here, and its depth stages' job."""
+def run_depth_job(frame: tuple, source, sizes, spans, rng: np.random.Generator, raw_depth: bool = True) -> DepthJob:
+    """Umeyama + RANSAC of a frame's network outputs, here, and its depth stages' job (its depth as read for a
+    worker, or made into the scale check's ``FrameDepth`` here)."""
     item, nocs, model = frame
     samples = item["samples"]
     ests = [recover_pose(nocs[j], s["points"], s["raw_choose"], model[j], rng) for j, s in enumerate(samples)]
     cats = [int(s["cat_id"]) for s in samples]
+    depth = DepthMM(item["data"].depth, tuple(source.K))
     return DepthJob(ests, nocs, [s["points"] for s in samples], [s["raw_choose"] for s in samples], cats, model,
-                    DepthMM(item["data"].depth, tuple(source.K)), sizes, True, True,
+                    depth if raw_depth else FrameDepth.from_mm(*depth), sizes, True, True,
                     [float(spans[c]) for c in cats])
 
 
@@ -88,13 +89,12 @@ def main() -> None:
         samples = item["samples"]
         n_inst += len(samples)
         t = time.perf_counter()
-        depth = FrameDepth.from_mm(item["data"].depth, source.K)
-        ests = [recover_pose(nocs[j], s["points"], s["raw_choose"], model[j], rng) for j, s in enumerate(samples)]
+        job = run_depth_job((item, nocs, model), source, sizes, spans, rng, raw_depth=False)
+        depth, span = job.depth, job.spans
         t1 = time.perf_counter()
-        checked = [scale_checked(e, nocs[j], s, model[j], depth, sizes) for j, (e, s) in enumerate(zip(ests, samples))]
+        checked = check_scales(job)
         t2 = time.perf_counter()
-        span = [float(spans[int(s["cat_id"])]) for s in samples]
-        batch = refine_poses(checked, [s["points"] for s in samples], model, depth, span)
+        batch = refine_poses(checked, list(job.points), model, depth, span)
         t3 = time.perf_counter()
         loop = []
         for e, s, m, sp in zip(checked, samples, model, span):

@@ -32,8 +32,7 @@ from pipelines.evaluation.metrics import chamfer_distance
 from pipelines.evaluation.results import write_results
 from pipelines.pose.depth_stages import DepthJob, DepthMM, DepthResult, DepthStages, resolve_workers, run_depth_stages
 from pipelines.pose.refine import TURNED_DEG, rotation_change
-from pipelines.pose.scale_check import FrameDepth, check_scale
-from pipelines.pose.size_prior import admissible
+from pipelines.pose.scale_check import FrameDepth
 from pipelines.pose.umeyama_ransac import PoseEstimate, model_size, recover_pose
 
 
@@ -100,14 +99,6 @@ class StageTimes:
 
     network: float = 0.0
     umeyama: float = 0.0
-
-
-def scale_checked(est: PoseEstimate, nocs: np.ndarray, smp: dict, model: np.ndarray, depth: FrameDepth,
-                  size_range: np.ndarray | None) -> PoseEstimate:
-    """``check_scale`` of one sample's estimate: its NOCS estimate (N, 3), the sample, its model (Nc, 3), the
-    frame's depth, the categories' size range (K, 2) or None."""
-    bounds = None if size_range is None else admissible(size_range, int(smp["cat_id"]))
-    return check_scale(est, nocs, smp["points"], smp["raw_choose"], model, depth, size_bounds=bounds)
 
 
 class NetworkEstimates(NamedTuple):

@@ -88,12 +88,7 @@ def run_depth_stages(job: DepthJob) -> DepthResult:
         raise ValueError("depth stages: refine needs the frame's depth")
     if isinstance(job.depth, DepthMM):
         job = job._replace(depth=FrameDepth.from_mm(job.depth.depth, job.depth.K))
-    checked = list(job.estimates)
-    if job.depth is not None and job.scale_check:
-        checked = [check_scale(est, job.nocs[j], job.points[j], job.raw_choose[j], job.models[j], job.depth,
-                               size_bounds=None if job.size_range is None else
-                               admissible(job.size_range, int(job.cat_ids[j])))
-                   for j, est in enumerate(job.estimates)]
+    checked = check_scales(job) if job.depth is not None and job.scale_check else list(job.estimates)
     final = checked
     if job.refine and n:  # the frame's instances in one batch
         spans = [180.0] * n if job.spans is None else [float(x) for x in job.spans]
@@ -110,6 +105,14 @@ def _one_thread_each() -> None:
     from threadpoolctl import threadpool_limits
 
     _LIMITS.append(threadpool_limits(limits=1))
+
+
+def check_scales(job: DepthJob) -> list[PoseEstimate]:
+    """The scale check of each instance of a job whose depth is a ``FrameDepth``, within its category's sizes
+    where the job has a size range."""
+    return [check_scale(est, job.nocs[j], job.points[j], job.raw_choose[j], job.models[j], job.depth,
+                        size_bounds=None if job.size_range is None else admissible(job.size_range, int(job.cat_ids[j])))
+            for j, est in enumerate(job.estimates)]
 
 
 def available_cores() -> int:

@@ -24,6 +24,7 @@ that fails is reported with its reason and counted; the others go on.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections import Counter
@@ -319,9 +320,8 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
     with intra_op_threads(cfg.eval.threads if threads is None else threads), DepthStages(workers) as stages:
         _predict_loop(frames, batch_size, depth_scale, intr, det_net, masks, thr, net, mcfg, priors, root, out,
                       models, rng, times, summary, cfg, sizes, cats, stages, progress)
-        t, w0 = time.perf_counter(), summary.seconds["write"]
-        stages.close()  # the last frames' depth stages
-        times.umeyama += time.perf_counter() - t - (summary.seconds["write"] - w0)
+        with _pose_stage_clock(times, summary):
+            stages.close()  # the last frames' depth stages
     summary.seconds["pose stages"] = times.umeyama
     summary.seconds["network"] = times.network
     return summary
@@ -393,10 +393,20 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
     depth = DepthMM(dep, intr.K) if scale_check or refine else None
     found = network_estimates(net, samples, 16, rng, times)
     job = depth_job(samples, found, depth, size_range, scale_check, refine, spans, cats)
+    with _pose_stage_clock(times, summary):  # a frame's stages here, or a wait for a worker's
+        stages.submit(job, partial(_write_frame, f, rgb, kept, samples, found, intr, root, out, models, summary,
+                                   cats), on_error=lambda e: summary.failed.append((f.name, _reason(e))))
+
+
+@contextlib.contextmanager
+def _pose_stage_clock(times: StageTimes, summary: PredictRun):
+    """Adds the block's seconds to the pose stages', less those the frames' writing took inside it (the results
+    handed on write their frames from within ``submit`` and ``close``)."""
     t, w0 = time.perf_counter(), summary.seconds["write"]
-    stages.submit(job, partial(_write_frame, f, rgb, kept, samples, found, intr, root, out, models, summary, cats),
-                  on_error=lambda e: summary.failed.append((f.name, _reason(e))))
-    times.umeyama += time.perf_counter() - t - (summary.seconds["write"] - w0)  # a frame's stages here, or a wait
+    try:
+        yield
+    finally:
+        times.umeyama += time.perf_counter() - t - (summary.seconds["write"] - w0)
 
 
 def _write_frame(f, rgb, kept, samples, found, intr, root, out, models, summary, cats, done: DepthResult) -> None:
