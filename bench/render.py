@@ -33,7 +33,8 @@ sys.path.insert(0, str(REPO))
 STAGES = [("scene_sample", "scene sampling (layout + viewpoint)"),
           ("scene_build", "scene build (pyrender nodes)"),
           ("pass_colour", "pass: colour (lit PBR)"),
-          ("pass_ids_depth", "pass: instance ids + depth (SEG)"),
+          ("pass_ids_nocs_depth", "pass: ids + NOCS + depth (flat, one pass)"),
+          ("pass_ids_depth", "pass: ids + depth (SEG; uncodable layouts)"),
           ("pass_nocs", "pass: NOCS (flat vertex colours)"),
           ("pass_silhouettes", "pass: silhouettes (visib.)"),
           ("compose_noise", "compose + noise"),
@@ -142,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         print("\nper-frame stage times (ms, mean over the frames; a worker's own clock):")
         print(f"{'stage':44s}" + "".join(f"{'w=' + str(r['workers']):>10s}" for r in results))
         for key, name in STAGES:
+            if not any(key in r["stage_ms"] for r in results):
+                continue  # e.g. the two-pass fallback, where every layout took the merged pass
             print(f"{name:44s}" + "".join(f"{r['stage_ms'].get(key, 0):10.1f}" for r in results))
         print(f"{'sum':44s}" + "".join(f"{sum(r['stage_ms'].values()):10.1f}" for r in results))
         if args.json:

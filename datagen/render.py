@@ -12,15 +12,18 @@ hits the surface point rendered at that pixel's centre.
 
 Passes per frame, all at full resolution into one reused OffscreenRenderer:
   1. colour: lit PBR render (materials, textures, random lights, ambient).
-  2. ids + depth: ``RenderFlags.SEG`` with one flat colour per node: R = instance id, G = 1 on a
-     mug's "handle" part; room props white; the depth of this pass is the frame's depth.
-  3. NOCS: flat (unlit) render where each instance carries vertex colours = its NOCS
-     coordinates in the coord-file encoding (x + 0.5, y + 0.5, 0.5 - z); perspective-correct
-     interpolation makes the value at a pixel centre the exact NOCS of the surface point there,
-     so it is independent of the depth pass (8-bit rounding only).
-  4. silhouettes (for the visible fraction): objects whose conservative image boxes overlap
+  2. ids + NOCS + depth, one flat (unlit) pass: each instance carries vertex colours = its NOCS
+     coordinates in the coord-file encoding (x + 0.5, y + 0.5, 0.5 - z), and its materials'
+     alpha codes the instance: 2 id + 1 on a mug's "handle" part, 2 id elsewhere; room props
+     255, nothing 0. Perspective-correct interpolation makes the colour at a pixel centre the
+     exact NOCS of the surface point there (8-bit rounding only); the depth of this pass is the
+     frame's depth. A layout this cannot code (over 126 objects, or one mesh under two objects)
+     gets the same images from two passes: ids + depth (``RenderFlags.SEG``, R = id, G = 1 on a
+     handle, props white), then NOCS without the props; both vertex shaders compute the position
+     as P V M x, so the two ways give the same bytes (a test holds them to it).
+  3. silhouettes (for the visible fraction): objects whose conservative image boxes overlap
      another object's are re-rendered unoccluded, several at a time when their boxes are disjoint.
-Multisampling is off in passes 2-4 (on OSMesa there is none; on EGL it is switched off), so ids,
+Multisampling is off in passes 2-3 (on OSMesa there is none; on EGL it is switched off), so ids,
 depth and NOCS of a pixel come from the same surface point.
 
 Caches: the renderer keeps one pyrender scene; a layout's props and objects are added once and
@@ -80,6 +83,7 @@ from datagen.scene import Intrinsics, Layout, ModelGeometry, PlacedObject, View,
 GL_T_CV = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV camera axes -> OpenGL camera axes (an involution)
 PROP_SEG = (255, 255, 255)
 MAX_INSTANCES = 254
+MAX_CODED_INSTANCES = 126  # the merged pass's alpha 2 id + handle stays under the props' 255
 HANDLE_PART = "handle"
 
 
@@ -298,6 +302,27 @@ def _read_colour(renderer, flags) -> np.ndarray:
     return np.flip(np.frombuffer(buf, dtype=np.uint8).reshape((height, width, 4 if rgba else 3)), axis=0)
 
 
+def _read_front_rgba(renderer) -> np.ndarray:
+    """pyrender's ``Renderer.read_color_buf`` (0.1.45) with the alpha channel: the same buffer, read and flip."""
+    width, height = renderer.viewport_width, renderer.viewport_height
+    GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, 0)
+    GL.glReadBuffer(GL.GL_FRONT)
+    buf = GL.glReadPixels(0, 0, width, height, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE)
+    return np.flip(np.frombuffer(buf, dtype=np.uint8).reshape((height, width, 4)), axis=0)
+
+
+def _material_alphas(coded: list[tuple[pyrender.Mesh, float]]) -> list[tuple[pyrender.Material, float]] | None:
+    """Each material of the merged pass with its instance code; None when one material would need two codes
+    (a library mesh under two objects of a layout)."""
+    out: dict[int, tuple[pyrender.Material, float]] = {}
+    for mesh, alpha in coded:
+        for prim in mesh.primitives:
+            known = out.setdefault(id(prim.material), (prim.material, alpha))
+            if known[1] != alpha:
+                return None
+    return list(out.values())
+
+
 def _light_pose(direction: np.ndarray) -> np.ndarray:
     """A pose whose -z axis points along ``direction`` (pyrender's directional lights shine along -z)."""
     z = -np.asarray(direction, dtype=np.float64)
@@ -353,6 +378,8 @@ class SceneRenderer:
         self._nocs_meshes: list[pyrender.Mesh] = []
         self._seg: dict[pyrender.Node, tuple[int, int, int]] = {}
         self._obj_nodes: dict[int, list[pyrender.Node]] = {}
+        self._id_alphas: list[tuple[pyrender.Material, float]] | None = None
+        self.merge_passes = True  # ids + NOCS + depth in one pass where the layout allows it
         self._room: list = []
         self._room_mesh: pyrender.Mesh | None = None
         self.uploads = 0  # instance assets loaded (cache misses)
@@ -411,8 +438,10 @@ class SceneRenderer:
             self._add_props(layout.props)
         if len(layout.objects) > MAX_INSTANCES:
             raise ValueError(f"at most {MAX_INSTANCES} objects per layout, got {len(layout.objects)}")
+        coded: list[tuple[pyrender.Mesh, float]] = []
         for obj in layout.objects:
-            self._add_object(obj, metas)
+            coded += self._add_object(obj, metas)
+        self._id_alphas = _material_alphas(coded) if len(layout.objects) <= MAX_CODED_INSTANCES else None
         self._layout_key = key
 
     def _add_props(self, props: tuple[Prop, ...]) -> None:
@@ -434,13 +463,15 @@ class SceneRenderer:
         self._seg[node] = PROP_SEG
         self._room_mesh = node.mesh
 
-    def _add_object(self, obj: PlacedObject, metas: dict) -> None:
-        nodes = []
+    def _add_object(self, obj: PlacedObject, metas: dict) -> list[tuple[pyrender.Mesh, float]]:
+        """Adds an object's nodes; returns the meshes the merged pass draws for it, each with its alpha."""
+        nodes, coded = [], []
         if obj.distractor is not None:
             d = obj.distractor
             node = self._add_node(primitive_pyrender_mesh(d.shape, d.dims, d.material), obj.world_T_obj)
             self._seg[node] = (obj.inst_id, 0, 0)
             nodes.append(node)
+            coded.append((node.mesh, 2 * obj.inst_id / 255.0))
         else:
             a = self.assets(metas[obj.model_id])
             pose = obj.world_T_obj @ np.diag([obj.scale, obj.scale, obj.scale, 1.0])
@@ -449,10 +480,12 @@ class SceneRenderer:
                 self._seg[node] = (obj.inst_id, 1 if group == "handle" else 0, 0)
                 self._colour_meshes.append(mesh)
                 nodes.append(node)
-            for _, mesh in a.nocs:
+            for group, mesh in a.nocs:
                 self._add_node(mesh, pose)
                 self._nocs_meshes.append(mesh)
+                coded.append((mesh, (2 * obj.inst_id + (group == "handle")) / 255.0))
         self._obj_nodes[obj.inst_id] = nodes
+        return coded
 
     # -----------------------------------------------------------------------------------------
     def _set_view(self, view: View) -> None:
@@ -480,14 +513,15 @@ class SceneRenderer:
                  for k, (lo, hi, _) in enumerate(self._room)]
             self._room_mesh.primitives = [self._room[k][2] for _, k in sorted(d)]
 
-    def _show(self, colour: bool) -> None:
-        """Colour meshes (and props) for the colour and ids passes, NOCS meshes for the NOCS pass."""
+    def _show(self, colour: bool, room: bool | None = None) -> None:
+        """Colour meshes for the colour and ids passes, NOCS meshes for the NOCS passes; the props with the colour
+        meshes unless ``room`` says otherwise (the merged pass draws them with the NOCS meshes)."""
         for m in self._colour_meshes:
             m.is_visible = colour
         for m in self._nocs_meshes:
             m.is_visible = not colour
         if self._room_mesh is not None:
-            self._room_mesh.is_visible = colour
+            self._room_mesh.is_visible = colour if room is None else room
 
     def _pass(self, name: str, flags=pyrender.RenderFlags.NONE, seg=None, depth: bool = False):
         """One render call; multisampling off except for the colour pass; GL errors raise. Without ``depth`` the
@@ -523,7 +557,7 @@ class SceneRenderer:
             inner.point_size = r.point_size
             inner.render(self._scene, flags, seg)
             d = inner.read_depth_buf() if depth else None
-            return inner.read_color_buf(), d
+            return (_read_front_rgba(inner) if flags & pyrender.RenderFlags.RGBA else inner.read_color_buf()), d
         finally:
             r._platform.make_uncurrent()
 
@@ -541,27 +575,48 @@ class SceneRenderer:
         times["pass_colour"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        seg, depth = self._pass("ids", pyrender.RenderFlags.SEG, self._seg, depth=True)
-        inst = seg[:, :, 0].copy()
-        inst[inst == PROP_SEG[0]] = 0
-        handle = (seg[:, :, 1] == 1) & (inst > 0)
-        times["pass_ids_depth"] = time.perf_counter() - t
+        if self.merge_passes and self._id_alphas is not None:
+            nocs, depth, inst, handle = self._ids_nocs_pass()
+            times["pass_ids_nocs_depth"] = time.perf_counter() - t
+        else:
+            seg, depth = self._pass("ids", pyrender.RenderFlags.SEG, self._seg, depth=True)
+            inst = seg[:, :, 0].copy()
+            inst[inst == PROP_SEG[0]] = 0
+            handle = (seg[:, :, 1] == 1) & (inst > 0)
+            times["pass_ids_depth"] = time.perf_counter() - t
 
-        t = time.perf_counter()
-        # Props stay out of the NOCS pass: where the ids pass sees instance k, nothing is in front
-        # of k's surface, and the nearest object surface (all objects are drawn) is k's.
-        self._show(colour=False)
-        nocs, _ = self._pass("nocs", pyrender.RenderFlags.FLAT)
-        self._show(colour=True)
+            t = time.perf_counter()
+            # Props stay out of the NOCS pass: where the ids pass sees instance k, nothing is in front
+            # of k's surface, and the nearest object surface (all objects are drawn) is k's.
+            self._show(colour=False)
+            nocs, _ = self._pass("nocs", pyrender.RenderFlags.FLAT)
+            self._show(colour=True)
+            times["pass_nocs"] = time.perf_counter() - t
         inst_mask = np.isin(inst, [o.inst_id for o in layout.instances])
         nocs = nocs * inst_mask[..., None].astype(np.uint8)
-        times["pass_nocs"] = time.perf_counter() - t
 
         t = time.perf_counter()
         px_all, bbox_all = self._silhouettes(layout, view, inst)
         times["pass_silhouettes"] = time.perf_counter() - t
         return RenderResult(np.ascontiguousarray(color), np.ascontiguousarray(depth, dtype=np.float32), inst,
                             handle, nocs, px_all, bbox_all, times)
+
+    def _ids_nocs_pass(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Pass 2 in one flat render: (NOCS (H, W, 3) uint8 before the instance mask, depth, ids, handle)."""
+        for material, alpha in self._id_alphas:
+            material.baseColorFactor = np.array([*material.baseColorFactor[:3], alpha], dtype=np.float32)
+        self._show(colour=False, room=True)
+        try:
+            rgba, depth = self._pass("ids + nocs", pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA, depth=True)
+        finally:
+            self._show(colour=True)
+            for material, _ in self._id_alphas:  # opaque again: the colour pass draws the distractors' materials
+                material.baseColorFactor = np.array([*material.baseColorFactor[:3], 1.0], dtype=np.float32)
+        code = rgba[:, :, 3]
+        coded = code != PROP_SEG[0]
+        inst = np.where(coded, code >> 1, 0).astype(np.uint8)
+        handle = coded & (code & 1).astype(bool) & (inst > 0)
+        return rgba[:, :, :3], depth, inst, handle
 
     def _silhouettes(self, layout: Layout, view: View, inst: np.ndarray):
         """Unoccluded silhouette pixel counts and boxes of every object (BOP's px_count_all, bbox_obj)."""

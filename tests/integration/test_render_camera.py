@@ -200,3 +200,60 @@ def test_uniforms_set_at_known_locations_hold_what_pyrenders_own_setter_sets(ren
     finally:
         renderer._r._platform.make_uncurrent()
     assert checked >= 20
+
+
+def _frames_both_ways(renderer, layout, view, metas):
+    out = []
+    for merge in (True, False):
+        renderer.merge_passes = merge
+        try:
+            out.append(renderer.render(layout, view, metas))
+        finally:
+            renderer.merge_passes = True
+    return out
+
+
+def _assert_same_frame(a, b):
+    for key in ("color", "depth", "inst", "handle", "nocs"):
+        x, y = getattr(a, key), getattr(b, key)
+        assert x.dtype == y.dtype and np.array_equal(x, y), key
+    assert (a.px_all, a.bbox_all) == (b.px_all, b.bbox_all)
+
+
+def test_the_merged_ids_nocs_pass_gives_the_two_passes_bytes(tiny_config):
+    """Real frames (props, distractors, mugs' handles, occlusions): ids, handle, depth and NOCS of the one flat
+    pass whose alpha codes the instance are, byte for byte, what the SEG pass and the NOCS pass give."""
+    from datagen.scene import sample_view
+    from datagen.shards import FrameMaker
+
+    maker = FrameMaker(tiny_config, splits=["train", "val"])
+    try:
+        seen = {"handle": 0, "distractor": 0, "props": 0}
+        for split, index in (("train", 0), ("train", 5), ("train", 13), ("val", 2), ("val", 7)):
+            layout = maker.layout(split, index // tiny_config.scene.frames_per_layout)
+            view = sample_view(tiny_config, layout, index, maker.intr)
+            merged, two = _frames_both_ways(maker.renderer, layout, view, maker.metas)
+            assert "pass_ids_nocs_depth" in merged.times and "pass_ids_depth" in two.times
+            _assert_same_frame(merged, two)
+            seen["handle"] += int(merged.handle.sum())
+            seen["distractor"] += sum(o.distractor is not None and (merged.inst == o.inst_id).any()
+                                      for o in layout.objects)
+            seen["props"] += bool(layout.props)
+        assert all(seen.values()), seen
+    finally:
+        maker.renderer.close()
+
+
+def test_a_mesh_under_two_objects_takes_the_two_passes(renderer, library):
+    """One library instance placed twice shares its materials, so one alpha cannot tell the two apart: the
+    layout gets the two passes, and each copy its own ids."""
+    meta, mug, h = _mug(library)
+    twin = PlacedObject(2, 6, meta.synset, meta.model_id, "mug", meta.scale, rigid(R_UP, (0.25, 0, h)),
+                        np.array(meta.extent), "upright", np.zeros((4, 2)))
+    layout = _layout([mug, twin], index=5)
+    res = renderer.render(layout, _view(look_at(np.array([0.12, -0.6, 0.35]), np.array([0.12, 0, h]))),
+                          {meta.model_id: meta})
+    assert "pass_ids_depth" in res.times and "pass_ids_nocs_depth" not in res.times
+    assert (res.inst == 1).sum() > 100 and (res.inst == 2).sum() > 100
+    single = renderer.render(_layout([mug], index=6), _view(DOWN), {meta.model_id: meta})
+    assert "pass_ids_nocs_depth" in single.times
