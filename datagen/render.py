@@ -137,36 +137,57 @@ class _StableProgramCache(pyrender.shader_program.ShaderProgramCache):
 
 
 def _set_uniform_at_known_location(program, name: str, value, unsigned: bool = False) -> None:
-    """pyrender's ``ShaderProgram.set_uniform`` with each uniform's location looked up once per program.
+    """pyrender's ``ShaderProgram.set_uniform`` with each uniform's location looked up once per program, and a
+    value the program already holds not sent again.
 
-    pyrender asks GL for the location at every call: some 1100 calls a frame (its lights are set again for
-    every primitive), a quarter of the uniforms' Python time. A linked program's locations do not change.
-    The GL calls made are pyrender's own: its table of uniform functions, the same conversions, an unknown
-    name or a failing call ignored as pyrender ignores them."""
-    locations = program.__dict__.setdefault("_known_locations", {})
+    pyrender asks GL for the location at every call, and sets the camera, the lights and the material again for
+    every primitive: some 1100 calls a frame, most of them repeats. A linked program's locations do not change,
+    and a program keeps its uniforms' values until they are set again, so a call that would send the value the
+    program holds changes nothing. The GL calls made are pyrender's own: its table of uniform functions, the
+    same conversions, an unknown name or a failing call ignored as pyrender ignores them."""
+    state = program.__dict__
+    locations = state.setdefault("_known_locations", {})
     loc = locations.get(name)
     if loc is None:
         loc = locations[name] = int(GL.glGetUniformLocation(program._program_id, name))
     if loc == -1:
         return
-    try:
-        if isinstance(value, np.ndarray):
-            if value.ndim == 1:
-                if np.issubdtype(value.dtype, np.unsignedinteger) or unsigned:
-                    kind, value = "u", value.astype(np.uint32)
-                elif np.issubdtype(value.dtype, np.integer):
-                    kind, value = "i", value.astype(np.int32)
-                else:
-                    kind, value = "f", value.astype(np.float32)
-                program._FUNC_MAP[(value.shape[0], kind)](loc, 1, value)
+    if isinstance(value, np.ndarray):
+        if value.ndim == 1:
+            if np.issubdtype(value.dtype, np.unsignedinteger) or unsigned:
+                kind, value = "u", value.astype(np.uint32)
+            elif np.issubdtype(value.dtype, np.integer):
+                kind, value = "i", value.astype(np.int32)
             else:
-                program._FUNC_MAP[(value.shape[0], value.shape[1])](loc, 1, GL.GL_TRUE, value)
-        elif isinstance(value, float):
-            GL.glUniform1f(loc, value)
-        elif isinstance(value, int):  # bools too, as in pyrender
-            (GL.glUniform1ui if unsigned else GL.glUniform1i)(loc, int(value))
+                kind, value = "f", value.astype(np.float32)
+            key, args = (value.shape[0], kind), (loc, 1, value)
+        else:
+            key, args = (value.shape[0], value.shape[1]), (loc, 1, GL.GL_TRUE, value)
+        sent = (key, value.dtype.str, value.tobytes())
+    elif isinstance(value, float):
+        key, args = "1f", (loc, value)
+        sent = (key, value)
+    elif isinstance(value, int):  # bools too, as in pyrender
+        key, args = ("1ui" if unsigned else "1i"), (loc, int(value))
+        sent = (key, int(value))
+    else:
+        return
+    held = state.setdefault("_held_values", {})
+    if held.get(name) == sent:
+        return
+    try:
+        if key == "1f":
+            GL.glUniform1f(*args)
+        elif key == "1ui":
+            GL.glUniform1ui(*args)
+        elif key == "1i":
+            GL.glUniform1i(*args)
+        else:
+            program._FUNC_MAP[key](*args)
     except Exception:  # noqa: BLE001 - pyrender's own contract: a uniform that cannot be set is skipped
-        pass
+        held.pop(name, None)
+        return
+    held[name] = sent
 
 
 class _Scene(pyrender.Scene):

@@ -202,6 +202,40 @@ def test_uniforms_set_at_known_locations_hold_what_pyrenders_own_setter_sets(ren
     assert checked >= 20
 
 
+
+def test_a_value_the_program_holds_is_not_sent_again(renderer, monkeypatch):
+    """The renderer's setter skips a call that would send the value the program already holds, and sends every
+    change: after 0.3125, 0.3125, 0.5625, 0.3125 (values no frame sets) GL holds 0.3125, in three calls."""
+    from OpenGL import GL
+
+    from datagen.render import _set_uniform_at_known_location
+
+    renderer.render(_layout([_box(1, (-0.1, 0.1), (-0.1, 0.1), 0.2)], index=7), _view(DOWN), {})
+    renderer._r._platform.make_current()
+    try:
+        for program in renderer._r._renderer._program_cache._stable.values():
+            pid = program._program_id
+            names = [GL.glGetActiveUniform(pid, i) for i in range(GL.glGetProgramiv(pid, GL.GL_ACTIVE_UNIFORMS))]
+            floats = [n.decode() if isinstance(n, bytes) else str(n) for n, size, kind in names
+                      if kind == GL.GL_FLOAT and size == 1]
+            if floats:
+                break
+        else:
+            raise AssertionError("no program of the frame has a float uniform")
+        program._bind()
+        calls = []
+        send = GL.glUniform1f
+        monkeypatch.setattr(GL, "glUniform1f", lambda *a: (calls.append(a[1]), send(*a)))
+        for v in (0.3125, 0.3125, 0.5625, 0.3125):
+            _set_uniform_at_known_location(program, floats[0], v)
+        held = np.zeros(1, np.float32)
+        GL.glGetUniformfv(pid, GL.glGetUniformLocation(pid, floats[0]), held)
+        program._unbind()
+    finally:
+        renderer._r._platform.make_uncurrent()
+    assert calls == [0.3125, 0.5625, 0.3125] and held[0] == 0.3125
+
+
 def _frames_both_ways(renderer, layout, view, metas):
     out = []
     for merge in (True, False):
