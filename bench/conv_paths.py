@@ -88,7 +88,7 @@ def convs(batches: list[int], reps: int) -> None:
                     err = float((fn() - ref).abs().max() / ref.abs().max())
                     fwd = _median_s(fn, reps)
 
-                def step(fn=fn):
+                def step(fn=fn, x=x, conv=conv, grad=grad):
                     x.grad = conv.weight.grad = conv.bias.grad = None
                     fn().backward(grad)
 
@@ -117,7 +117,8 @@ def whole(reps: int) -> None:
         compiled(*xb)
         compile_s = time.perf_counter() - t
         ref = net(*xb).deform
-        print("\n| paper 6D-ViT forward, batch 1, fp32 | ms | against eager (same round) | max abs. diff of the deformation |")
+        print("\n| paper 6D-ViT forward, batch 1, fp32 | ms | against eager (same round) "
+              "| max abs. diff of the deformation |")
         print("|---|---|---|---|")
         for name, fn in (("TorchScript, frozen", lambda: frozen(*xb)),
                          (f"inductor with freezing (compiled in {compile_s:.0f} s)", lambda: compiled(*xb))):

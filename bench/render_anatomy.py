@@ -37,11 +37,9 @@ def main() -> int:
 
     import numpy as np
 
-    import datagen.render  # noqa: F401 - chooses the GL platform before OpenGL is imported
-    from OpenGL import GL
-
     from datagen import nocs_io
     from datagen.dataset_config import load_dataset_config
+    from datagen.render import GL  # PyOpenGL's GL, on the platform datagen.render chose
     from datagen.scene import layout_index, sample_view
     from datagen.shards import FrameMaker
 

@@ -1,6 +1,6 @@
 """SPD's point branch: a shared MLP 3 -> 64 -> 64 -> 64 (Conv1d + ReLU each).
 
-Conventions: points (B, N, 3) -> per-point features (B, 64, N); pointwise, so the output
+Conventions: points (B, N, 3) -> per-point features (B, N, 64) (token-major); pointwise, so the output
 permutes with the points. Being SPD's whole point branch (its "instance geometry"), all of it
 counts as the point backbone. The lite variant uses it unchanged (8,576 parameters).
 """
@@ -26,7 +26,7 @@ POINT_MLP_LITE = PointMLPSpec()
 
 
 class PointMLP(nn.Module):
-    """(B, N, 3) -> (B, dims[-1], N)."""
+    """(B, N, 3) -> (B, N, dims[-1])."""
 
     def __init__(self, spec: PointMLPSpec = POINT_MLP_PAPER) -> None:
         super().__init__()
@@ -38,4 +38,4 @@ class PointMLP(nn.Module):
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         check_points(points, "PointMLP")
-        return self.mlp(points.transpose(1, 2))  # (B, 64, N)
+        return self.mlp(points)  # (B, N, 64)

@@ -1,6 +1,6 @@
 """Point Transformer (Zhao et al. 2021), semantic-segmentation form: the "PT" point branch of the ablation.
 
-Conventions: points (B, N, 3) in, per-point features (B, out_dim, N) out (out_dim 64); inside,
+Conventions: points (B, N, 3) in, per-point features (B, N, out_dim) out (out_dim 64); inside,
 features are channels-last (B, M, C) with their points (B, M, 3). Plain PyTorch: neighbours by
 chunked brute-force kNN, sampling by farthest-point sampling (``model.layers.point_ops``).
 
@@ -113,7 +113,7 @@ class TransitionUp(nn.Module):
 
 
 class PointTransformer(nn.Module):
-    """(B, N, 3) -> (B, spec.out_dim, N)."""
+    """(B, N, 3) -> (B, N, spec.out_dim)."""
 
     def __init__(self, spec: PointTransformerSpec = PT_PAPER) -> None:
         super().__init__()
@@ -150,4 +150,4 @@ class PointTransformer(nn.Module):
         for up, blk, (f_pos, f_x, f_nbr) in zip(self.ups[1:], self.dec_blocks[1:], finer, strict=True):
             x = blk(up(f_pos, f_x, pos, x), f_pos, f_nbr)
             pos = f_pos
-        return self.head(x).transpose(1, 2)  # (B, 64, N)
+        return self.head(x)  # (B, N, 64)

@@ -1,8 +1,8 @@
 """Pointformer, 6D-ViT's point branch (paper Section III-C, Table II).
 
-Conventions: points (B, N, 3) in, per-point geometric features (B, out_dim, N) out (out_dim 64);
-inside, features are channels-first (B, C, N). Every operation is pointwise or sums over the
-points, so the output permutes with the input points.
+Conventions: points (B, N, 3) in, per-point geometric features (B, N, out_dim) out (out_dim 64);
+inside, features are token-major (B, N, C) (``model.layers.pointwise``). Every operation is pointwise
+or sums over the points, so the output permutes with the input points.
 
 - ``stem``: shared MLP 3 -> 64 -> 64 (Conv1d + ReLU), "before the main network starts". The
   authors count it with the instance geometry, outside this branch; ``model.registry``'s counts
@@ -30,8 +30,9 @@ from torch import nn
 from model.checks import check_points
 from model.layers.channel_attention import ChannelWiseAttention
 from model.layers.ffn import PointFFN
-from model.layers.instance_norm import InstanceNorm
+from model.layers.instance_norm import TokenInstanceNorm
 from model.layers.mlp_decoder import PointMLPDecoder
+from model.layers.pointwise import PointwiseConv
 from model.layers.shared_mlp import SharedMLP
 
 
@@ -52,13 +53,13 @@ POINTFORMER_LITE = PointformerSpec(channels=(16, 32, 80, 128), ffn_ratios=(4, 4,
 
 
 class PointformerBlock(nn.Module):
-    """Pre-norm channel-wise attention and FFN with residuals: (B, C, N) -> same."""
+    """Pre-norm channel-wise attention and FFN with residuals: (B, N, C) -> same."""
 
     def __init__(self, dim: int, heads: int, hidden: int) -> None:
         super().__init__()
-        self.norm1 = InstanceNorm(dim)
+        self.norm1 = TokenInstanceNorm(dim)
         self.attn = ChannelWiseAttention(dim, heads)
-        self.norm2 = InstanceNorm(dim)
+        self.norm2 = TokenInstanceNorm(dim)
         self.ffn = PointFFN(dim, hidden)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -67,7 +68,7 @@ class PointformerBlock(nn.Module):
 
 
 class Pointformer(nn.Module):
-    """(B, N, 3) -> (B, spec.out_dim, N)."""
+    """(B, N, 3) -> (B, N, spec.out_dim)."""
 
     def __init__(self, spec: PointformerSpec = POINTFORMER_PAPER) -> None:
         super().__init__()
@@ -78,7 +79,7 @@ class Pointformer(nn.Module):
         self.stages = nn.ModuleList()
         c_in = spec.stem[-1]
         for i, c in enumerate(spec.channels):
-            self.embeds.append(nn.Conv1d(c_in, c, 1))
+            self.embeds.append(PointwiseConv(c_in, c))
             self.stages.append(nn.Sequential(*[PointformerBlock(c, spec.heads[i], c * spec.ffn_ratios[i])
                                                for _ in range(spec.depths[i])]))
             c_in = c
@@ -86,10 +87,10 @@ class Pointformer(nn.Module):
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         check_points(points, "Pointformer")
-        x = self.stem(points.transpose(1, 2))  # (B, 64, N)
+        x = self.stem(points)  # (B, N, 64)
         feats = []
         for embed, stage in zip(self.embeds, self.stages, strict=True):
-            x = stage(embed(x))  # (B, C_i, N)
+            x = stage(embed(x))  # (B, N, C_i)
             feats.append(x)
-        return self.decoder(feats)  # (B, 64, N)
+        return self.decoder(feats)  # (B, N, 64)
 

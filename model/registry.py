@@ -3,7 +3,7 @@
 RGB backbones (``ModelConfig.rgb``): ``pixelformer`` (6D-ViT), ``psp`` (SPD's PSPNet), ``pvt``
 (PVT v1 with Table I's settings); each maps (B, 3, S, S) -> (B, 32, S, S), S divisible by 32.
 Point backbones (``ModelConfig.point``): ``pointformer`` (6D-ViT), ``mlp`` (SPD's), ``pt``
-(Point Transformer); each maps (B, N, 3) -> (B, 64, N). Any pair makes a ``DeformNet``.
+(Point Transformer); each maps (B, N, 3) -> (B, N, 64). Any pair makes a ``DeformNet``.
 
 Variants: ``paper`` (the published sizes, crop 256) and ``lite`` (a CPU-trainable member of the
 same family, crop 128): every backbone and the heads have a lite spec, documented where it is
@@ -64,7 +64,7 @@ def build_rgb_backbone(name: str, variant: str = "paper", img_size: int = 256) -
 
 
 def build_point_backbone(name: str, variant: str = "paper", k: int = 16) -> nn.Module:
-    """(B, N, 3) -> (B, 64, N). Parameters are left as their constructors made them."""
+    """(B, N, 3) -> (B, N, 64). Parameters are left as their constructors made them."""
     lite = variant == "lite"
     if name == "pointformer":
         return Pointformer(POINTFORMER_LITE if lite else POINTFORMER_PAPER)

@@ -1,11 +1,11 @@
 """Channel-wise multi-head attention (Pointformer's CWMHA).
 
-Conventions: point features channels-first (B, C, N). Q = W_q x and K, V = split(W_kv x) are
-(B, C, N); the affinity between channels is Q K^T summed over the points, (B, C, C), scaled by
-(C / heads)^-1/2 and soft-maxed over its last axis; the output is affinity @ V, then a 1x1
-output projection. As in the authors' code the heads enter only through the scale, and no
-projection has a bias (4 C^2 parameters). Summing over points makes the affinity invariant and
-the output equivariant to a permutation of the points.
+Conventions: point features token-major (B, N, C). Q = W_q x and K, V = split(W_kv x) are
+(B, N, C); the affinity between channels is Q^T K summed over the points, (B, C, C), scaled by
+(C / heads)^-1/2 and soft-maxed over its last axis; the output is V affinity^T (each point's
+channels mixed by the affinity), then a 1x1 output projection. As in the authors' code the heads
+enter only through the scale, and no projection has a bias (4 C^2 parameters). Summing over
+points makes the affinity invariant and the output equivariant to a permutation of the points.
 
 The attention is two batched matrix products around a softmax over a (B, C, C) matrix (C <= 256),
 which costs O(C^2 N) and never holds anything of size N^2. ``F.scaled_dot_product_attention``
@@ -22,10 +22,11 @@ import torch
 from torch import nn
 
 from model.layers.flushed_softmax import flushed_softmax
+from model.layers.pointwise import PointwiseConv
 
 
 class ChannelWiseAttention(nn.Module):
-    """(B, C, N) -> (B, C, N)."""
+    """(B, N, C) -> (B, N, C)."""
 
     def __init__(self, dim: int, heads: int) -> None:
         super().__init__()
@@ -33,13 +34,13 @@ class ChannelWiseAttention(nn.Module):
             raise ValueError(f"ChannelWiseAttention: dim {dim} is not divisible by heads {heads}")
         self.dim = dim
         self.scale = (dim / heads) ** -0.5
-        self.q = nn.Conv1d(dim, dim, 1, bias=False)
-        self.kv = nn.Conv1d(dim, 2 * dim, 1, bias=False)
-        self.proj = nn.Conv1d(dim, dim, 1, bias=False)
+        self.q = PointwiseConv(dim, dim, bias=False)
+        self.kv = PointwiseConv(dim, 2 * dim, bias=False)
+        self.proj = PointwiseConv(dim, dim, bias=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        _, c, _ = x.shape
-        q = self.q(x)  # (B, C, N)
-        k, v = self.kv(x).split(c, dim=1)  # (B, C, N) each
-        affinity = flushed_softmax(torch.bmm(q, k.transpose(1, 2)) * self.scale, dim=-1)  # (B, C, C)
-        return self.proj(torch.bmm(affinity, v))  # (B, C, N)
+        c = x.shape[2]
+        q = self.q(x)  # (B, N, C)
+        k, v = self.kv(x).split(c, dim=2)  # (B, N, C) each
+        affinity = flushed_softmax(torch.bmm(q.transpose(1, 2), k) * self.scale, dim=-1)  # (B, C, C)
+        return self.proj(torch.bmm(v, affinity.transpose(1, 2)))  # (B, N, C)

@@ -9,6 +9,9 @@ It runs the native group-norm kernel with one group per channel, called directly
 ``nn.InstanceNorm*`` (in training) and ``F.group_norm`` (always, at batch 1) refuse a map with a
 single element per channel, which the last Pixelformer stage produces for a 32 x 32 crop. With
 one element the normalised value is 0 and the output is the bias.
+
+``TokenInstanceNorm`` is the same on token-major point features (B, N, C) (the point branch's layout), with
+the statistics over the points.
 """
 
 from __future__ import annotations
@@ -27,3 +30,16 @@ class InstanceNorm(nn.GroupNorm):
         if x.dim() < 3 or x.shape[1] != self.num_channels:
             raise ValueError(f"InstanceNorm: expected (B, {self.num_channels}, ...), got {tuple(x.shape)}")
         return torch.group_norm(x, self.num_groups, self.weight, self.bias, self.eps, False)
+
+
+class TokenInstanceNorm(InstanceNorm):
+    """The same normalisation on token-major point features: (B, N, C) -> same, statistics over the N points of
+    each channel of each sample (``InstanceNorm`` of the (B, C, N) transpose; the same parameters)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() != 3 or x.shape[2] != self.num_channels:
+            raise ValueError(f"TokenInstanceNorm: expected (B, N, {self.num_channels}), got {tuple(x.shape)}")
+        # two passes, centred first (as robust as the kernel's); var_mean over the middle axis is 4-5 x slower
+        centred = x - x.mean(1, keepdim=True)  # (B, N, C)
+        var = (centred * centred).mean(1, keepdim=True)  # (B, 1, C), biased
+        return torch.addcmul(self.bias, centred, self.weight * torch.rsqrt(var + self.eps))

@@ -19,7 +19,7 @@
   full-resolution tensors (at S = 256 and batch 8, 0.1-0.2 GB each, and most of the decoder's
   time).
 
-``PointMLPDecoder`` (paper Section III-C.2; (B, C, N)): each stage 1x1 conv C_i -> D, concat,
+``PointMLPDecoder`` (paper Section III-C.2; token-major (B, N, C)): each stage 1x1 conv C_i -> D, concat,
   1x1 conv 4D -> D, with bias. D = 64.
 """
 
@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from model.layers.bilinear import upsample_at
+from model.layers.pointwise import PointwiseConv
 
 
 def _resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -101,15 +102,15 @@ class PixelMLPDecoder(nn.Module):
 
 
 class PointMLPDecoder(nn.Module):
-    """Stage features [(B, C_i, N)] -> (B, dim, N)."""
+    """Stage features [(B, N, C_i)] -> (B, N, dim)."""
 
     def __init__(self, in_dims: Sequence[int], dim: int = 64) -> None:
         super().__init__()
-        self.proj = nn.ModuleList(nn.Conv1d(c, dim, 1) for c in in_dims)
-        self.fuse = nn.Conv1d(len(in_dims) * dim, dim, 1)
+        self.proj = nn.ModuleList(PointwiseConv(c, dim) for c in in_dims)
+        self.fuse = PointwiseConv(len(in_dims) * dim, dim)
 
     def forward(self, feats: Sequence[torch.Tensor]) -> torch.Tensor:
         if len(feats) != len(self.proj):
             raise ValueError(f"PointMLPDecoder: expected {len(self.proj)} stage features, got {len(feats)}")
-        x = torch.cat([p(f) for f, p in zip(feats, self.proj, strict=True)], dim=1)  # (B, 4D, N)
-        return self.fuse(x)  # (B, D, N)
+        x = torch.cat([p(f) for f, p in zip(feats, self.proj, strict=True)], dim=2)  # (B, N, 4D)
+        return self.fuse(x)  # (B, N, D)

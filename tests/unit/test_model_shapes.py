@@ -11,7 +11,8 @@ from model.deformnet import DeformNet
 from model.layers.bilinear import upsample_at
 from model.layers.channel_attention import ChannelWiseAttention
 from model.layers.flushed_softmax import flushed_softmax
-from model.layers.instance_norm import InstanceNorm
+from model.layers.instance_norm import InstanceNorm, TokenInstanceNorm
+from model.layers.pointwise import PointwiseConv
 from model.layers.sr_attention import SpatialReductionAttention
 from model.losses import total_loss
 from model.outputs import NetOutput
@@ -118,8 +119,8 @@ def test_lite_backbones_at_96() -> None:
 def test_point_backbones_give_64_channels(name: str, variant: str) -> None:
     net = build_point_backbone(name, variant).eval()
     with torch.no_grad():
-        assert net(torch.randn(2, N, 3)).shape == (2, 64, N)
-        assert net(torch.randn(1, 37, 3)).shape == (1, 64, 37)
+        assert net(torch.randn(2, N, 3)).shape == (2, N, 64)
+        assert net(torch.randn(1, 37, 3)).shape == (1, 37, 64)
 
 
 @pytest.mark.parametrize("name", ["pointformer", "mlp"])
@@ -131,7 +132,7 @@ def test_point_branch_is_permutation_equivariant(name: str) -> None:
     with torch.no_grad():
         out = net(points)
         out_perm = net(points[:, perm])
-    torch.testing.assert_close(out_perm, out[:, :, perm], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(out_perm, out[:, perm], rtol=1e-4, atol=1e-5)
 
 
 def test_whole_network_is_permutation_equivariant() -> None:
@@ -208,6 +209,35 @@ def test_instance_norm_matches_torch() -> None:
     assert norm(torch.randn(2, 5, 1, 1)).shape == (2, 5, 1, 1)  # nn.InstanceNorm2d refuses this in training
 
 
+def test_token_instance_norm_is_instance_norm_over_the_points() -> None:
+    torch.manual_seed(0)
+    norm = TokenInstanceNorm(5)
+    nn.init.normal_(norm.weight)
+    nn.init.normal_(norm.bias)
+    ref = nn.InstanceNorm1d(5, affine=True)
+    ref.load_state_dict(norm.state_dict())
+    x = (torch.randn(3, 40, 5) * 3 + 2).requires_grad_()  # (B, N, C)
+    out = norm(x)
+    torch.testing.assert_close(out, ref(x.transpose(1, 2)).transpose(1, 2), rtol=1e-5, atol=1e-5)
+    g = torch.randn(3, 40, 5)
+    (grad,) = torch.autograd.grad(out, x, g)
+    (ref_grad,) = torch.autograd.grad(ref(x.transpose(1, 2)).transpose(1, 2), x, g)
+    torch.testing.assert_close(grad, ref_grad, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match=r"\(B, N, 5\)"):
+        norm(torch.randn(3, 5, 40))
+
+
+def test_pointwise_conv_is_the_conv1d_of_the_transpose() -> None:
+    torch.manual_seed(0)
+    layer = PointwiseConv(6, 4)
+    x = torch.randn(2, 9, 6)  # (B, N, C)
+    ref = F.conv1d(x.transpose(1, 2), layer.weight, layer.bias).transpose(1, 2)
+    torch.testing.assert_close(layer(x), ref, rtol=1e-5, atol=1e-6)
+    assert [n for n, _ in layer.named_parameters()] == ["weight", "bias"] and layer.weight.shape == (4, 6, 1)
+    with pytest.raises(ValueError, match=r"\(B, N, 6\)"):
+        layer(torch.randn(2, 6, 9))
+
+
 def test_spatial_reduction_attention_formula() -> None:
     torch.manual_seed(0)
     attn = SpatialReductionAttention(dim=8, heads=2, sr_ratio=2)
@@ -226,11 +256,12 @@ def test_spatial_reduction_attention_formula() -> None:
 def test_channel_attention_formula() -> None:
     torch.manual_seed(0)
     attn = ChannelWiseAttention(dim=10, heads=5)
-    x = torch.randn(2, 10, 7)
-    q, kv = attn.q(x), attn.kv(x)
+    x = torch.randn(2, 10, 7)  # channels-first (B, C, N), the paper's form, with the layers' Conv1d weights
+    q, kv = (F.conv1d(x, m.weight) for m in (attn.q, attn.kv))
     k, v = kv[:, :10], kv[:, 10:]
     affinity = torch.softmax(q @ k.transpose(1, 2) * (10 / 5) ** -0.5, dim=-1)  # (B, C, C)
-    torch.testing.assert_close(attn(x), attn.proj(affinity @ v), rtol=1e-5, atol=1e-6)
+    ref = F.conv1d(affinity @ v, attn.proj.weight)  # (B, C, N)
+    torch.testing.assert_close(attn(x.transpose(1, 2)), ref.transpose(1, 2), rtol=1e-5, atol=1e-6)
 
 
 def test_forward_rejects_bad_inputs() -> None:

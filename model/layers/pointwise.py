@@ -1,0 +1,33 @@
+"""The pointwise (1x1) layer of the point branch and the heads, on token-major features.
+
+Conventions: features (B, N, C), a point's channels contiguous. ``PointwiseConv`` holds SPD's ``Conv1d(C_in,
+C_out, 1)`` parameters (weight (C_out, C_in, 1), bias (C_out,); the same names, shapes, count and
+initialisation, so SPD-layout checkpoints load) and applies them as one GEMM over all B * N points:
+(B * N, C_in) @ (C_in, C_out). On the CPU that is 1.1-2 x faster, forward and backward, than ``Conv1d`` on
+channels-first (B, C, N) maps at these sizes (256-1024 points, 64-512 channels), and the features need no
+transposes between layers. The (B * N, C_out) GEMM result is reshaped to (B, N, C_out) as a new tensor for
+autograd (``_unsafe_view``, as ``torch.matmul`` does): an in-place ReLU after it then costs nothing, where on a
+plain view autograd would copy the slices into a zero-filled buffer, and out of place it would allocate (and the
+kernel zero) a fresh (B, N, C_out) buffer, both slow at the paper's sizes.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class PointwiseConv(nn.Conv1d):
+    """(B, N, C_in) -> (B, N, C_out): ``Conv1d(C_in, C_out, 1)`` applied to token-major features."""
+
+    def __init__(self, in_channels: int, out_channels: int, bias: bool = True) -> None:
+        super().__init__(in_channels, out_channels, 1, bias=bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() != 3 or x.shape[-1] != self.in_channels:
+            raise ValueError(f"PointwiseConv: expected (B, N, {self.in_channels}), got {tuple(x.shape)}")
+        b, n, c = x.shape
+        w = self.weight.squeeze(2).t()  # (C_in, C_out), a view: its backward copies nothing
+        flat = x.reshape(b * n, c)
+        y = torch.mm(flat, w) if self.bias is None else torch.addmm(self.bias, flat, w)  # (B * N, C_out)
+        return torch.ops.aten._unsafe_view(y, (b, n, self.out_channels))
