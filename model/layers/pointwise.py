@@ -3,12 +3,14 @@
 Conventions: features (B, N, C), a point's channels contiguous. ``PointwiseConv`` holds SPD's ``Conv1d(C_in,
 C_out, 1)`` parameters (weight (C_out, C_in, 1), bias (C_out,); the same names, shapes, count and
 initialisation, so SPD-layout checkpoints load) and applies them as one GEMM over all B * N points:
-(B * N, C_in) @ (C_in, C_out). On the CPU that is 1.1-2 x faster, forward and backward, than ``Conv1d`` on
-channels-first (B, C, N) maps at these sizes (256-1024 points, 64-512 channels), and the features need no
-transposes between layers. The (B * N, C_out) GEMM result is reshaped to (B, N, C_out) as a new tensor for
-autograd (``_unsafe_view``, as ``torch.matmul`` does): an in-place ReLU after it then costs nothing, where on a
-plain view autograd would copy the slices into a zero-filled buffer, and out of place it would allocate (and the
-kernel zero) a fresh (B, N, C_out) buffer, both slow at the paper's sizes.
+(B * N, C_in) @ (C_in, C_out). On the CPU, batch 32, 256-1024 points, 64-1024 channels, forward and backward
+took 0.5-1.5 x the time of ``Conv1d`` on channels-first (B, C, N) maps, most layer shapes faster (a training
+step of the demo's network 0.88 x, of the paper's 0.94 x), and the features need no transposes between layers.
+
+The (B * N, C_out) GEMM result is reshaped to (B, N, C_out) as a new tensor for autograd (``_unsafe_view``, as
+``torch.matmul`` does), so the in-place ReLU after it stays cheap: on a plain view autograd copies the slices
+into a zero-filled buffer, and an out-of-place ReLU allocates a fresh buffer a call; at the paper's sizes both
+made the ReLUs several times slower (``bench/model_profile.py``).
 """
 
 from __future__ import annotations
