@@ -26,6 +26,7 @@ from bench.record import append_row, load_note  # noqa: E402
 from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.evaluation.metrics import pose_errors  # noqa: E402
+from pipelines.evaluation.predictions import NetworkEstimates, depth_job  # noqa: E402
 from pipelines.pose.depth_stages import MIN_POOL_FRAMES, DepthJob, DepthMM, DepthStages, check_scales, resolve_workers  # noqa: E402
 from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402
@@ -44,17 +45,15 @@ def network_outputs(net, samples: list[dict], device: torch.device) -> tuple[np.
     return (torch.softmax(out.assign, dim=-1) @ recon).cpu().numpy(), recon.cpu().numpy()
 
 
-def run_depth_job(frame: tuple, source, sizes, spans, rng: np.random.Generator, raw_depth: bool = True) -> DepthJob:
-    """Umeyama + RANSAC of a frame's network outputs, here, and its depth stages' job (its depth as read for a
-    worker, or made into the scale check's ``FrameDepth`` here)."""
+def frame_job(frame: tuple, source, sizes, spans, rng: np.random.Generator, raw_depth: bool = True) -> DepthJob:
+    """Umeyama + RANSAC of a frame's network outputs, here, and its depth stages' job (``depth_job``; its depth as
+    read for a worker, or made into the scale check's ``FrameDepth`` here)."""
     item, nocs, model = frame
     samples = item["samples"]
     ests = [recover_pose(nocs[j], s["points"], s["raw_choose"], model[j], rng) for j, s in enumerate(samples)]
-    cats = [int(s["cat_id"]) for s in samples]
     depth = DepthMM(item["data"].depth, tuple(source.K))
-    return DepthJob(ests, nocs, [s["points"] for s in samples], [s["raw_choose"] for s in samples], cats, model,
-                    depth if raw_depth else FrameDepth.from_mm(*depth), sizes, True, True,
-                    [float(spans[c]) for c in cats])
+    return depth_job(samples, NetworkEstimates(ests, nocs, model), depth if raw_depth else FrameDepth.from_mm(*depth),
+                     sizes, True, True, spans, source.categories)
 
 
 def main() -> None:
@@ -89,7 +88,7 @@ def main() -> None:
         samples = item["samples"]
         n_inst += len(samples)
         t = time.perf_counter()
-        job = run_depth_job((item, nocs, model), source, sizes, spans, rng, raw_depth=False)
+        job = frame_job((item, nocs, model), source, sizes, spans, rng, raw_depth=False)
         depth, span = job.depth, job.spans
         t1 = time.perf_counter()
         checked = check_scales(job)
@@ -110,12 +109,12 @@ def main() -> None:
     workers = resolve_workers(args.workers, MIN_POOL_FRAMES) if args.workers == "auto" else int(args.workers)
     pooled = []
     with DepthStages(workers) as stages:
-        stages.submit(run_depth_job(frames[0], source, sizes, spans, np.random.default_rng(0)), lambda r: None)
+        stages.submit(frame_job(frames[0], source, sizes, spans, np.random.default_rng(0)), lambda r: None)
         stages.drain()
         rng = np.random.default_rng(cfg.eval.seed)
         t = time.perf_counter()
         for fr in frames:
-            stages.submit(run_depth_job(fr, source, sizes, spans, rng), lambda r: pooled.extend(r.final))
+            stages.submit(frame_job(fr, source, sizes, spans, rng), lambda r: pooled.extend(r.final))
         stages.drain()
         t_pool = time.perf_counter() - t
     same = all(np.array_equal(a, e.sRT) for a, e in zip(a_all, pooled)) and len(pooled) == len(a_all)

@@ -165,25 +165,18 @@ def _set_uniform_at_known_location(program, name: str, value, unsigned: bool = F
             key, args = (value.shape[0], value.shape[1]), (loc, 1, GL.GL_TRUE, value)
         sent = (key, value.dtype.str, value.tobytes())
     elif isinstance(value, float):
-        key, args = "1f", (loc, value)
+        key, args = "glUniform1f", (loc, value)
         sent = (key, value)
     elif isinstance(value, int):  # bools too, as in pyrender
-        key, args = ("1ui" if unsigned else "1i"), (loc, int(value))
+        key, args = ("glUniform1ui" if unsigned else "glUniform1i"), (loc, int(value))
         sent = (key, int(value))
     else:
         return
     held = state.setdefault("_held_values", {})
     if held.get(name) == sent:
         return
-    try:
-        if key == "1f":
-            GL.glUniform1f(*args)
-        elif key == "1ui":
-            GL.glUniform1ui(*args)
-        elif key == "1i":
-            GL.glUniform1i(*args)
-        else:
-            program._FUNC_MAP[key](*args)
+    try:  # a scalar's GL function by name, a vector's or matrix's from pyrender's table
+        (getattr(GL, key) if isinstance(key, str) else program._FUNC_MAP[key])(*args)
     except Exception:  # noqa: BLE001 - pyrender's own contract: a uniform that cannot be set is skipped
         held.pop(name, None)
         return
@@ -634,9 +627,8 @@ class SceneRenderer:
             for material, _ in self._id_alphas:  # opaque again: the colour pass draws the distractors' materials
                 material.baseColorFactor = np.array([*material.baseColorFactor[:3], 1.0], dtype=np.float32)
         code = rgba[:, :, 3]
-        coded = code != PROP_SEG[0]
-        inst = np.where(coded, code >> 1, 0).astype(np.uint8)
-        handle = coded & (code & 1).astype(bool) & (inst > 0)
+        inst = np.where(code != PROP_SEG[0], code >> 1, 0).astype(np.uint8)
+        handle = (code & 1).astype(bool) & (inst > 0)
         return rgba[:, :, :3], depth, inst, handle
 
     def _silhouettes(self, layout: Layout, view: View, inst: np.ndarray):

@@ -237,29 +237,29 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
             depth = DepthMM(item["data"].depth, tuple(source.K)) if scale_check or refine else None
             found = network_estimates(net, samples, batch_size, rng)
             job = depth_job(samples, found, depth, size_range, scale_check, refine, spans, source.categories)
-            stages.submit(job, partial(_finish_frame, summary, item, source, samples, found, pred_cls, pred_boxes,
-                                       scores, out_dir))
+            stages.submit(job, partial(_finish_frame, summary, item, source, samples, job.cat_ids, found, pred_cls,
+                                       pred_boxes, scores, out_dir))
     summary.seconds = time.perf_counter() - t0
     return summary
 
 
 def _finish_frame(summary: PredictionSummary, item: dict, source: FrameSource, samples: list[dict],
-                  found: NetworkEstimates, pred_cls: np.ndarray, pred_boxes: np.ndarray, scores: np.ndarray,
-                  out_dir: Path | None, done: DepthResult) -> None:
+                  cat_ids: Sequence[int], found: NetworkEstimates, pred_cls: np.ndarray, pred_boxes: np.ndarray,
+                  scores: np.ndarray, out_dir: Path | None, done: DepthResult) -> None:
     """A frame's results dict from its final poses, into the summary (and its pickle into ``out_dir``)."""
     lab = item["label"]
     n_gt = len(lab["instance_ids"])
     gts = [gt_pose(lab, i, source) for i in range(n_gt)]
     pred_RTs, pred_scales = [], []
-    cats = [int(smp["cat_id"]) for smp in samples]
-    for smp, (est, model, corrected, turned) in zip(samples, pose_outputs(found, done, cats, source.categories)):
+    outputs = pose_outputs(found, done, cat_ids, source.categories)
+    for smp, c, (est, model, corrected, turned) in zip(samples, cat_ids, outputs):
         summary.pose_failures += int(not est.ok)
         summary.scales_corrected += int(corrected)
         summary.poses_turned += int(turned > TURNED_DEG)
         pred_RTs.append(est.sRT)
         pred_scales.append(est.size)
         if "model" in smp:
-            name = source.categories.names[int(smp["cat_id"])]
+            name = source.categories.names[c]
             summary.chamfer.setdefault(name, []).append(chamfer_distance(model, smp["model"]))
     hv = lab.get("handle_visibility", np.ones(n_gt))
     result = {

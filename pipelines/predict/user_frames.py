@@ -394,7 +394,7 @@ def _one_frame(f, rgb, dep, det, thr, intr, net, mcfg, priors, root, out, models
     found = network_estimates(net, samples, 16, rng, times)
     job = depth_job(samples, found, depth, size_range, scale_check, refine, spans, cats)
     with _pose_stage_clock(times, summary):  # a frame's stages here, or a wait for a worker's
-        stages.submit(job, partial(_write_frame, f, rgb, kept, samples, found, intr, root, out, models, summary,
+        stages.submit(job, partial(_write_frame, f, rgb, kept, job.cat_ids, found, intr, root, out, models, summary,
                                    cats), on_error=lambda e: summary.failed.append((f.name, _reason(e))))
 
 
@@ -409,12 +409,12 @@ def _pose_stage_clock(times: StageTimes, summary: PredictRun):
         times.umeyama += time.perf_counter() - t - (summary.seconds["write"] - w0)
 
 
-def _write_frame(f, rgb, kept, samples, found, intr, root, out, models, summary, cats, done: DepthResult) -> None:
+def _write_frame(f, rgb, kept, cat_ids, found, intr, root, out, models, summary, cats, done: DepthResult) -> None:
     """The frame's poses (JSON), its drawn boxes (PNG) and its results pickle; a failure is the frame's."""
     t = time.perf_counter()
     try:
-        _write_outputs(f, rgb, kept, pose_outputs(found, done, [int(s["cat_id"]) for s in samples], cats), intr,
-                       root, out, models, summary, cats)
+        _write_outputs(f, rgb, kept, pose_outputs(found, done, cat_ids, cats), intr, root, out, models, summary,
+                       cats)
     except FRAME_ERRORS as e:
         summary.failed.append((f.name, _reason(e)))
     summary.seconds["write"] += time.perf_counter() - t
