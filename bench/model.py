@@ -19,7 +19,8 @@ gives the batch-1 forward's floating-point operations (torch's FlopCounterMode) 
 
 ``--straightforward`` adds, for each row, the same network evaluated the plain way (heads on the
 broadcast-and-concatenated features with all n_cat outputs, Pixelformer/PVT decoder in the
-paper's order on full-resolution maps then a gather, plain softmax in the channel attention):
+paper's order on full-resolution maps then a gather, the FFNs' first two layers one after the
+other, plain softmax in the channel attention):
 same parameters, same outputs, the baseline that the optimised forward must not be slower than.
 
 Timings on a shared machine are fragile: OpenMP threads slow down many times over when another
@@ -49,6 +50,8 @@ sys.path[0] = str(Path(__file__).resolve().parents[1])
 import model.layers.channel_attention as channel_attention  # noqa: E402
 from bench.record import append_row, load_note  # noqa: E402
 from model.deformnet import DeformNet  # noqa: E402
+from model.layers.cffn import ConvFFN  # noqa: E402
+from model.layers.ffn import PointFFN  # noqa: E402
 from model.losses import total_loss  # noqa: E402
 from model.outputs import autocast_forward  # noqa: E402
 from model.registry import ModelConfig, build_model, count_parameters  # noqa: E402
@@ -92,6 +95,9 @@ def make_straightforward(net: DeformNet) -> None:
     if decoder is not None and hasattr(decoder, "forward_reference"):
         net.rgb_backbone.features_at = None  # DeformNet falls back to the full map + gather
         decoder.forward = decoder.forward_reference
+    for m in net.modules():
+        if isinstance(m, (ConvFFN, PointFFN)):
+            m.forward = m.forward_reference
     channel_attention.flushed_softmax = lambda x, dim: torch.softmax(x, dim=dim)
 
 

@@ -6,10 +6,14 @@
   to ``out_dim``. All convs have a bias. Paper: E = 256, up_dims (64, 64), out_dim 32.
 
   The forward computes exactly that function in a cheaper order. A 1x1 conv and bilinear
-  interpolation commute (interpolation weights sum to one), and the projection of stage i
-  followed by its slice of the fusion conv is one linear map, so each stage is mapped straight
-  to E channels at its own resolution with the composed weight F_i P_i (bias F_i b_i) and only
-  then upsampled and summed; likewise each "x2, conv" pair runs the conv before upsampling. The
+  interpolation commute (interpolation weights sum to one), and the projection of stage i,
+  its slice of the fusion conv and the first "x2, conv" step's conv are one linear map, so each
+  stage is mapped straight to up_dims[0] channels at its own resolution with the composed weight
+  U0 F_i P_i and only then upsampled and summed: no E-channel map is made (at S = 256, batch 8,
+  the E = 256 maps at S/4 and their backward were a tenth of a training step); likewise the
+  second step runs its conv before the last upsampling (``forward_at``: after sampling the S/2
+  map at the chosen pixels, on N points instead of (S/2)^2). The composition runs in the
+  parameters' dtype, outside autocast. The
   parameters (and their count) are those of the straightforward layers; ``forward_reference``
   evaluates the straightforward order, for tests.
 
@@ -31,13 +35,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from model.layers.bilinear import resize as _resize
 from model.layers.bilinear import upsample_at
 from model.layers.pointwise import PointwiseConv
 
 
-def _resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    if tuple(x.shape[-2:]) == tuple(size):
-        return x
+def _interpolate(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(x, size=size, mode="bilinear", align_corners=False)
 
 
@@ -63,41 +66,52 @@ class PixelMLPDecoder(nn.Module):
         h, w = feats[0].shape[-2:]
         return int(h), int(w)
 
-    def _before_last_upsampling(self, feats: Sequence[torch.Tensor]) -> torch.Tensor:
-        """Everything up to the last conv, which runs at S/2: (B, up_dims[-1], S/2, S/2)."""
+    def _half(self, feats: Sequence[torch.Tensor]) -> torch.Tensor:
+        """Everything before the second step's conv, at S/2: (B, up_dims[0], S/2, S/2)."""
         h, w = self._check(feats)  # S/4
-        e = self.embed_dim
-        fuse_w = self.fuse.weight.flatten(1)  # (E, 4E)
+        weights, biases = self._stage_maps()
         x = None
-        for i, (f, proj) in enumerate(zip(feats, self.proj, strict=True)):
-            fw = fuse_w[:, i * e:(i + 1) * e]  # (E, E): the fusion conv's slice for this stage
-            weight = (fw @ proj.weight.flatten(1))[:, :, None, None]  # (E, C_i, 1, 1)
-            y = _resize(F.conv2d(f, weight, fw @ proj.bias), (h, w))  # (B, E, S/4, S/4)
+        for f, weight, bias in zip(feats, weights, biases, strict=True):
+            y = _resize(F.conv2d(f, weight, bias), (h, w))  # (B, up_dims[0], S/4, S/4)
             x = y if x is None else x + y
-        x = x + self.fuse.bias[:, None, None]  # (B, E, S/4, S/4)
-        x = self.up_acts[0](_resize(self.up_convs[0](x), (2 * h, 2 * w)))  # (B, up_dims[0], S/2, S/2)
-        return self.up_convs[1](x)
+        return self.up_acts[0](_resize(x, (2 * h, 2 * w)))  # (B, up_dims[0], S/2, S/2)
+
+    def _stage_maps(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Per stage the composed 1x1 conv C_i -> up_dims[0]: U0 F_i P_i (weight) and U0 F_i b_i (bias), the
+        fusion's and U0's biases folded into the last stage's."""
+        e = self.embed_dim
+        u0, fuse = self.up_convs[0], self.fuse
+        with torch.autocast(fuse.weight.device.type, enabled=False):
+            uf = u0.weight.flatten(1) @ fuse.weight.flatten(1)  # (up_dims[0], 4E)
+            weights, biases = [], []
+            for i, proj in enumerate(self.proj):
+                ufi = uf[:, i * e:(i + 1) * e]  # (up_dims[0], E): U0 times the fusion conv's slice for stage i
+                weights.append((ufi @ proj.weight.flatten(1))[:, :, None, None])  # (up_dims[0], C_i, 1, 1)
+                biases.append(ufi @ proj.bias)
+            biases[-1] = biases[-1] + u0.weight.flatten(1) @ fuse.bias + u0.bias
+        return weights, biases
 
     def forward(self, feats: Sequence[torch.Tensor]) -> torch.Tensor:
-        x = self._before_last_upsampling(feats)
+        x = self.up_convs[1](self._half(feats))  # (B, up_dims[1], S/2, S/2)
         s = 2 * x.shape[-1]
         return self.head(self.up_acts[1](_resize(x, (s, s))))  # (B, out_dim, S, S)
 
     def forward_at(self, feats: Sequence[torch.Tensor], index: torch.Tensor) -> torch.Tensor:
         """The output at pixels ``index`` (B, N) (row-major in S x S): (B, out_dim, N)."""
-        x = self._before_last_upsampling(feats)
+        x = self._half(feats)
         s = 2 * x.shape[-1]
-        y = self.up_acts[1](upsample_at(x, index, (s, s)))  # (B, up_dims[-1], N)
+        y = upsample_at(x, index, (s, s))  # (B, up_dims[0], N); the second conv commutes with the sampling
+        y = self.up_acts[1](F.conv1d(y, self.up_convs[1].weight[:, :, :, 0], self.up_convs[1].bias))
         return F.conv1d(y, self.head.weight[:, :, :, 0], self.head.bias)
 
     def forward_reference(self, feats: Sequence[torch.Tensor]) -> torch.Tensor:
         """The same function in the paper's order (upsample, concat, fuse; upsample, conv)."""
         h, w = self._check(feats)
-        ups = [_resize(proj(f), (h, w)) for f, proj in zip(feats, self.proj, strict=True)]
+        ups = [_interpolate(proj(f), (h, w)) for f, proj in zip(feats, self.proj, strict=True)]
         x = self.fuse(torch.cat(ups, dim=1))  # (B, E, S/4, S/4)
         for conv, act in zip(self.up_convs, self.up_acts, strict=True):
             h, w = 2 * h, 2 * w
-            x = act(conv(_resize(x, (h, w))))
+            x = act(conv(_interpolate(x, (h, w))))
         return self.head(x)
 
 

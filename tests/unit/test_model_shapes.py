@@ -8,8 +8,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from model.deformnet import DeformNet
-from model.layers.bilinear import upsample_at
+from model.init import init_parameters
+from model.layers.bilinear import resize, upsample_at
+from model.layers.cffn import ConvFFN
 from model.layers.channel_attention import ChannelWiseAttention
+from model.layers.ffn import PointFFN
 from model.layers.flushed_softmax import flushed_softmax
 from model.layers.instance_norm import InstanceNorm, TokenInstanceNorm
 from model.layers.pointwise import PointwiseConv
@@ -172,6 +175,25 @@ def test_features_at_chosen_pixels_equal_the_gathered_map(name: str) -> None:
         torch.testing.assert_close(net.features_at(rgb, choose), ref, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("shapes", [((8, 8), (64, 64)), ((3, 5), (12, 7)), ((1, 1), (4, 4)), ((16, 16), (5, 9))])
+def test_resize_is_interpolate_with_its_gradient(shapes) -> None:
+    (h, w), size = shapes
+    g = torch.Generator().manual_seed(6)
+    x = torch.randn(2, 3, h, w, generator=g, requires_grad=True)
+    grad = torch.randn(2, 3, *size, generator=g)
+    ref = F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+    (ref_grad,) = torch.autograd.grad(ref, x, grad)
+    out = resize(x, size)
+    (out_grad,) = torch.autograd.grad(out, x, grad)
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out_grad, ref_grad, rtol=1e-5, atol=1e-5)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert resize(x, size).dtype == torch.bfloat16
+    with torch.inference_mode():  # the interpolation matrices kept from here must still serve a graph later
+        resize(torch.randn(1, 1, h + 1, w), size)
+    assert resize(torch.randn(1, 1, h + 1, w, requires_grad=True), size).requires_grad
+
+
 def test_upsample_at_equals_interpolate_then_gather() -> None:
     g = torch.Generator().manual_seed(3)
     for h, w, out_h, out_w in ((4, 4, 8, 8), (3, 5, 6, 10), (16, 16, 32, 32)):
@@ -236,6 +258,94 @@ def test_pointwise_conv_is_the_conv1d_of_the_transpose() -> None:
     assert [n for n, _ in layer.named_parameters()] == ["weight", "bias"] and layer.weight.shape == (4, 6, 1)
     with pytest.raises(ValueError, match=r"\(B, N, 6\)"):
         layer(torch.randn(2, 6, 9))
+
+
+def _ffn(dim: int, hidden: int, seed: int = 0) -> ConvFFN:
+    ffn = ConvFFN(dim, hidden)
+    init_parameters(ffn, torch.Generator().manual_seed(seed))
+    with torch.no_grad():  # biases as large as the weights, so that a wrong border shows
+        ffn.fc1.bias.normal_(0.0, 1.0, generator=torch.Generator().manual_seed(seed + 1))
+    return ffn
+
+
+@pytest.mark.parametrize("shape", [(2, 8, 8), (16, 1, 1), (3, 2, 5)])
+def test_composed_cffn_is_the_plain_order_with_its_gradients(shape: tuple[int, int, int]) -> None:
+    b, h, w = shape
+    ffn = _ffn(4, 16)
+    assert ffn.composes(b * h * w, reused=False)  # the composed order is what runs below
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(b, 4, h, w, generator=g, requires_grad=True)
+    grad = torch.randn(b, 4, h, w, generator=g)
+    grads = []
+    for fn in (ffn, ffn.forward_reference):
+        ffn.zero_grad()
+        x.grad = None
+        out = fn(x)
+        out.backward(grad)
+        grads.append([out.detach(), x.grad, *(p.grad.clone() for p in ffn.parameters())])
+    for fast, ref in zip(*grads, strict=True):
+        torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match=r"\(B, 4, H, W\)"):
+        ffn(torch.randn(1, 5, 4, 4))
+
+
+def test_cffn_keeps_the_composition_only_while_its_parameters_and_map_stay() -> None:
+    ffn = _ffn(4, 16).eval()
+    g = torch.Generator().manual_seed(4)
+    x, y = torch.randn(2, 4, 6, 6, generator=g), torch.randn(1, 4, 3, 7, generator=g)
+    with torch.no_grad():
+        first = ffn(x)
+        kept = ffn._kept._value[0]
+        torch.testing.assert_close(ffn(x), first, rtol=0, atol=0)
+        assert ffn._kept._value[0] is kept  # reused, not composed again
+        torch.testing.assert_close(ffn(y), ffn.forward_reference(y), rtol=1e-5, atol=1e-5)  # another map size
+        ffn.conv.weight.mul_(0.5)  # an optimiser step in place
+        torch.testing.assert_close(ffn(x), ffn.forward_reference(x), rtol=1e-5, atol=1e-5)
+        ffn.load_state_dict(_ffn(4, 16, seed=7).state_dict())
+        torch.testing.assert_close(ffn(x), ffn.forward_reference(x), rtol=1e-5, atol=1e-5)
+    with torch.autocast("cpu", dtype=torch.bfloat16), torch.no_grad():
+        fast, ref = ffn(x), ffn.forward_reference(x)
+    assert fast.dtype == ref.dtype == torch.bfloat16
+    torch.testing.assert_close(fast.float(), ref.float(), rtol=0.05, atol=0.05)
+
+
+def test_ffns_compose_only_where_it_pays() -> None:
+    # The paper's last Pixelformer stage at a 256 crop: C 256, hidden 1024, 8 x 8.
+    last = ConvFFN(256, 1024)
+    assert ConvFFN(32, 256).composes(64 * 64, reused=False)
+    assert last.composes(8 * 8, reused=True)  # batch 1 at inference, the composition kept
+    assert not last.composes(8 * 8, reused=False)  # batch 1 in training: composing costs more
+    assert last.composes(8 * 8 * 8, reused=False)  # batch 8 in training
+    assert not ConvFFN(256, 1024, depthwise=True).composes(8 * 8 * 8, reused=True)
+    assert PointFFN(256, 1024).composes(8 * 1024, reused=False) and not PointFFN(256, 1024).composes(64, False)
+    depthwise = ConvFFN(4, 16, depthwise=True)
+    init_parameters(depthwise, torch.Generator().manual_seed(0))
+    x = torch.randn(1, 4, 5, 5, generator=torch.Generator().manual_seed(5))
+    torch.testing.assert_close(depthwise(x), depthwise.forward_reference(x), rtol=0, atol=0)
+
+
+def test_composed_point_ffn_is_the_three_layers_with_their_gradients() -> None:
+    ffn = PointFFN(4, 16)
+    init_parameters(ffn, torch.Generator().manual_seed(0))
+    g = torch.Generator().manual_seed(8)
+    x = torch.randn(3, 10, 4, generator=g, requires_grad=True)
+    grad = torch.randn(3, 10, 4, generator=g)
+    assert ffn.composes(30, reused=False)
+    grads = []
+    for fn in (ffn, ffn.forward_reference):
+        ffn.zero_grad()
+        x.grad = None
+        out = fn(x)
+        out.backward(grad)
+        grads.append([out.detach(), x.grad, *(p.grad.clone() for p in ffn.parameters())])
+    for fast, ref in zip(*grads, strict=True):
+        torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+    with torch.no_grad():
+        ffn(x)
+        ffn.fc1.bias.add_(1.0)  # changed in place: the kept product must not serve again
+        torch.testing.assert_close(ffn(x), ffn.forward_reference(x), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match=r"\(B, N, 4\)"):
+        ffn(torch.randn(3, 4, 10))
 
 
 def test_spatial_reduction_attention_formula() -> None:

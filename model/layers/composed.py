@@ -1,0 +1,56 @@
+"""Two linear layers with nothing between them, run as one: when it pays, and its weights kept.
+
+Pixelformer's C-FFN (1x1 conv then 3x3 conv) and Pointformer's FFN (1x1 then 1x1) open with two
+linear layers that meet without an activation, as the paper writes them. Their product is one
+linear layer with fewer multiply-adds per position than the pair, but composing its weight costs a
+product of the two weights. ``composition_pays`` decides from the counts; ``KeptComposition`` keeps
+a composed weight while it is valid, so inference composes once.
+
+A composition is reused only where no gradient is taken through it (grad mode off, or no
+parameter requiring one); it is computed again when any parameter is replaced or changed in place
+(its version counter, as an optimiser step or ``load_state_dict`` bumps it) or the key's other
+parts (e.g. the map size) change. It is computed in the parameters' dtype outside autocast, so a
+bf16 forward rounds the composed weight once, as it rounds a plain one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import torch
+
+
+def composition_pays(positions: int, plain: int, composed: int, composing: int, reused: bool) -> bool:
+    """Whether the composed layer pays at ``positions`` (B * H * W or B * N), given the multiply-adds a
+    position of the plain pair and of the composed layer costs and those of composing the weight (counted
+    unless reused). It must need under 3/4 of the plain count: the composition's thin GEMM and its copies
+    run slower than the layers (at 0.85 of the count a training step of the C-FFN was 1.2 x slower, at 0.72
+    it was 0.8 x)."""
+    total = positions * composed + (0 if reused else composing)
+    return 4 * total < 3 * positions * plain
+
+
+def reusable(params: Sequence[torch.Tensor]) -> bool:
+    """Whether a composition of ``params`` may be kept: no gradient will be taken through it."""
+    return not (torch.is_grad_enabled() and any(p.requires_grad for p in params))
+
+
+class KeptComposition:
+    """The last composition made without gradients, with the key it is valid for."""
+
+    def __init__(self) -> None:
+        self._key: tuple | None = None
+        self._value: Any = None
+
+    def get(self, params: Sequence[torch.Tensor], extra: tuple, compose: Callable[[], Any]) -> Any:
+        """``compose()`` under no autocast; kept and returned again while ``params`` and ``extra`` stay."""
+        reused = reusable(params)
+        key = (extra, *((id(p), p.data_ptr(), p._version, p.dtype, p.device) for p in params))
+        if reused and self._key == key:
+            return self._value
+        with torch.autocast(params[0].device.type, enabled=False):
+            value = compose()
+        if reused:
+            self._key, self._value = key, value
+        return value
