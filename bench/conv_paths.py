@@ -1,11 +1,12 @@
-"""The paper-size Pixelformer's dense 3 x 3 convolutions (60 % of its forward FLOPs) on other paths than oneDNN's.
+"""The paper-size Pixelformer's dense 3 x 3 convolutions, as the paper writes them, on other paths than oneDNN's.
 
     .venv/bin/python bench/conv_paths.py                 # the four C-FFN shapes at batch 1 and 8, fp32
     .venv/bin/python bench/conv_paths.py --whole         # + the whole paper network's forward, frozen / compiled
 
 Per shape (hidden channels at S x S, the C-FFN's 3 x 3 hidden -> hidden conv with bias, padding 1): median ms of
 the forward and of forward + backward (input and weight gradients), and the forward's GFLOP/s, for
-  direct    F.conv2d (oneDNN on the CPU; what the network runs);
+  direct    F.conv2d (oneDNN on the CPU; the network now runs the C-FFN's 1 x 1 and 3 x 3 convs composed as one
+            C -> hidden 3 x 3 conv instead, ``model.layers.cffn``);
   im2col    F.unfold then one matmul per sample (MKL's GEMM on the plain weight);
   winograd  F(4 x 4, 3 x 3) in PyTorch ops (Lavin and Gray): 6 x 6 input tiles by unfold, the 36 transformed
             positions as one batched GEMM (2.25 x fewer multiplications than direct), the transforms as GEMMs with

@@ -260,6 +260,19 @@ def test_pointwise_conv_is_the_conv1d_of_the_transpose() -> None:
         layer(torch.randn(2, 6, 9))
 
 
+def _assert_same_outputs_and_gradients(module: nn.Module, x: torch.Tensor, grad: torch.Tensor) -> None:
+    """``module(x)`` and ``module.forward_reference(x)``: the same outputs and gradients (input and parameters)."""
+    runs = []
+    for fn in (module, module.forward_reference):
+        module.zero_grad()
+        x.grad = None
+        out = fn(x)
+        out.backward(grad)
+        runs.append([out.detach(), x.grad, *(p.grad.clone() for p in module.parameters())])
+    for fast, ref in zip(*runs, strict=True):
+        torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+
+
 def _ffn(dim: int, hidden: int, seed: int = 0) -> ConvFFN:
     ffn = ConvFFN(dim, hidden)
     init_parameters(ffn, torch.Generator().manual_seed(seed))
@@ -276,15 +289,7 @@ def test_composed_cffn_is_the_plain_order_with_its_gradients(shape: tuple[int, i
     g = torch.Generator().manual_seed(3)
     x = torch.randn(b, 4, h, w, generator=g, requires_grad=True)
     grad = torch.randn(b, 4, h, w, generator=g)
-    grads = []
-    for fn in (ffn, ffn.forward_reference):
-        ffn.zero_grad()
-        x.grad = None
-        out = fn(x)
-        out.backward(grad)
-        grads.append([out.detach(), x.grad, *(p.grad.clone() for p in ffn.parameters())])
-    for fast, ref in zip(*grads, strict=True):
-        torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+    _assert_same_outputs_and_gradients(ffn, x, grad)
     with pytest.raises(ValueError, match=r"\(B, 4, H, W\)"):
         ffn(torch.randn(1, 5, 4, 4))
 
@@ -331,15 +336,7 @@ def test_composed_point_ffn_is_the_three_layers_with_their_gradients() -> None:
     x = torch.randn(3, 10, 4, generator=g, requires_grad=True)
     grad = torch.randn(3, 10, 4, generator=g)
     assert ffn.composes(30, reused=False)
-    grads = []
-    for fn in (ffn, ffn.forward_reference):
-        ffn.zero_grad()
-        x.grad = None
-        out = fn(x)
-        out.backward(grad)
-        grads.append([out.detach(), x.grad, *(p.grad.clone() for p in ffn.parameters())])
-    for fast, ref in zip(*grads, strict=True):
-        torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+    _assert_same_outputs_and_gradients(ffn, x, grad)
     with torch.no_grad():
         ffn(x)
         ffn.fc1.bias.add_(1.0)  # changed in place: the kept product must not serve again
