@@ -45,12 +45,11 @@ class KeptComposition:
 
     def get(self, params: Sequence[torch.Tensor], extra: tuple, compose: Callable[[], Any]) -> Any:
         """``compose()`` under no autocast; kept and returned again while ``params`` and ``extra`` stay."""
-        reused = reusable(params)
+        if not reusable(params):  # composed for this graph alone (and no tensor identity read under a tracer)
+            with torch.autocast(params[0].device.type, enabled=False):
+                return compose()
         key = (extra, *((id(p), p.data_ptr(), p._version, p.dtype, p.device) for p in params))
-        if reused and self._key == key:
-            return self._value
-        with torch.autocast(params[0].device.type, enabled=False):
-            value = compose()
-        if reused:
-            self._key, self._value = key, value
-        return value
+        if self._key != key:
+            with torch.autocast(params[0].device.type, enabled=False):
+                self._key, self._value = key, compose()
+        return self._value

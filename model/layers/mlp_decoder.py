@@ -13,9 +13,8 @@
   the E = 256 maps at S/4 and their backward were a tenth of a training step); likewise the
   second step runs its conv before the last upsampling (``forward_at``: after sampling the S/2
   map at the chosen pixels, on N points instead of (S/2)^2). The composition runs in the
-  parameters' dtype, outside autocast. The
-  parameters (and their count) are those of the straightforward layers; ``forward_reference``
-  evaluates the straightforward order, for tests.
+  parameters' dtype, outside autocast. The parameters (and their count) are those of the
+  straightforward layers; ``forward_reference`` evaluates the straightforward order, for tests.
 
   After the last upsampling everything is pointwise (PReLU, 1x1 conv), so ``forward_at`` gives
   the output at chosen pixels only, (B, out_dim, N), by bilinear sampling of the S/2 map at
