@@ -38,14 +38,17 @@ class ConvFFN(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() != 4 or x.shape[1] != self.dim:
             raise ValueError(f"ConvFFN: expected (B, {self.dim}, H, W), got {tuple(x.shape)}")
+        return self.fc2(F.gelu(self.hidden_map(x)))
+
+    def hidden_map(self, x: torch.Tensor) -> torch.Tensor:
+        """The 3x3 conv's output, before the GELU: (B, hidden, H, W)."""
         b, _, h, w = x.shape
         params = (self.fc1.weight, self.fc1.bias, self.conv.weight, self.conv.bias)
-        if self.composes(b * h * w, reusable(params)):
-            weight, bias_map = self._kept.get(params, (h, w), lambda: self._compose(h, w))
-            y = F.conv2d(x, weight, None, padding=1) + bias_map.to(x.dtype)  # (B, hidden, H, W)
-        else:
-            y = self.conv(self.fc1(x))
-        return self.fc2(F.gelu(y))
+        if not self.composes(b * h * w, reusable(params)):
+            return self.conv(self.fc1(x))
+        weight, bias_map = self._kept.get(params, (h, w), lambda: self._compose(h, w))
+        y = F.conv2d(x, weight, None, padding=1)  # (B, hidden, H, W), bf16 under autocast
+        return y + bias_map.to(y.dtype)
 
     def composes(self, positions: int, reused: bool) -> bool:
         """Whether the forward runs the composed conv at ``positions`` = B * H * W."""

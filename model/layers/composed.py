@@ -9,8 +9,10 @@ a composed weight while it is valid, so inference composes once.
 A composition is reused only where no gradient is taken through it (grad mode off, or no
 parameter requiring one); it is computed again when any parameter is replaced or changed in place
 (its version counter, as an optimiser step or ``load_state_dict`` bumps it) or the key's other
-parts (e.g. the map size) change. It is computed in the parameters' dtype outside autocast, so a
-bf16 forward rounds the composed weight once, as it rounds a plain one.
+parts (e.g. the map size) change. A write through ``.data`` bypasses the version counter:
+``forget_compositions(net)`` after one. It is computed in the parameters' dtype outside autocast,
+so a bf16 forward rounds the composed weight once, as it rounds a plain one. The composed layer
+runs the layers' parameters, not their modules: forward hooks on the two layers do not fire.
 """
 
 from __future__ import annotations
@@ -40,8 +42,7 @@ class KeptComposition:
     """The last composition made without gradients, with the key it is valid for."""
 
     def __init__(self) -> None:
-        self._key: tuple | None = None
-        self._value: Any = None
+        self._entry: tuple[tuple, Any] | None = None  # (key, value), replaced as one
 
     def get(self, params: Sequence[torch.Tensor], extra: tuple, compose: Callable[[], Any]) -> Any:
         """``compose()`` under no autocast; kept and returned again while ``params`` and ``extra`` stay."""
@@ -49,7 +50,24 @@ class KeptComposition:
             with torch.autocast(params[0].device.type, enabled=False):
                 return compose()
         key = (extra, *((id(p), p.data_ptr(), p._version, p.dtype, p.device) for p in params))
-        if self._key != key:
-            with torch.autocast(params[0].device.type, enabled=False):
-                self._key, self._value = key, compose()
-        return self._value
+        entry = self._entry
+        if entry is not None and entry[0] == key:
+            return entry[1]
+        # Made as normal tensors without a graph, even under inference mode: a kept inference tensor could not
+        # enter a later graph (frozen parameters, an input that wants its gradient).
+        with torch.inference_mode(False), torch.no_grad(), torch.autocast(params[0].device.type, enabled=False):
+            value = compose()
+        self._entry = (key, value)
+        return value
+
+    def clear(self) -> None:
+        self._entry = None
+
+
+def forget_compositions(module: torch.nn.Module) -> None:
+    """Drops every kept composition under ``module``: needed only after writing parameters through ``.data``,
+    which bypasses the version counters."""
+    for m in module.modules():
+        for value in vars(m).values():
+            if isinstance(value, KeptComposition):
+                value.clear()

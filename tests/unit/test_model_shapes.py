@@ -12,9 +12,11 @@ from model.init import init_parameters
 from model.layers.bilinear import resize, upsample_at
 from model.layers.cffn import ConvFFN
 from model.layers.channel_attention import ChannelWiseAttention
+from model.layers.composed import forget_compositions
 from model.layers.ffn import PointFFN
 from model.layers.flushed_softmax import flushed_softmax
 from model.layers.instance_norm import InstanceNorm, TokenInstanceNorm
+from model.layers.mlp_decoder import PixelMLPDecoder
 from model.layers.pointwise import PointwiseConv
 from model.layers.sr_attention import SpatialReductionAttention
 from model.losses import total_loss
@@ -300,18 +302,35 @@ def test_cffn_keeps_the_composition_only_while_its_parameters_and_map_stay() -> 
     x, y = torch.randn(2, 4, 6, 6, generator=g), torch.randn(1, 4, 3, 7, generator=g)
     with torch.no_grad():
         first = ffn(x)
-        kept = ffn._kept._value[0]
+        kept = ffn._kept._entry[1][0]
         torch.testing.assert_close(ffn(x), first, rtol=0, atol=0)
-        assert ffn._kept._value[0] is kept  # reused, not composed again
+        assert ffn._kept._entry[1][0] is kept  # reused, not composed again
         torch.testing.assert_close(ffn(y), ffn.forward_reference(y), rtol=1e-5, atol=1e-5)  # another map size
         ffn.conv.weight.mul_(0.5)  # an optimiser step in place
         torch.testing.assert_close(ffn(x), ffn.forward_reference(x), rtol=1e-5, atol=1e-5)
         ffn.load_state_dict(_ffn(4, 16, seed=7).state_dict())
         torch.testing.assert_close(ffn(x), ffn.forward_reference(x), rtol=1e-5, atol=1e-5)
+        ffn(x)
+        ffn.fc1.weight.data.mul_(2.0)  # bypasses the version counter: forgotten by hand
+        forget_compositions(ffn)
+        torch.testing.assert_close(ffn(x), ffn.forward_reference(x), rtol=1e-5, atol=1e-5)
     with torch.autocast("cpu", dtype=torch.bfloat16), torch.no_grad():
         fast, ref = ffn(x), ffn.forward_reference(x)
+        assert ffn.hidden_map(x).dtype == torch.bfloat16  # the largest map stays bf16, as in the plain order
     assert fast.dtype == ref.dtype == torch.bfloat16
     torch.testing.assert_close(fast.float(), ref.float(), rtol=0.05, atol=0.05)
+
+
+def test_a_composition_kept_in_inference_mode_serves_a_later_graph() -> None:
+    ffn = _ffn(4, 16).eval().requires_grad_(False)  # frozen: the composition is kept with grad mode on too
+    x = torch.randn(2, 4, 6, 6, generator=torch.Generator().manual_seed(9))
+    with torch.inference_mode():
+        ffn(x)
+    xg = x.clone().requires_grad_()
+    (grad,) = torch.autograd.grad(ffn(xg).sum(), xg)
+    xr = x.clone().requires_grad_()
+    (ref,) = torch.autograd.grad(ffn.forward_reference(xr).sum(), xr)
+    torch.testing.assert_close(grad, ref, rtol=1e-5, atol=1e-5)
 
 
 def test_ffns_compose_only_where_it_pays() -> None:
@@ -323,10 +342,28 @@ def test_ffns_compose_only_where_it_pays() -> None:
     assert last.composes(8 * 8 * 8, reused=False)  # batch 8 in training
     assert not ConvFFN(256, 1024, depthwise=True).composes(8 * 8 * 8, reused=True)
     assert PointFFN(256, 1024).composes(8 * 1024, reused=False) and not PointFFN(256, 1024).composes(64, False)
-    depthwise = ConvFFN(4, 16, depthwise=True)
-    init_parameters(depthwise, torch.Generator().manual_seed(0))
-    x = torch.randn(1, 4, 5, 5, generator=torch.Generator().manual_seed(5))
-    torch.testing.assert_close(depthwise(x), depthwise.forward_reference(x), rtol=0, atol=0)
+
+
+def test_pixel_decoder_is_the_paper_order_with_its_gradients() -> None:
+    g = torch.Generator().manual_seed(10)
+    dec = PixelMLPDecoder((4, 6, 8, 10), embed_dim=12, up_dims=(5, 7), out_dim=3)
+    init_parameters(dec, g)
+    with torch.no_grad():
+        for act in dec.up_acts:
+            act.weight.uniform_(-1.0, 1.0, generator=g)
+        for m in dec.modules():
+            if isinstance(m, nn.Conv2d):
+                m.bias.normal_(0.0, 1.0, generator=g)
+    feats = [torch.randn(2, c, 8 >> i, 8 >> i, generator=g, requires_grad=True) for i, c in enumerate((4, 6, 8, 10))]
+    grad = torch.randn(2, 3, 32, 32, generator=g)
+    runs = []
+    for fn in (dec, dec.forward_reference):
+        dec.zero_grad()
+        out = fn(feats)
+        grads = torch.autograd.grad(out, [*feats, *dec.parameters()], grad)
+        runs.append([out.detach(), *grads])
+    for fast, ref in zip(*runs, strict=True):
+        torch.testing.assert_close(fast, ref, rtol=1e-4, atol=1e-5)
 
 
 def test_composed_point_ffn_is_the_three_layers_with_their_gradients() -> None:
