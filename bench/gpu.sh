@@ -3,11 +3,14 @@
 # the paper-size 6D-ViT trained for 5 minutes and evaluated on unseen instances; then rendering with every
 # core (EGL where NVIDIA's driver is there: bench/render.py), the paper-size training step and forward in
 # fp32 and bf16 on the GPU (bench/model.py), and the pose stages of the trained run with its network on the
-# GPU (bench/pose_stages.py). Each appends its row to BENCHMARKS.md.
+# GPU (bench/pose_stages.py). Each appends its row to BENCHMARKS.md. With a detector (GPU_BENCH_DET_MIN) also
+# `pipeline predict` end to end on the val frames; GPU_BENCH_COMPILE=1 adds the network under torch.compile.
 #
 #   bash bench/gpu.sh                      # results in runs/gpu/, a summary in runs/gpu/gpu_bench.md
 #   GPU_BENCH_TRAIN_MIN=5 GPU_BENCH_FRAMES=3000 GPU_BENCH_OUT=/tmp/out bash bench/gpu.sh
-#   GPU_BENCH_TRAIN_MIN=5 GPU_BENCH_DET_MIN=3 bash bench/gpu.sh    # + the paper-size detector, poses on detections
+#   GPU_BENCH_TRAIN_MIN=5 GPU_BENCH_DET_MIN=3 bash bench/gpu.sh    # + the paper-size detector, poses on detections,
+#                                                                   #   pipeline predict end to end
+#   GPU_BENCH_COMPILE=1 bash bench/gpu.sh                           # + the network under torch.compile on CUDA
 #   GPU_BENCH_ALLOW_CPU=1 GPU_BENCH_NO_RECORD=1 GPU_BENCH_SET="..." bash bench/gpu.sh   # a CPU dry run
 #
 # Model: configs/paper.yaml as it is (46,695,764 parameters, 256 x 256 crops, 1024 points and
@@ -117,4 +120,18 @@ $PY bench/model.py --pairs pixelformer+pointformer --variants paper --device "$D
     --train-steps "${GPU_BENCH_MODEL_STEPS:-10}" --repeats 20 --max-batch 0 "${NOREC[@]}"
 log "pose stages of $OUT, its network on $DEV"
 $PY bench/pose_stages.py --run "$OUT" --frames "${GPU_BENCH_POSE_FRAMES:-100}" --device "$DEV" "${NOREC[@]}"
+if [ -n "${GPU_BENCH_COMPILE:-}" ]; then
+    log "the paper-size 6D-ViT under torch.compile (inductor), fp32, on $DEV"
+    $PY bench/model.py --pairs pixelformer+pointformer --variants paper --device "$DEV" --precision fp32 --compile \
+        --train-steps "${GPU_BENCH_MODEL_STEPS:-10}" --repeats 20 --max-batch 0 "${NOREC[@]}"
+fi
+if [ "$DET_MIN" != 0 ]; then  # end to end needs the run's detector
+    log "pipeline predict end to end on the val frames (read, detection, network, pose stages, write), on $DEV"
+    START=$EPOCHREALTIME
+    $PY -m pipelines.cli predict --run "$OUT" --input "$DATA/val" --intrinsics "$DATA/intrinsics.json" \
+        --out "$OUT/predict" --device "$DEV" --pose-workers auto | tail -8 | tee -a "$OUT/gpu_bench.md"
+    $PY -c 'import sys; n, s = int(sys.argv[1]), float(sys.argv[3]) - float(sys.argv[2]); print(
+        f"\nend to end: {n} frames in {s:.1f} s, {n / s:.1f} frames/s (the whole process, start-up included)")' \
+        "$(find "$OUT/predict" -name '*_poses.json' | wc -l)" "$START" "$EPOCHREALTIME" | tee -a "$OUT/gpu_bench.md"
+fi
 log "done: $OUT/gpu_bench.md"
