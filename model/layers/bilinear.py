@@ -49,7 +49,8 @@ def resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     if (h, w) == tuple(size):
         return x
     dtype = torch.get_autocast_dtype(x.device.type) if torch.is_autocast_enabled(x.device.type) else x.dtype
-    rows, cols = _matrix(h, size[0], dtype, x.device), _matrix(w, size[1], dtype, x.device)
+    matrix = _matrix.__wrapped__ if torch.compiler.is_compiling() else _matrix  # a traced graph holds its own
+    rows, cols = matrix(h, size[0], dtype, x.device), matrix(w, size[1], dtype, x.device)
     return torch.matmul(rows, x @ cols.T)  # (B, C, H, W)
 
 

@@ -49,6 +49,11 @@ class KeptComposition:
         if not reusable(params):  # composed for this graph alone (and no tensor identity read under a tracer)
             with torch.autocast(params[0].device.type, enabled=False):
                 return compose()
+        return self._kept(params, extra, compose)
+
+    @torch.compiler.disable
+    def _kept(self, params: Sequence[torch.Tensor], extra: tuple, compose: Callable[[], Any]) -> Any:
+        # Outside any compiled graph: a graph traced through the first call would compose again at every call.
         key = (extra, *((id(p), p.data_ptr(), p._version, p.dtype, p.device) for p in params))
         entry = self._entry
         if entry is not None and entry[0] == key:
