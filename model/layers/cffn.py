@@ -44,9 +44,10 @@ class ConvFFN(nn.Module):
         """The 3x3 conv's output, before the GELU: (B, hidden, H, W)."""
         b, _, h, w = x.shape
         params = (self.fc1.weight, self.fc1.bias, self.conv.weight, self.conv.bias)
-        if not self.composes(b * h * w, reusable(params)):
+        reused = reusable(params)
+        if not self.composes(b * h * w, reused):
             return self.conv(self.fc1(x))
-        weight, bias_map = self._kept.get(params, (h, w), lambda: self._compose(h, w))
+        weight, bias_map = self._kept.get(params, (h, w), lambda: self._compose(h, w), reused)
         y = F.conv2d(x, weight, None, padding=1)  # (B, hidden, H, W), bf16 under autocast
         return y + bias_map.to(y.dtype)
 

@@ -44,9 +44,10 @@ class KeptComposition:
     def __init__(self) -> None:
         self._entry: tuple[tuple, Any] | None = None  # (key, value), replaced as one
 
-    def get(self, params: Sequence[torch.Tensor], extra: tuple, compose: Callable[[], Any]) -> Any:
-        """``compose()`` under no autocast; kept and returned again while ``params`` and ``extra`` stay."""
-        if not reusable(params):  # composed for this graph alone (and no tensor identity read under a tracer)
+    def get(self, params: Sequence[torch.Tensor], extra: tuple, compose: Callable[[], Any], reused: bool) -> Any:
+        """``compose()`` under no autocast; where ``reused`` (``reusable(params)``), kept and returned again while
+        ``params`` and ``extra`` stay."""
+        if not reused:  # composed for this graph alone (and no tensor identity read under a tracer)
             with torch.autocast(params[0].device.type, enabled=False):
                 return compose()
         return self._kept(params, extra, compose)

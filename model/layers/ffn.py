@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from model.layers.composed import KeptComposition, composition_pays, reusable
-from model.layers.pointwise import PointwiseConv
+from model.layers.pointwise import PointwiseConv, pointwise
 
 
 class PointFFN(nn.Module):
@@ -33,12 +33,10 @@ class PointFFN(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() != 3 or x.shape[2] != self.dim:
             raise ValueError(f"PointFFN: expected (B, N, {self.dim}), got {tuple(x.shape)}")
-        b, n, c = x.shape
         params = (self.fc1.weight, self.fc1.bias, self.fc2.weight, self.fc2.bias)
-        if self.composes(b * n, reusable(params)):
-            weight, bias = self._kept.get(params, (), self._compose)
-            y = torch.addmm(bias, x.reshape(b * n, c), weight.T)  # (B * N, hidden)
-            y = torch.ops.aten._unsafe_view(y, (b, n, self.hidden))  # as PointwiseConv's result
+        reused = reusable(params)
+        if self.composes(x.shape[0] * x.shape[1], reused):
+            y = pointwise(x, *self._kept.get(params, (), self._compose, reused))  # (B, N, hidden)
         else:
             y = self.fc2(self.fc1(x))
         return self.fc3(F.gelu(y))

@@ -28,8 +28,13 @@ class PointwiseConv(nn.Conv1d):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() != 3 or x.shape[-1] != self.in_channels:
             raise ValueError(f"PointwiseConv: expected (B, N, {self.in_channels}), got {tuple(x.shape)}")
-        b, n, c = x.shape
-        w = self.weight.squeeze(2).t()  # (C_in, C_out), a view: its backward copies nothing
-        flat = x.reshape(b * n, c)
-        y = torch.mm(flat, w) if self.bias is None else torch.addmm(self.bias, flat, w)  # (B * N, C_out)
-        return torch.ops.aten._unsafe_view(y, (b, n, self.out_channels))
+        return pointwise(x, self.weight.squeeze(2), self.bias)
+
+
+def pointwise(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    """x (B, N, C_in), weight (C_out, C_in), bias (C_out,) or None -> (B, N, C_out), one GEMM over the points."""
+    b, n, c = x.shape
+    flat = x.reshape(b * n, c)
+    w = weight.t()  # (C_in, C_out), a view: its backward copies nothing
+    y = torch.mm(flat, w) if bias is None else torch.addmm(bias, flat, w)  # (B * N, C_out)
+    return torch.ops.aten._unsafe_view(y, (b, n, weight.shape[0]))

@@ -262,17 +262,17 @@ def test_pointwise_conv_is_the_conv1d_of_the_transpose() -> None:
         layer(torch.randn(2, 6, 9))
 
 
-def _assert_same_outputs_and_gradients(module: nn.Module, x: torch.Tensor, grad: torch.Tensor) -> None:
-    """``module(x)`` and ``module.forward_reference(x)``: the same outputs and gradients (input and parameters)."""
+def _assert_same_outputs_and_gradients(module: nn.Module, x, grad: torch.Tensor, rtol: float = 1e-5,
+                                       atol: float = 1e-5) -> None:
+    """``module(x)`` and ``module.forward_reference(x)``: the same outputs and gradients (of the input, a tensor or
+    a list of them, and of the parameters)."""
+    inputs = list(x) if isinstance(x, list | tuple) else [x]
     runs = []
     for fn in (module, module.forward_reference):
-        module.zero_grad()
-        x.grad = None
         out = fn(x)
-        out.backward(grad)
-        runs.append([out.detach(), x.grad, *(p.grad.clone() for p in module.parameters())])
+        runs.append([out.detach(), *torch.autograd.grad(out, [*inputs, *module.parameters()], grad)])
     for fast, ref in zip(*runs, strict=True):
-        torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(fast, ref, rtol=rtol, atol=atol)
 
 
 def _ffn(dim: int, hidden: int, seed: int = 0) -> ConvFFN:
@@ -356,14 +356,7 @@ def test_pixel_decoder_is_the_paper_order_with_its_gradients() -> None:
                 m.bias.normal_(0.0, 1.0, generator=g)
     feats = [torch.randn(2, c, 8 >> i, 8 >> i, generator=g, requires_grad=True) for i, c in enumerate((4, 6, 8, 10))]
     grad = torch.randn(2, 3, 32, 32, generator=g)
-    runs = []
-    for fn in (dec, dec.forward_reference):
-        dec.zero_grad()
-        out = fn(feats)
-        grads = torch.autograd.grad(out, [*feats, *dec.parameters()], grad)
-        runs.append([out.detach(), *grads])
-    for fast, ref in zip(*runs, strict=True):
-        torch.testing.assert_close(fast, ref, rtol=1e-4, atol=1e-5)
+    _assert_same_outputs_and_gradients(dec, feats, grad, rtol=1e-4)
 
 
 def test_composed_point_ffn_is_the_three_layers_with_their_gradients() -> None:
