@@ -1,15 +1,20 @@
 """The category registry: what each category is, where its instances come from, and category sets.
 
-A ``Category`` says its name, where its instances come from (a generator module with
-``generate(rng) -> Shape``, or a folder of the user's meshes, see datagen/user_meshes.py), its
-symmetry about the NOCS y axis, its size range (the metric diagonal of the tight box, metres), and
-for mesh folders the materials drawn where a mesh brings none. ``BUILTIN`` holds the six NOCS
-categories and the procedural teapot.
+A ``Category`` says its name, where its instances come from (its source: a generator module with
+``generate(rng) -> Shape``, a folder of the user's meshes, see datagen/user_meshes.py, or a synset
+of a ShapeNetCore copy, see datagen/shapenet.py), its symmetry about the NOCS y axis, its size range
+(the metric diagonal of the tight box, metres), and for meshes the materials drawn where a mesh
+brings none. ``BUILTIN`` holds the six NOCS categories and the procedural teapot. A category known
+only by its facts (``described``: a checkpoint's or a dataset's record) has no source: it serves
+frames and networks made elsewhere, and making instances of it is an error.
 
 A ``CategorySet`` is the ordered list of categories a config uses (``data.categories``). Class ids
 are 1..K in its order, 0 is background or a distractor; models, priors (K, 1024, 3) and metrics
 index categories 0..K-1 in the same order. The default set is the six NOCS categories in NOCS
-order (1..6 = bottle, bowl, camera, can, laptop, mug), which keeps every file as NOCS writes it.
+order (1..6 = bottle, bowl, camera, can, laptop, mug), which keeps every file as NOCS writes it. A
+set of those six names, in that order, with their symmetries and synsets, is NOCS's six whatever
+their source (``is_nocs``: e.g. the six from ShapeNetCore), so NOCS's files, readers and the real
+CAMERA25 / REAL275 data serve it.
 ShapeNet synset ids of the six are kept so that ``_meta.txt`` lines look like CAMERA's
 (``inst_id class_id synset model_id``); other categories get a synset-like id of 8 digits
 starting with 9, from their name, unless they name their own.
@@ -22,10 +27,11 @@ its handle is hidden, as the NOCS protocol scores it.
 from __future__ import annotations
 
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.errors import UserError
+from datagen.mesh_import import MAX_FACES
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 
@@ -76,6 +82,21 @@ class Category:
     test: tuple[str, ...] = ()
     val_fraction: float = 0.2  # mesh folders without lists: the share drawn into val
     split_seed: int = 0
+    shapenet: str = ""  # or a ShapeNetCore root, its synset folder ``synset_id`` (datagen/shapenet.py)
+    train: tuple[str, ...] = ()  # ShapeNet: the model ids of the train split (else all not in val / test)
+    max_faces: int = MAX_FACES  # meshes: decimated above this for rendering (datagen/mesh_import.py)
+
+    @property
+    def source(self) -> str:
+        """Where the instances come from: 'generator <module>', 'mesh folder', 'ShapeNetCore' or '' (described)."""
+        if self.generator:
+            return f"generator {self.generator}"
+        return "mesh folder" if self.meshes else "ShapeNetCore" if self.shapenet else ""
+
+    @property
+    def from_meshes(self) -> bool:
+        """Instances are files of the user's (a mesh folder or ShapeNetCore), one a mesh."""
+        return bool(self.meshes or self.shapenet)
 
     @property
     def synset_id(self) -> str:
@@ -135,7 +156,12 @@ class CategorySet:
 
     @property
     def is_nocs(self) -> bool:
-        """The six NOCS categories as built in (what NOCS files, readers and checkpoints assume)."""
+        """NOCS's six by their facts, whatever their source (what NOCS files, readers and real data assume)."""
+        return _facts(self) == _facts(NOCS)
+
+    @property
+    def is_builtin_nocs(self) -> bool:
+        """The six NOCS categories as built in: the default set, sources included."""
         return self.categories == NOCS.categories
 
     def __getitem__(self, name: str) -> Category:
@@ -195,10 +221,17 @@ class CategorySet:
 
 NOCS = CategorySet(tuple(BUILTIN[n] for n in NOCS_NAMES))
 
+
+def _facts(cats: CategorySet) -> list[tuple]:
+    return [(c.name, c.symmetry, c.hidden_symmetric, c.synset_id) for c in cats]
+
 # The NOCS set's facts as constants: what the readers of CAMERA25 / REAL275 and NOCS-only code use.
 CATEGORIES: tuple[str, ...] = NOCS.names
 CLASS_IDS: dict[str, int] = {name: i + 1 for i, name in enumerate(CATEGORIES)}
 SYMMETRIC: frozenset[str] = frozenset(c.name for c in NOCS if c.symmetry.continuous)
+
+
+_OMIT = {"omit_default": True}  # keys written out only when set: configs without them hash as before
 
 
 @dataclass(frozen=True)
@@ -213,6 +246,16 @@ class CategoryEntry:
     synset: str = ""
     can_lie: bool | None = None
     materials: tuple[str, ...] | None = None
+    # or a ShapeNetCore root; the keys below serve it (a mesh folder's category.yaml has its own)
+    shapenet: str = field(default="", metadata=_OMIT)
+    train: tuple[str, ...] | None = field(default=None, metadata=_OMIT)  # model ids of each split
+    val: tuple[str, ...] | None = field(default=None, metadata=_OMIT)
+    test: tuple[str, ...] | None = field(default=None, metadata=_OMIT)
+    val_fraction: float | None = field(default=None, metadata=_OMIT)
+    split_seed: int | None = field(default=None, metadata=_OMIT)
+    max_faces: int | None = field(default=None, metadata=_OMIT)
+    # or no source: the category's facts alone, as a checkpoint or dataset records them
+    described: bool = field(default=False, metadata=_OMIT)
 
 
 def resolve_categories(entries: tuple, where: str = "data.categories") -> CategorySet:
@@ -225,7 +268,7 @@ def resolve_categories(entries: tuple, where: str = "data.categories") -> Catego
         if isinstance(e, str):
             if e not in BUILTIN:
                 raise UserError(f"{key}: unknown category '{e}' (built in: {', '.join(BUILTIN)}; or give a mapping "
-                                f"with generator: or meshes:)")
+                                f"with generator:, meshes: or shapenet:)")
             cats.append(BUILTIN[e])
         else:
             if isinstance(e, dict):  # plain data (a mapping of CategoryEntry's keys)
@@ -242,19 +285,28 @@ def resolve_categories(entries: tuple, where: str = "data.categories") -> Catego
 
 
 def _from_entry(e: CategoryEntry, key: str) -> Category:
-    if bool(e.generator) == bool(e.meshes):
-        raise UserError(f"{key}: give exactly one of generator: (a module) or meshes: (a folder)")
+    sources = [k for k in ("generator", "meshes", "shapenet") if getattr(e, k)]
+    if len(sources) > 1 or (not sources and not e.described) or (sources and e.described):
+        raise UserError(f"{key}: give exactly one of generator: (a module), meshes: (a folder) or shapenet: (a "
+                        f"ShapeNetCore root), or described: true with name, symmetry and size")
+    if not e.shapenet:
+        for k in ("train", "val", "test", "val_fraction", "split_seed", "max_faces"):
+            if getattr(e, k) is not None:
+                raise UserError(f"{key}.{k}: serves a shapenet: entry (a mesh folder's category.yaml gives its own)")
     base: dict = {}
     if e.meshes:
         from datagen.user_meshes import read_category_yaml
 
         base = read_category_yaml(Path(e.meshes))
-    elif e.name in BUILTIN:
+    elif e.name in BUILTIN and not e.described:
+        # a built-in name keeps its generator; a ShapeNet source may serve it, with its facts
         b = BUILTIN[e.name]
-        if e.generator != b.generator:  # the library keeps instances by category name
+        if e.generator and e.generator != b.generator:  # the library keeps instances by category name
             raise UserError(f"{key}: '{e.name}' is a built-in category made by {b.generator}; a category of "
                             f"another generator needs another name")
         base = {"name": b.name, "symmetry": str(b.symmetry), "size": b.size, "can_lie": b.can_lie}
+        if e.shapenet and b.name not in SYNSETS and not e.synset:
+            raise UserError(f"{key}.synset: missing (the ShapeNetCore synset of '{b.name}', 8 digits)")
     over = {k: v for k, v in (("name", e.name), ("symmetry", e.symmetry), ("size", e.size), ("synset", e.synset),
                               ("can_lie", e.can_lie), ("materials", e.materials)) if v not in ("", None)}
     spec = {**base, **over}
@@ -276,16 +328,45 @@ def _from_entry(e: CategoryEntry, key: str) -> Category:
     synset = str(spec.get("synset", ""))
     if synset and not (synset.isdigit() and len(synset) == 8):
         raise UserError(f"{key}.synset must be 8 digits, got {synset!r}")
+    if e.shapenet and not synset:
+        raise UserError(f"{key}.synset: missing (the ShapeNetCore synset of '{name}', 8 digits, e.g. '03797390' "
+                        f"for mugs)")
     from datagen.materials import MATERIAL_KINDS
 
     mats = tuple(spec.get("materials", Category.materials))
     bad = [m for m in mats if m not in MATERIAL_KINDS]
     if bad or not mats:
         raise UserError(f"{key}.materials: expected some of {list(MATERIAL_KINDS)}, got {list(mats)}")
-    extra = {k: spec[k] for k in ("up", "front", "val", "test", "val_fraction", "split_seed") if k in spec}
+    extra = {k: spec[k] for k in ("up", "front", "val", "test", "val_fraction", "split_seed", "max_faces")
+             if k in spec}
+    if e.shapenet:
+        extra = _shapenet_keys(e, key)
     hidden = BUILTIN[name].hidden_symmetric if name in BUILTIN else False  # the mug's handle only
-    return Category(name, Symmetry.parse(spec["symmetry"], f"{key}.symmetry"), size, e.generator,
-                    str(e.meshes), synset, hidden, bool(spec.get("can_lie", False)), mats, **extra)
+    return Category(name, Symmetry.parse(spec["symmetry"], f"{key}.symmetry"), size, generator=e.generator,
+                    meshes=str(e.meshes), shapenet=str(e.shapenet), synset=synset, hidden_symmetric=hidden,
+                    can_lie=bool(spec.get("can_lie", False)), materials=mats, **extra)
+
+
+def _shapenet_keys(e: CategoryEntry, key: str) -> dict:
+    """The split and decimation keys of a shapenet: entry, checked."""
+    out: dict = {}
+    for k in ("train", "val", "test"):
+        v = getattr(e, k)
+        if v is not None:
+            if len(set(v)) != len(v):
+                raise UserError(f"{key}.{k}: a model id is listed twice")
+            out[k] = tuple(v)
+    if e.val_fraction is not None:
+        if not 0 <= e.val_fraction < 1:
+            raise UserError(f"{key}.val_fraction must be in [0, 1), got {e.val_fraction}")
+        out["val_fraction"] = float(e.val_fraction)
+    if e.split_seed is not None:
+        out["split_seed"] = int(e.split_seed)
+    if e.max_faces is not None:
+        if e.max_faces < 100:
+            raise UserError(f"{key}.max_faces must be >= 100, got {e.max_faces}")
+        out["max_faces"] = int(e.max_faces)
+    return out
 
 
 def check_category(name: str, categories: CategorySet = NOCS) -> str:

@@ -238,7 +238,7 @@ class DatasetConfig:
 
     def __post_init__(self) -> None:
         try:
-            if self.categories and self.category_set.is_nocs:  # the six written out are the default
+            if self.categories and self.category_set.is_builtin_nocs:  # the six written out are the default
                 object.__setattr__(self, "categories", ())
                 self.__dict__.pop("category_set", None)
             _ = self.category_set  # resolves (and checks) the set now, naming the config file

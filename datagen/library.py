@@ -57,9 +57,9 @@ GENERATOR = _code_hash()
 
 def category_hash(cat: Category) -> str:
     """The hash of the code and files that make one category's instances (``InstanceMeta.generator``): the
-    shared code (GENERATOR) and the category's generator module, or its mesh folder's files and their
-    reader. An instance written by other code or from other files is made again; a new category leaves the
-    others' instances as they are."""
+    shared code (GENERATOR) and the category's generator module, or its mesh files (a mesh folder's bytes,
+    a ShapeNetCore synset's names, sizes and times), their reader and its keys. An instance written by other
+    code or from other files is made again; a new category leaves the others' instances as they are."""
     return _category_hash(cat, GENERATOR)
 
 
@@ -77,13 +77,25 @@ def _category_hash(cat: Category, code: str) -> str:
         if spec is None or not spec.origin:
             raise UserError(f"category '{cat.name}': generator module {cat.generator} not found")
         h.update(Path(spec.origin).read_bytes())
-    else:
-        from datagen.user_meshes import mesh_files
+    elif cat.from_meshes:
+        for module in ("user_meshes.py", "mesh_import.py", "shapenet.py"):
+            h.update(Path(__file__).with_name(module).read_bytes())
+        h.update(repr((cat.max_faces, cat.up, cat.front, cat.materials)).encode())
+        if cat.meshes:
+            from datagen.user_meshes import mesh_files
 
-        folder = Path(cat.meshes)
-        h.update(Path(__file__).with_name("user_meshes.py").read_bytes())
-        for f in [folder / "category.yaml", *mesh_files(folder)]:
-            h.update(f.name.encode() + b"\0" + f.read_bytes())
+            folder = Path(cat.meshes)
+            for f in [folder / "category.yaml", *mesh_files(folder)]:
+                h.update(f.name.encode() + b"\0" + f.read_bytes())
+        else:  # a read-only copy of thousands of models: their names, sizes and times, not their bytes
+            from datagen.shapenet import model_files
+
+            for mid, f in model_files(cat.shapenet, cat.synset_id).items():
+                st = f.stat()
+                h.update(f"{mid}/{f.name}:{st.st_size}:{st.st_mtime_ns}".encode())
+    else:
+        raise UserError(f"category '{cat.name}' has no source of instances (generator:, meshes: or shapenet:); a "
+                        f"described category serves frames and checkpoints made elsewhere")
     return h.hexdigest()[:16]
 N_SURFACE_SAMPLES = 3072  # SPD: area-weighted samples before farthest-point sampling
 N_MODEL_POINTS = 1024
@@ -108,11 +120,14 @@ class InstanceMeta:
     params: dict
     version: str = LIBRARY_VERSION
     generator: str = ""  # category_hash of the code (and files) that wrote it
+    source: str = "generator"  # Category.source's kind: 'generator', 'mesh folder' or 'ShapeNetCore'
 
     @staticmethod
     def from_json(data: dict) -> InstanceMeta:
         data = dict(data)
         data["extent"] = tuple(data["extent"])
+        if "source" not in data:  # written before instances recorded their source
+            data["source"] = "mesh folder" if "source" in data.get("params", {}) else "generator"
         if data.get("mug_T0") is not None:
             data["mug_T0"] = tuple(data["mug_T0"])
         return InstanceMeta(**data)
@@ -207,26 +222,66 @@ def generate_instance(category: str, split: str, index: int, seed: int = 0,
         model_id=model_id(category, split, index, seed), category=category, class_id=CLASS_IDS.get(category, 0),
         synset=cat.synset_id, split=split, index=int(index), seed=int(seed), style=shape.style,
         scale=float(round(1.0 / factor, 6)), extent=tuple(float(x) for x in (hi - lo)),
-        mug_T0=T0, mug_s0=s0, params=_plain(shape.params), generator=category_hash(cat))
+        mug_T0=T0, mug_s0=s0, params=_plain(shape.params), generator=category_hash(cat), source=source_kind(cat))
     return Instance(meta, shape, pts.astype(np.float32))
 
 
-def category_files(cat: Category) -> dict[str, list[Path]]:
-    """{split: mesh files} of a mesh-folder category."""
-    from datagen.user_meshes import split_files
+def source_kind(cat: Category) -> str:
+    """What ``InstanceMeta.source`` records of a category's source."""
+    return "generator" if cat.generator else cat.source
 
+
+def check_one_source(root: str | Path, categories: CategorySet) -> None:
+    """A library keeps one source's instances of a name: instances of a category's name made from another
+    source (procedural, a mesh folder, ShapeNetCore) are one line naming the library, before anything is
+    written. Only the first instance of each split is read."""
+    for cat in categories:
+        want = source_kind(cat)
+        for split in SPLITS:
+            d = Path(root) / "models" / split / cat.name
+            first = next((p for p in sorted(d.iterdir()) if (p / "meta.json").is_file()), None) if d.is_dir() else None
+            if first is None:
+                continue
+            have = MeshLibrary.meta(first).source
+            if have != want:
+                raise UserError(f"mesh library {root} holds '{cat.name}' instances made by {have}; instances made by "
+                                f"{want} go into another library (data.meshes / --out), so that the two never mix")
+
+
+def category_files(cat: Category) -> dict[str, list[Path]]:
+    """{split: mesh files} of a category from meshes (a mesh folder or a ShapeNetCore synset)."""
+    from datagen.user_meshes import split_files, split_named
+
+    if cat.shapenet:
+        from datagen.shapenet import model_files
+
+        return split_named(model_files(cat.shapenet, cat.synset_id), f"category '{cat.name}'",
+                           f"a model of {Path(cat.shapenet) / cat.synset_id}", cat.val, cat.test, cat.train,
+                           cat.val_fraction, cat.split_seed)
     return split_files(cat.meshes, cat.val, cat.test, cat.val_fraction, cat.split_seed)
 
 
-def _raw_shape(cat: Category, split: str, index: int, rng: np.random.Generator) -> Shape:
-    if cat.meshes:
-        from datagen.user_meshes import load_user_mesh
+def mesh_file_shape(cat: Category, path: Path, rng: np.random.Generator) -> Shape:
+    """One mesh file of a category from meshes as its raw Shape (metres, NOCS axes)."""
+    from datagen.user_meshes import load_user_mesh
 
+    up, front = cat.up, cat.front
+    if cat.shapenet:
+        from datagen.shapenet import axes
+
+        up, front = axes(cat.synset_id, path)
+    return load_user_mesh(path, cat.name, up, front, cat.size, cat.materials, rng, cat.max_faces)
+
+
+def _raw_shape(cat: Category, split: str, index: int, rng: np.random.Generator) -> Shape:
+    if cat.from_meshes:
         files = category_files(cat)[split]
         if index >= len(files):
-            raise UserError(f"category '{cat.name}': {cat.meshes} has {len(files)} {split} meshes, instance "
-                            f"{index} asked for")
-        return load_user_mesh(files[index], cat.name, cat.up, cat.front, cat.size, cat.materials, rng)
+            raise UserError(f"category '{cat.name}': {cat.meshes or cat.shapenet} has {len(files)} {split} meshes, "
+                            f"instance {index} asked for")
+        return mesh_file_shape(cat, files[index], rng)
+    if not cat.generator:
+        category_hash(cat)  # the one line of a category without a source
     import importlib
 
     try:
@@ -267,8 +322,12 @@ def shape_to_scene(shape: Shape) -> trimesh.Scene:
         if m.texture is not None:
             kwargs["baseColorTexture"] = Image.fromarray(m.texture)
             kwargs["baseColorFactor"] = [255, 255, 255, 255]
+        if part.double_sided:  # glTF's flag: the renderer draws the part from both sides
+            kwargs["doubleSided"] = True
         mesh = trimesh.Trimesh(part.vertices, part.faces, process=False)
         mesh.visual = TextureVisuals(uv=part.uv if m.texture is not None else None, material=PBRMaterial(**kwargs))
+        if part.colors is not None:  # glTF's COLOR_0
+            mesh.visual.vertex_attributes["color"] = np.asarray(part.colors, np.uint8)
         scene.add_geometry(mesh, geom_name=part.name, node_name=part.name)
     return scene
 

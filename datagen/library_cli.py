@@ -12,16 +12,18 @@ from datagen.categories import NOCS, CategorySet, check_category, check_split
 from datagen.library import category_files, generate_instance, is_complete, model_id, write_instance, write_obj_models
 
 
-def check_mesh_folders(categories: CategorySet, counts: dict[str, int]) -> None:
-    """Before anything is written: a user's generator module imports and draws an instance; every mesh-folder
-    category has ``counts[split]`` meshes in each split, and each of those meshes loads and normalises (one
-    UserError naming the module or file otherwise)."""
+def check_mesh_folders(categories: CategorySet, counts: dict[str, int], library: str | Path | None = None) -> None:
+    """Before anything is written: a user's generator module imports and draws an instance; every category from
+    meshes (a mesh folder, ShapeNetCore) has ``counts[split]`` meshes in each split, and each of those meshes
+    loads and normalises; ``library`` (when given) holds no instances of the set's names from other sources.
+    One UserError naming the module, file or library otherwise."""
     import numpy as np
 
-    from datagen.library import _raw_shape
-    from datagen.user_meshes import load_user_mesh
+    from datagen.library import _raw_shape, check_one_source, mesh_file_shape
 
     for cat in categories:
+        if not cat.source:
+            _raw_shape(cat, "train", 0, np.random.default_rng(0))  # the one line of a category without a source
         if cat.generator and not cat.generator.startswith("datagen.shapes."):
             try:
                 _raw_shape(cat, "train", 0, np.random.default_rng(0))
@@ -30,15 +32,17 @@ def check_mesh_folders(categories: CategorySet, counts: dict[str, int]) -> None:
             except Exception as e:  # the user's code: any error is one line naming it
                 raise UserError(f"category '{cat.name}': {cat.generator}.generate failed "
                                 f"({type(e).__name__}: {e})") from None
-        if not cat.meshes:
+        if not cat.from_meshes:
             continue
         files = category_files(cat)
         for split, n in counts.items():
             if n > len(files[split]):
-                raise UserError(f"category '{cat.name}': {cat.meshes} has {len(files[split])} {split} meshes, "
-                                f"{n} asked for (meshes.{split}); add meshes or ask for fewer")
+                raise UserError(f"category '{cat.name}': {cat.meshes or cat.shapenet} has {len(files[split])} "
+                                f"{split} meshes, {n} asked for (meshes.{split}); add meshes or ask for fewer")
             for f in files[split][:n]:
-                load_user_mesh(f, cat.name, cat.up, cat.front, cat.size, cat.materials, np.random.default_rng(0))
+                mesh_file_shape(cat, f, np.random.default_rng(0))
+    if library is not None:
+        check_one_source(library, categories)
 
 
 def make_meshes(category: str, split: str, count: int, out: str | Path, seed: int = 0,
@@ -54,7 +58,7 @@ def make_meshes(category: str, split: str, count: int, out: str | Path, seed: in
         raise UserError(f"--count must be positive, got {count}")
     if check:
         check_mesh_folders(categories if category == "all" else CategorySet((categories[category],)),
-                           {split: count})
+                           {split: count}, out)
     root = ensure_dir(out)
     todo = [(c, i) for c in names for i in range(count)]
     ids = []

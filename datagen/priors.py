@@ -89,10 +89,11 @@ def category_point_sets(category: str, per_category: int, seed: int, categories:
     from datagen.library import category_files, generate_instance
 
     cat = categories[category]
-    if cat.meshes:
+    if cat.from_meshes:
         per_category = min(per_category, len(category_files(cat)["train"]))
         if per_category == 0:
-            raise UserError(f"category '{category}': {cat.meshes} has no train mesh to build its prior from")
+            raise UserError(f"category '{category}': {cat.meshes or cat.shapenet} has no train mesh to build its "
+                            f"prior from")
     out = []
     for i in range(per_category):
         inst = generate_instance(category, "train", i, seed, categories)

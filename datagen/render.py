@@ -23,6 +23,8 @@ Passes per frame, all at full resolution into one reused OffscreenRenderer:
      as P V M x, so the two ways give the same bytes (a test holds them to it).
   3. silhouettes (for the visible fraction): objects whose conservative image boxes overlap
      another object's are re-rendered unoccluded, several at a time when their boxes are disjoint.
+A part marked double-sided (glTF's ``doubleSided``: an open surface of a user's mesh) is drawn from
+both sides in every pass, as a second copy with its faces and normals turned; procedural parts are closed.
 Multisampling is off in passes 2-3 (on OSMesa there is none; on EGL it is switched off), so ids,
 depth and NOCS of a pixel come from the same surface point.
 
@@ -289,12 +291,17 @@ def load_instance_assets(library, meta) -> InstanceAssets:
             baseColorFactor=(factor / 255.0).tolist(), metallicFactor=metallic, roughnessFactor=roughness,
             **kwargs)
         group = "handle" if geom_name == HANDLE_PART or geom_name.startswith(HANDLE_PART + "_") else "body"
-        groups[group].append(pyrender.Primitive(positions=v.astype(np.float32),
-                                                normals=normals.astype(np.float32), texcoord_0=uv, indices=f,
-                                                material=material))
-        nocs_groups[group].append(pyrender.Primitive(
-            positions=v.astype(np.float32), color_0=nocs_colours(v), indices=f,
-            material=pyrender.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0])))
+        colors = getattr(mesh.visual, "vertex_attributes", {}).get("color")
+        colors = None if colors is None else np.asarray(colors, np.float32)[:, :4] / 255.0
+        # an open part (glTF doubleSided) is drawn from both sides: a second copy, its faces and normals
+        # turned, so that culling shows whichever side faces the camera, lit from that side
+        sides = [(f, normals), (f[:, ::-1], -normals)] if getattr(mat, "doubleSided", False) else [(f, normals)]
+        for faces, nrm in sides:
+            groups[group].append(pyrender.Primitive(positions=v.astype(np.float32), normals=nrm.astype(np.float32),
+                                                    texcoord_0=uv, color_0=colors, indices=faces, material=material))
+            nocs_groups[group].append(pyrender.Primitive(
+                positions=v.astype(np.float32), color_0=nocs_colours(v), indices=faces,
+                material=pyrender.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0])))
     if not allv:
         raise UserError(f"mesh of {meta.model_id} has no triangles")
     allv = np.concatenate(allv)

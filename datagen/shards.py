@@ -48,7 +48,7 @@ from common.configtools import config_hash, to_dict
 from common.errors import UserError
 from common.fileio import atomic_pickle, atomic_write_text, ensure_dir
 from datagen import nocs_io
-from datagen.categories import SPLITS
+from datagen.categories import NOCS, SPLITS
 from datagen.dataset_config import DatasetConfig, load_dataset_config
 from datagen.labels import make_labels
 from datagen.library import MeshLibrary
@@ -392,7 +392,7 @@ def _shared_files(cfg: DatasetConfig, root: Path, library: MeshLibrary, pools: d
     intr = Intrinsics.from_config(cfg.camera)
     atomic_write_text(root / "intrinsics.json", json.dumps(intr.to_json(), indent=1) + "\n")
     atomic_write_text(root / "datagen_config.yaml", yaml.safe_dump({"data": to_dict(cfg)}, sort_keys=False))
-    if not cfg.category_set.is_nocs:  # class id k + 1 = entry k; absent: the NOCS six (NOCS datasets stay as they were)
+    if not cfg.category_set.same_as(NOCS):  # class id k + 1 = entry k; absent: the NOCS six as built in
         atomic_write_text(root / "categories.json", json.dumps(cfg.category_set.describe(), indent=1) + "\n")
     for s in splits:
         models = {}

@@ -47,7 +47,7 @@ def ensure_meshes(cfg: PipelineConfig) -> None:
     from datagen.library_cli import check_mesh_folders, make_meshes
 
     counts = {split: getattr(cfg.meshes, split) for split in ("train", "val", "test")}
-    check_mesh_folders(cfg.categories, {s: n for s, n in counts.items() if n})  # before anything is written
+    check_mesh_folders(cfg.categories, {s: n for s, n in counts.items() if n}, cfg.data.meshes)  # before any write
     for split, n in counts.items():
         if n:
             make_meshes("all", split, n, cfg.data.meshes, seed=cfg.meshes.seed, progress=False,

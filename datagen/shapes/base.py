@@ -10,6 +10,7 @@ diagonal scaled to 1.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,7 +30,8 @@ class Material:
 
 @dataclass
 class Part:
-    """One mesh of a shape. ``uv`` is (V, 2) in [0, 1] when the material has a texture."""
+    """One mesh of a shape. ``uv`` is (V, 2) when the material has a texture ([0, 1] spans it once, repeating
+    outside); ``colors`` (V, 4) uint8 vertex colours multiply the material's colour."""
 
     name: str
     vertices: np.ndarray  # (V, 3) float64
@@ -37,6 +39,8 @@ class Part:
     material: Material
     uv: np.ndarray | None = None
     closed: bool = True  # whether the part is expected to be watertight (after merging seams)
+    colors: np.ndarray | None = None
+    double_sided: bool = False  # an open surface: rendered from both sides
 
 
 @dataclass
@@ -197,8 +201,7 @@ def normalise(shape: Shape) -> tuple[Shape, np.ndarray, float]:
     lo, hi = bounds(shape.parts)
     centre = (lo + hi) / 2
     factor = 1.0 / float(np.linalg.norm(hi - lo))
-    parts = [Part(p.name, (p.vertices - centre) * factor, p.faces, p.material, p.uv, p.closed)
-             for p in shape.parts]
+    parts = [dataclasses.replace(p, vertices=(p.vertices - centre) * factor) for p in shape.parts]
     axis = None if shape.body_axis_x is None else (shape.body_axis_x - centre[0]) * factor
     out = Shape(shape.category, shape.style, parts, dict(shape.params), axis)
     return out, centre, factor

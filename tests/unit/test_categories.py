@@ -136,15 +136,30 @@ def test_bad_meshes_are_one_line_naming_the_file_and_nothing_is_written(tmp_path
     with pytest.raises(UserError, match=r"crate1.ply does not load|crate1.ply holds no triangles"):
         make_meshes("all", "train", 3, lib, categories=cats)
     assert not lib.exists()
-    open_box = trimesh.creation.box(extents=(1, 1, 1))
-    open_box.faces = open_box.faces[:-2]  # one side missing
-    (folder / "crate1.ply").write_bytes(open_box.export(file_type="ply"))
-    with pytest.raises(UserError, match=r"crate1.ply is not watertight"):
+    box = trimesh.creation.box(extents=(1, 1, 1))
+    nan = trimesh.Trimesh(np.where(np.arange(8)[:, None] == 3, np.nan, box.vertices), box.faces, process=False)
+    (folder / "crate1.ply").write_bytes(nan.export(file_type="ply"))
+    with pytest.raises(UserError, match=r"crate1.ply has non-finite vertices"):
+        make_meshes("all", "train", 3, lib, categories=cats)
+    flat = trimesh.Trimesh(box.vertices * [1, 1, 0], box.faces, process=False)  # every face of area 0 or flat
+    (folder / "crate1.ply").write_bytes(flat.export(file_type="ply"))
+    with pytest.raises(UserError, match=r"crate1.ply is degenerate: its box is|crate1.ply holds no triangles"):
+        make_meshes("all", "train", 3, lib, categories=cats)
+    line = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]], process=False)  # one face of area 0
+    (folder / "crate1.ply").write_bytes(line.export(file_type="ply"))
+    with pytest.raises(UserError, match=r"crate1.ply holds no triangles with an area"):
         make_meshes("all", "train", 3, lib, categories=cats)
     (folder / "crate1.ply").write_bytes(trimesh.creation.box(extents=(1, 1, 1e-5)).export(file_type="ply"))
     with pytest.raises(UserError, match=r"crate1.ply is degenerate"):
         make_meshes("all", "train", 3, lib, categories=cats)
     assert not lib.exists()
+    open_box = trimesh.creation.box(extents=(1, 1, 1))
+    open_box.faces = open_box.faces[:-2]  # one side missing: an open box serves, drawn from both sides
+    (folder / "crate1.ply").write_bytes(open_box.export(file_type="ply"))
+    make_meshes("all", "train", 3, lib, categories=cats, progress=False)
+    from datagen.library import generate_instance
+
+    assert generate_instance("crate", "train", 1, 0, cats).shape.parts[0].double_sided
 
 
 def test_nfold_canonical_target_is_the_same_for_every_equal_pose():
