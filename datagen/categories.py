@@ -305,8 +305,6 @@ def _from_entry(e: CategoryEntry, key: str) -> Category:
             raise UserError(f"{key}: '{e.name}' is a built-in category made by {b.generator}; a category of "
                             f"another generator needs another name")
         base = {"name": b.name, "symmetry": str(b.symmetry), "size": b.size, "can_lie": b.can_lie}
-        if e.shapenet and b.name not in SYNSETS and not e.synset:
-            raise UserError(f"{key}.synset: missing (the ShapeNetCore synset of '{b.name}', 8 digits)")
     over = {k: v for k, v in (("name", e.name), ("symmetry", e.symmetry), ("size", e.size), ("synset", e.synset),
                               ("can_lie", e.can_lie), ("materials", e.materials)) if v not in ("", None)}
     spec = {**base, **over}
@@ -328,7 +326,7 @@ def _from_entry(e: CategoryEntry, key: str) -> Category:
     synset = str(spec.get("synset", ""))
     if synset and not (synset.isdigit() and len(synset) == 8):
         raise UserError(f"{key}.synset must be 8 digits, got {synset!r}")
-    if e.shapenet and not synset:
+    if e.shapenet and not (synset or SYNSETS.get(name)):
         raise UserError(f"{key}.synset: missing (the ShapeNetCore synset of '{name}', 8 digits, e.g. '03797390' "
                         f"for mugs)")
     from datagen.materials import MATERIAL_KINDS
@@ -367,6 +365,15 @@ def _shapenet_keys(e: CategoryEntry, key: str) -> dict:
             raise UserError(f"{key}.max_faces must be >= 100, got {e.max_faces}")
         out["max_faces"] = int(e.max_faces)
     return out
+
+
+def described_entries(cats: CategorySet) -> list:
+    """``data.categories`` entries of a set by its facts alone (``described``), no source needed; [] for the NOCS six
+    as built in."""
+    if cats.same_as(NOCS):
+        return []
+    return [{"name": d["name"], "symmetry": d["symmetry"], "size": d["size"], "synset": d["synset"], "described": True}
+            for d in cats.describe()]
 
 
 def check_category(name: str, categories: CategorySet = NOCS) -> str:

@@ -182,15 +182,19 @@ def split_mug_handle(parts: list[Part]) -> tuple[list[Part], float]:
     The axis is where SPD's preprocessing puts it for ShapeNet's mugs: the body is round, its far side
     from the handle at the lowest x, so the axis lies half the body's depth (z extent) inside it. A face
     is the handle's where its centre lies outside the body, farther from the axis than the body's radius
-    at that height (the largest |z| of the vertices in its fiftieth of the height or the next) by more than 4 %.
+    at that height (the largest |z| of surface points in its fiftieth of the height or the next) by more than 4 %.
     """
     allv = np.concatenate([p.vertices for p in parts])
     lo, hi = allv.min(0), allv.max(0)
     axis = float(lo[0] + (hi[2] - lo[2]) / 2)
+    # the body's radius by height, from points on the surface (a CAD mesh's long faces have no vertex between)
+    from datagen.library import sample_surface
+
+    surf = sample_surface(parts, 20_000, np.random.default_rng(0))
     edges = np.linspace(lo[1], hi[1], 51)
-    slab = np.clip(np.searchsorted(edges, allv[:, 1]) - 1, 0, 49)
+    slab = np.clip(np.searchsorted(edges, surf[:, 1]) - 1, 0, 49)
     radius = np.zeros(50)
-    np.maximum.at(radius, slab, np.abs(allv[:, 2]))
+    np.maximum.at(radius, slab, np.abs(surf[:, 2]))
     radius = np.maximum(radius, np.maximum(np.roll(radius, 1), np.roll(radius, -1)))  # neighbouring slabs
     out = []
     for p in parts:

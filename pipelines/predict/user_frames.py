@@ -39,7 +39,7 @@ from tqdm import tqdm
 
 from common.errors import UserError
 from common.fileio import atomic_write, atomic_write_text, ensure_dir
-from datagen.categories import NOCS_NAMES
+from datagen.categories import NOCS_NAMES, CategorySet
 from datagen.nocs_io import decode_depth
 from pipelines.data.frames import detections_path, read_detections
 from pipelines.data.samples import crop_inputs
@@ -243,22 +243,43 @@ class RunModels(NamedTuple):
     categories: Any  # the datagen.categories.CategorySet the checkpoint was trained for
 
 
+def run_config(path: Path, cats: CategorySet, what: str):
+    """A run's config with its categories as ``what`` (its checkpoint) records them: name, symmetry, size range,
+    synset, class id by order. Predicting needs no category's source, so a run folder copied alone (without its
+    mesh folders, ShapeNetCore or generator modules) predicts as it did where it was trained."""
+    from common.configtools import read_yaml_mapping
+    from datagen.categories import described_entries
+    from pipelines.config import pipeline_config_from_dict
+
+    raw = read_yaml_mapping(path)
+    data = raw.get("data")
+    if isinstance(data, dict):
+        entries = list(data.get("categories") or ())
+        named = [e if isinstance(e, str) else e.get("name") if isinstance(e, dict) else None for e in entries]
+        if entries and (len(entries) != len(cats) or any(n and n != c for n, c in zip(named, cats.names))):
+            raise UserError(f"{what} was made for the categories [{', '.join(cats.names)}], its run's config {path} "
+                            f"lists [{', '.join(n or '?' for n in named)}]")
+        if not entries and not cats.is_nocs:
+            raise UserError(f"{what} was made for the categories [{', '.join(cats.names)}], its run's config {path} "
+                            f"has the NOCS six")
+        raw = dict(raw, data=dict(data, categories=described_entries(cats)))
+    return pipeline_config_from_dict(raw, str(path))
+
+
 def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
     """The networks, configs and priors of a train-eval run folder."""
-    from pipelines.config import load_pipeline_config
     from pipelines.detection.train import checkpoint_path, open_detector
     from pipelines.training.loop import checkpoint_categories, load_model, resolve_device
 
     run = Path(run)
     if not (run / "config.yaml").is_file():
         raise UserError(f"{run} is not a run folder of pipeline run train-eval (no config.yaml)")
-    cfg = load_pipeline_config(run / "config.yaml")
     ckpt = run / "checkpoints" / "last.pt"
     if not ckpt.is_file():
         raise UserError(f"run folder {run} has no pose checkpoint ({ckpt})")
     net, mcfg, state = load_model(ckpt)
     cats = checkpoint_categories(state, ckpt)
-    cfg.categories.check_same(cats, f"checkpoint {ckpt}", f"its run's config {run / 'config.yaml'}")
+    cfg = run_config(run / "config.yaml", cats, f"checkpoint {ckpt}")
     if mcfg.n_cat != len(cats):
         raise UserError(f"{ckpt} has {mcfg.n_cat} category heads for its {len(cats)} categories")
     dev = resolve_device(device)

@@ -102,6 +102,24 @@ def test_train_eval_detect_and_predict_with_seven_categories(seven_world, tmp_pa
     assert summary.frames == 3 and not summary.failed and summary.names == SEVEN
     objects = [o for p in out.glob("**/*_poses.json") for o in json.loads(p.read_text())["objects"]]
     assert objects and all(o["category"] == SEVEN[o["class_id"] - 1] for o in objects)
+    # the run folder copied alone to another machine: no mesh folder there, the same poses
+    crates = folder / "crate_meshes"
+    away = folder / "crate_meshes_elsewhere"
+    robot = tmp_path / "robot" / "run"
+    shutil.copytree(run, robot)
+    crates.rename(away)
+    try:
+        with pytest.raises(UserError, match="category mesh folder not found"):
+            load_pipeline_config(robot / "config.yaml")  # the config alone names the folder
+        again = predict_frames(robot, inp, tmp_path / "poses_robot", min_score=0.0, progress=False)
+    finally:
+        away.rename(crates)
+    assert again.frames == 3 and not again.failed and again.names == SEVEN
+    for p in sorted(out.glob("**/*_poses.json")):
+        mine = json.loads(p.read_text())["objects"]
+        theirs = json.loads((tmp_path / "poses_robot" / p.relative_to(out)).read_text())["objects"]
+        assert [o["category"] for o in theirs] == [o["category"] for o in mine]
+        assert np.allclose([o["cam_T_obj"] for o in theirs], [o["cam_T_obj"] for o in mine], atol=1e-4)
 
 
 def test_a_set_that_differs_from_the_datasets_or_the_checkpoints_is_one_line(seven_world, tiny_world, tmp_path):
