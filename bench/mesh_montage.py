@@ -2,16 +2,20 @@
 
     .venv/bin/python bench/mesh_montage.py [--out assets/meshes.png] [--split train] [--seed 0]
     .venv/bin/python bench/mesh_montage.py --categories teapot --out assets/teapot.png
+    .venv/bin/python bench/mesh_montage.py --categories path/to/mesh_folder --per-category 8 --out assets/x.png
+
+A comma-separated item that is a folder is a mesh-folder category (its category.yaml).
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import cv2
 import numpy as np
 
-from datagen.categories import NOCS_NAMES, resolve_categories
+from datagen.categories import NOCS_NAMES, CategoryEntry, resolve_categories
 from datagen.library import generate_instance, shape_to_scene
 
 
@@ -22,7 +26,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--per-category", type=int, default=4)
     ap.add_argument("--size", type=int, default=160)
-    ap.add_argument("--categories", default=",".join(NOCS_NAMES), help="built-in categories, comma-separated")
+    ap.add_argument("--categories", default=",".join(NOCS_NAMES),
+                    help="built-in categories or mesh folders, comma-separated")
     args = ap.parse_args()
     from datagen.render import pyrender  # the one module that sets up the GL platform and imports pyrender
 
@@ -34,13 +39,14 @@ def main() -> None:
     pose = np.eye(4)
     pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = right, np.cross(right, fwd), -fwd, eye
     rows = []
-    cats = resolve_categories(tuple(args.categories.split(",")))
+    cats = resolve_categories(tuple(CategoryEntry(meshes=c) if Path(c).is_dir() else c
+                                    for c in args.categories.split(",")))
     for cat in cats.names:
         tiles = []
         for i in range(args.per_category):
             scene = pyrender.Scene(ambient_light=[0.3] * 3, bg_color=[1.0, 1.0, 1.0, 1.0])
             for geom in shape_to_scene(generate_instance(cat, args.split, i, args.seed, cats).shape).geometry.values():
-                scene.add(pyrender.Mesh.from_trimesh(geom))
+                scene.add(pyrender.Mesh.from_trimesh(geom))  # an open part's doubleSided turns culling off
             scene.add(pyrender.PerspectiveCamera(yfov=0.6), pose=pose)
             scene.add(pyrender.DirectionalLight(intensity=4.0), pose=pose)
             color, _ = renderer.render(scene)

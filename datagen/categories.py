@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.errors import UserError
-from datagen.mesh_import import MAX_FACES
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
+MAX_FACES = 200_000  # a category's max_faces by default: the faces rendered of one instance (datagen/mesh_import.py)
 
 
 @dataclass(frozen=True)
@@ -246,7 +246,8 @@ class CategoryEntry:
     synset: str = ""
     can_lie: bool | None = None
     materials: tuple[str, ...] | None = None
-    # or a ShapeNetCore root; the keys below serve it (a mesh folder's category.yaml has its own)
+    # or a ShapeNetCore root; the keys below serve it (a mesh folder's category.yaml has its own; max_faces here
+    # overrides the folder's)
     shapenet: str = field(default="", metadata=_OMIT)
     train: tuple[str, ...] | None = field(default=None, metadata=_OMIT)  # model ids of each split
     val: tuple[str, ...] | None = field(default=None, metadata=_OMIT)
@@ -291,7 +292,7 @@ def _from_entry(e: CategoryEntry, key: str) -> Category:
                         f"ShapeNetCore root), or described: true with name, symmetry and size")
     if not e.shapenet:
         for k in ("train", "val", "test", "val_fraction", "split_seed", "max_faces"):
-            if getattr(e, k) is not None:
+            if getattr(e, k) is not None and not (k == "max_faces" and e.meshes):
                 raise UserError(f"{key}.{k}: serves a shapenet: entry (a mesh folder's category.yaml gives its own)")
     base: dict = {}
     if e.meshes:
@@ -337,8 +338,8 @@ def _from_entry(e: CategoryEntry, key: str) -> Category:
         raise UserError(f"{key}.materials: expected some of {list(MATERIAL_KINDS)}, got {list(mats)}")
     extra = {k: spec[k] for k in ("up", "front", "val", "test", "val_fraction", "split_seed", "max_faces")
              if k in spec}
-    if e.shapenet:
-        extra = _shapenet_keys(e, key)
+    if e.shapenet or (e.meshes and e.max_faces is not None):  # the entry's keys over category.yaml's
+        extra.update(_shapenet_keys(e, key))
     hidden = BUILTIN[name].hidden_symmetric if name in BUILTIN else False  # the mug's handle only
     return Category(name, Symmetry.parse(spec["symmetry"], f"{key}.symmetry"), size, generator=e.generator,
                     meshes=str(e.meshes), shapenet=str(e.shapenet), synset=synset, hidden_symmetric=hidden,
@@ -346,7 +347,7 @@ def _from_entry(e: CategoryEntry, key: str) -> Category:
 
 
 def _shapenet_keys(e: CategoryEntry, key: str) -> dict:
-    """The split and decimation keys of a shapenet: entry, checked."""
+    """The split and decimation keys an entry gives (a shapenet: entry's; a mesh folder's max_faces), checked."""
     out: dict = {}
     for k in ("train", "val", "test"):
         v = getattr(e, k)

@@ -90,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     fmt = argparse.ArgumentDefaultsHelpFormatter
 
-    p = sub.add_parser("meshes", help="write procedural category meshes and SPD point sets", formatter_class=fmt)
+    p = sub.add_parser("meshes", help="write category instances (procedural, a mesh folder, ShapeNetCore) and SPD "
+                       "point sets", formatter_class=fmt)
     p.add_argument("--category", default="all", help="a category of the set, or all")
     p.add_argument("--config", default=None, help="a config whose data.categories is the set (default: the six "
                    "NOCS categories)")

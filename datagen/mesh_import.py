@@ -43,9 +43,9 @@ import numpy as np
 import trimesh
 
 from common.errors import UserError
+from datagen.categories import MAX_FACES
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl")
-MAX_FACES = 200_000  # default of a category's max_faces: the faces rendered of one instance, all parts together
 MERGE_TOLERANCE = 1e-6  # of the file's box diagonal: vertices closer than this are one
 
 

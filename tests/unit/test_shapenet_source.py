@@ -124,3 +124,13 @@ def test_a_described_category_serves_records_and_makes_no_instance(tmp_path):
     with pytest.raises(UserError, match=r"exactly one of"):
         resolve_categories((CategoryEntry(name="crate", symmetry="none", size=(0.2, 0.3)),))
     assert not (tmp_path / "lib").exists()
+
+
+def test_max_faces_comes_from_category_yaml_or_the_entry(tmp_path):
+    from tests.category_meshes import write_crate_folder
+
+    folder = write_crate_folder(tmp_path / "crate", max_faces=5000)
+    assert resolve_categories((CategoryEntry(meshes=str(folder)),))["crate"].max_faces == 5000
+    assert resolve_categories((CategoryEntry(meshes=str(folder), max_faces=300),))["crate"].max_faces == 300
+    with pytest.raises(UserError, match=r"category.yaml: key 'max_faces' must be an integer >= 100"):
+        resolve_categories((CategoryEntry(meshes=str(write_crate_folder(tmp_path / "c2", max_faces=5))),))
