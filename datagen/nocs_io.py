@@ -34,6 +34,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from common import safe_pickle
 from common.errors import UserError
 from common.fileio import ensure_dir
 
@@ -312,8 +313,7 @@ def read_label(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise UserError(f"label file missing: {path}")
-    with path.open("rb") as fh:
-        return pickle.load(fh)
+    return safe_pickle.load(path)  # plain data only: a file from others never runs code
 
 
 def read_gt_info(path: str | Path) -> dict:

@@ -47,6 +47,7 @@ import yaml
 from common.configtools import config_hash, to_dict
 from common.errors import UserError
 from common.fileio import atomic_pickle, atomic_write_text, ensure_dir
+from common.locks import FolderLock
 from datagen import nocs_io
 from datagen.categories import NOCS, SPLITS
 from datagen.dataset_config import DatasetConfig, load_dataset_config
@@ -463,7 +464,6 @@ def render_shard(config: str | Path | DatasetConfig, shard: int, num_shards: int
     split's frame count. workers: rendering processes. seed: overrides the config's seed.
     split: render only this split. Returns the manifests written (one per split).
     """
-    from tqdm import tqdm
 
     if num_shards < 1 or not 0 <= shard < num_shards:
         raise UserError(f"--shard must be in [0, --num-shards = {num_shards}), got {shard}")
@@ -481,6 +481,16 @@ def render_shard(config: str | Path | DatasetConfig, shard: int, num_shards: int
 
         list_backgrounds(cfg.background.images)
     root = ensure_dir(out)
+    # one writer a shard: shards render side by side, a second process on the same shard stops at once
+    with FolderLock(root, f"shard {shard} of {num_shards} of the dataset",
+                    name=f".lock-shard-{shard:04d}-of-{num_shards:04d}"):
+        return _render_owned(cfg, root, library, pools, splits, shard, num_shards, workers)
+
+
+def _render_owned(cfg: DatasetConfig, root: Path, library: MeshLibrary, pools: dict, splits: list[str], shard: int,
+                  num_shards: int, workers: int) -> list[dict]:
+    from tqdm import tqdm
+
     chash = content_hash(cfg, pools)
     _shared_files(cfg, root, library, pools, splits, chash)
 

@@ -24,12 +24,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import pickle
 import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common import safe_pickle
 from common.errors import UserError
 from datagen import nocs_io
 from datagen.dataset_config import DatasetConfig
@@ -65,7 +65,7 @@ def _file_problem(suffix: str, data: bytes) -> str | None:
         return png_problem(data)
     try:
         if suffix == nocs_io.LABEL_FILE:
-            label = pickle.loads(data)
+            label = safe_pickle.loads(data, "label")
             missing = [k for k in LABEL_KEYS if k not in label]
             return f"label has no {missing[0]}" if missing else None
         if suffix.endswith(".json"):
@@ -80,6 +80,8 @@ def _file_problem(suffix: str, data: bytes) -> str | None:
             import numpy as np
 
             np.load(io.BytesIO(data), allow_pickle=False)
+    except safe_pickle.UnsafePickle as e:  # a payload: named, never run
+        return str(e)
     except Exception as e:  # each parser has its own error types; the kind is what the user needs
         return f"does not parse ({type(e).__name__})"
     return None

@@ -13,6 +13,7 @@ import argparse
 import sys
 
 from common.errors import run_cli
+from common.locks import FolderLock
 
 
 def _model_summary(args: argparse.Namespace) -> None:
@@ -54,6 +55,7 @@ def _train(args: argparse.Namespace) -> None:
     cfg = load_pipeline_config(args.config, args.set)
     run_dir = Path(args.out or Path("runs") / cfg.name)
     d = ddp.init_from_env(resolve_device(cfg.train.device))  # under torchrun: rank 0 makes and writes the files
+    lock = FolderLock(run_dir, "run folder").acquire() if d.is_main else None  # torchrun's ranks: one writer
     try:
         if d.is_main:
             ensure_meshes(cfg)
@@ -68,6 +70,8 @@ def _train(args: argparse.Namespace) -> None:
             print(f"trained {res.epochs} epochs; checkpoint {res.checkpoint}"
                   + (f" ({d.world} processes)" if d.active else ""))
     finally:
+        if lock is not None:
+            lock.release()
         ddp.shutdown(d)
 
 
@@ -84,7 +88,8 @@ def _eval(args: argparse.Namespace) -> None:
     priors, how = ensure_priors(cfg)
     done = run_dir / "train_done.json"
     facts = json.loads(done.read_text()) if done.is_file() else {}
-    data = evaluate_run(cfg, run_dir, priors, how, facts, checkpoint=ckpt)
+    with FolderLock(run_dir, "run folder"):
+        data = evaluate_run(cfg, run_dir, priors, how, facts, checkpoint=ckpt)
     print(json.dumps({k: data[k] for k in ("published", "corrected", "images")}, indent=1))
 
 
@@ -103,6 +108,7 @@ def _train_detector(args: argparse.Namespace) -> None:
         raise UserError(f"{args.config} has no detector: section")
     run_dir = Path(args.out or Path("runs") / cfg.name)
     d = ddp.init_from_env(resolve_device(cfg.detector.device))
+    lock = FolderLock(run_dir, "run folder").acquire() if d.is_main else None  # torchrun's ranks: one writer
     try:
         if d.is_main:
             save_config(cfg, run_dir / "config.yaml")
@@ -111,6 +117,8 @@ def _train_detector(args: argparse.Namespace) -> None:
             print(f"trained the detector {res.epochs} epochs; checkpoint {res.checkpoint}"
                   + (f" ({d.world} processes)" if d.active else ""))
     finally:
+        if lock is not None:
+            lock.release()
         ddp.shutdown(d)
 
 

@@ -36,6 +36,7 @@ import torch
 from common.configtools import config_hash, save_config, to_dict
 from common.errors import UserError
 from common.fileio import atomic_write, atomic_write_text, ensure_dir
+from common.locks import FolderLock
 from pipelines.config import PipelineConfig, load_pipeline_config
 
 
@@ -133,6 +134,11 @@ def run_train_eval(config: str | Path, out: str | Path | None = None, workers: i
                    overrides: tuple[str, ...] | list[str] = ()) -> Path:
     cfg = load_pipeline_config(config, overrides)
     run_dir = ensure_dir(out or Path("runs") / cfg.name)
+    with FolderLock(run_dir, "run folder"):  # one writer: a second run into this folder stops at once
+        return _train_eval(cfg, run_dir, workers, progress)
+
+
+def _train_eval(cfg: PipelineConfig, run_dir: Path, workers: int, progress: bool) -> Path:
     save_config(cfg, run_dir / "config.yaml")
     t_all = time.perf_counter()
 

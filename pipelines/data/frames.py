@@ -16,13 +16,13 @@ says to re-render it.
 from __future__ import annotations
 
 import json
-import pickle
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from common import safe_pickle
 from common.errors import UserError
 from datagen.categories import NOCS, CategorySet
 from datagen.nocs_io import FORMAT, decode_coord, read_color, read_coord_bgr, read_depth, read_label, read_mask
@@ -47,12 +47,7 @@ class FrameSource:
 def _read_pickle(path: Path, what: str) -> Any:
     if not path.is_file():
         raise UserError(f"{what} not found: {path}")
-    with path.open("rb") as fh:
-        try:
-            return pickle.load(fh)
-        except UnicodeDecodeError:  # Python 2 pickles of the original NOCS tools
-            fh.seek(0)
-            return pickle.load(fh, encoding="latin1")
+    return safe_pickle.load(path)  # plain data only: a file from others never runs code
 
 
 def _read_list(path: Path) -> tuple[str, ...]:

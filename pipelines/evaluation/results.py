@@ -16,13 +16,13 @@ The JSON written by :func:`evaluate_results` holds fractions in [0, 1] (not perc
 from __future__ import annotations
 
 import json
-import pickle
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from common import safe_pickle
 from common.errors import UserError
 from common.fileio import atomic_pickle, atomic_write_text
 from datagen.categories import NOCS, CategorySet
@@ -31,13 +31,10 @@ from pipelines.evaluation.metrics import NOCSMetrics, check_result, evaluate
 
 def _load_one(path: Path) -> dict[str, Any]:
     try:
-        with open(path, "rb") as f:
-            # latin1 reads NOCS's Python 2 pickles (numpy arrays inside) and changes nothing for Python 3 ones
-            obj = pickle.load(f, encoding="latin1")
+        data = path.read_bytes()
     except OSError as e:
         raise UserError(f"cannot read results file {path}: {e.strerror}") from None
-    except Exception as e:  # unpickling raises many types for a corrupt file
-        raise UserError(f"results file {path} is not a readable pickle ({type(e).__name__}: {e})") from None
+    obj = safe_pickle.loads(data, f"results file {path}")  # plain data only: a file from others never runs code
     if not isinstance(obj, Mapping):
         raise UserError(f"results file {path} holds a {type(obj).__name__}, expected a dict")
     try:

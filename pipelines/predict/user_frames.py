@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from common import safe_pickle
 from common.errors import UserError
 from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from datagen.categories import NOCS_NAMES, CategorySet
@@ -219,16 +220,16 @@ def _ground_truth(prefix: Path, n_models: dict) -> dict:
 
 def _object_models(root: Path) -> dict:
     """model_id -> points of every ``obj_models/*.pkl`` at the input's root (GT sizes; mugs in the mug frame)."""
-    import pickle
-
     models = {}
     for p in sorted((root / "obj_models").glob("*.pkl")) if (root / "obj_models").is_dir() else []:
         if p.name == "mug_meta.pkl":
             continue
         try:
-            models.update(pickle.loads(p.read_bytes()))
-        except Exception:  # not a models file: sizes then come from the label
-            continue
+            models.update(safe_pickle.load(p))
+        except safe_pickle.UnsafePickle:  # a payload: refused with its one line, never run
+            raise
+        except (UserError, TypeError, ValueError):
+            continue  # not a models file: sizes then come from the label
     return models
 
 

@@ -22,6 +22,8 @@ and what rank 0 alone does); ``train.batch_size`` is the global batch.
 from __future__ import annotations
 
 import csv
+import pickle
+import re
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -116,7 +118,13 @@ def read_checkpoint(path: str | Path) -> dict:
     if not path.is_file():
         raise UserError(f"checkpoint not found: {path}")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        # weights_only: tensors, and dicts / lists / tuples of str, int, float, bool and None (what this project's
+        # checkpoints hold); any other global (the way a pickle runs code) is refused before it runs
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        found = re.search(r"GLOBAL ([\w.]+) was not an allowed", str(e))
+        raise UserError(f"checkpoint {path} needs {found.group(1) if found else 'a global'} to load, beyond the "
+                        f"tensors and plain data of a checkpoint; it was not loaded and none of its code ran") from None
     except Exception as e:  # torch raises several types for a damaged file
         raise UserError(f"checkpoint does not load: {path} ({type(e).__name__})") from None
     if not isinstance(state, dict) or "model_config" not in state or "model" not in state:
