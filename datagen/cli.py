@@ -5,6 +5,7 @@
     datagen render --config configs/tiny.yaml --shard 0 --num-shards 1 --out data/tiny
     datagen render --config configs/bench.yaml --shard auto --out data/bench   # in a Slurm array task
     datagen verify --config configs/tiny.yaml --out data/tiny
+    datagen export --format bop --dataset data/tiny --out data/tiny_bop   # or --format coco
 
 Importing this module never parses arguments; handlers import their stage lazily.
 """
@@ -85,6 +86,13 @@ def _verify(args: argparse.Namespace) -> int:
     return 0 if report.ok else 1
 
 
+def _export(args: argparse.Namespace) -> None:
+    from datagen.export import export_dataset
+
+    out = export_dataset(args.format, args.dataset, args.out, tuple(args.split or ()), args.overwrite, args.meshes)
+    print(f"wrote {out} ({args.format})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="datagen", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -136,6 +144,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--remove-incomplete", action="store_true", help="delete the files of incomplete frames, so that "
                    "re-running their shards renders them again")
     p.set_defaults(func=_verify)
+
+    p = sub.add_parser("export", help="a rendered dataset in BOP's layout or as COCO instance annotations, into a "
+                       "new folder", formatter_class=fmt)
+    p.add_argument("--format", required=True, help="bop or coco")
+    p.add_argument("--dataset", required=True, help="the rendered dataset's folder (only read)")
+    p.add_argument("--out", required=True, help="the destination: a new or empty folder")
+    p.add_argument("--split", action="append", default=None, help="a split to export (repeatable; default: all)")
+    p.add_argument("--meshes", default=None, help="bop: the mesh library, where it is no longer at the "
+                   "datagen_config.yaml's data.meshes")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
+    p.set_defaults(func=_export)
     return parser
 
 

@@ -675,6 +675,50 @@ class SceneRenderer:
             self._r = None
 
 
+class AloneRenderer:
+    """Library instances rendered one at a time, each alone, into a frame widened by a margin: their amodal
+    silhouettes, the part outside the frame included (BOP's ``mask`` and ``px_count_all``, ``bbox_obj``).
+
+    The canvas is (H + 2 my) x (W + 2 mx) with the frame at offset (mx, my); double-sided parts draw both sides
+    as in the frames (``load_instance_assets``), so a silhouette covers what the frame's renderer draws."""
+
+    def __init__(self, intr: Intrinsics, library, margin: tuple[int, int] | None = None, znear: float = 0.05,
+                 zfar: float = 20.0):
+        self.intr, self.library = intr, library
+        self.mx, self.my = margin if margin is not None else (intr.width, intr.height)
+        self._r = pyrender.OffscreenRenderer(intr.width + 2 * self.mx, intr.height + 2 * self.my)
+        self._scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0])
+        cam = pyrender.IntrinsicsCamera(intr.fx, intr.fy, intr.cx + self.mx + 0.5, intr.cy + self.my + 0.5,
+                                        znear=znear, zfar=zfar)
+        self._scene.add(cam, pose=GL_T_CV)  # the camera frame is the world
+        self._cache: dict[str, InstanceAssets] = {}
+
+    def silhouette(self, meta, cam_T_obj: np.ndarray) -> np.ndarray:
+        """(H + 2 my, W + 2 mx) bool: the instance ``meta`` at ``cam_T_obj`` = [sR | t] (NOCS units -> camera)."""
+        cam_T_obj = np.asarray(cam_T_obj, dtype=np.float64)
+        if cam_T_obj.shape != (4, 4):
+            raise ValueError(f"cam_T_obj must be (4, 4), got {cam_T_obj.shape}")
+        a = self._cache.get(meta.model_id)
+        if a is None:
+            a = self._cache[meta.model_id] = load_instance_assets(self.library, meta)
+        nodes = [self._scene.add(mesh, pose=cam_T_obj) for _, mesh in a.nocs]
+        try:
+            depth = self._r.render(self._scene, flags=pyrender.RenderFlags.DEPTH_ONLY)
+        finally:
+            for n in nodes:
+                self._scene.remove_node(n)
+        return np.asarray(depth) > 0
+
+    def crop(self, large: np.ndarray) -> np.ndarray:
+        """The frame's part of a silhouette."""
+        return large[self.my:self.my + self.intr.height, self.mx:self.mx + self.intr.width]
+
+    def close(self) -> None:
+        if self._r is not None:
+            self._r.delete()
+            self._r = None
+
+
 def _count_and_box(mask: np.ndarray) -> tuple[int, tuple[int, int, int, int]]:
     """Pixel count and BOP box (x, y, w, h) of a boolean mask; (-1, -1, -1, -1) when empty."""
     n = int(mask.sum())
