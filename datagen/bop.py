@@ -47,7 +47,7 @@ import numpy as np
 from tqdm import tqdm
 
 from common.errors import UserError
-from common.fileio import ensure_dir
+from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from datagen import nocs_io
 from datagen.export import Dataset
 
@@ -68,12 +68,18 @@ def find_library(ds: Dataset, meshes: str | None):
 
 
 def _json(path: Path, data) -> None:
-    path.write_text(json.dumps(data, indent=1, sort_keys=False) + "\n")
+    atomic_write_text(path, json.dumps(data, indent=1) + "\n")
 
 
 def _png(path: Path, img: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), img):
-        raise UserError(f"cannot write {path}")
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise UserError(f"cannot encode {path}")
+    _bytes(path, buf.tobytes())
+
+
+def _bytes(path: Path, data: bytes) -> None:
+    atomic_write(path, lambda p: p.write_bytes(data))
 
 
 def _box(mask: np.ndarray, dx: int = 0, dy: int = 0) -> list[int]:
@@ -119,14 +125,20 @@ def instances(ds: Dataset, library) -> dict:
     return metas
 
 
-def write_models(ds: Dataset, out: Path, library, metas: dict) -> dict[str, int]:
+def object_ids(metas, categories) -> dict[str, int]:
+    """BOP's object id of each instance: 1.. in class id order, then model id (the same in every shard)."""
+    order = sorted(metas, key=lambda m: (categories.class_id(m.category), m.model_id))
+    return {m.model_id: k + 1 for k, m in enumerate(order)}
+
+
+def write_models(categories, out: Path, library, metas: dict) -> dict[str, int]:
     """models/ and obj_categories.json for the instances ``metas``; {model id: obj id}."""
     import trimesh
 
     if not metas:
         raise UserError(f"mesh library {library.root} holds none of the dataset's instances")
-    order = sorted(metas.values(), key=lambda m: (ds.categories.class_id(m.category), m.model_id))
-    ids = {m.model_id: k + 1 for k, m in enumerate(order)}
+    ids = object_ids(metas.values(), categories)
+    order = sorted(metas.values(), key=lambda m: ids[m.model_id])
     models = ensure_dir(out / "models")
     info, cats = {}, {}
     for m in order:
@@ -145,8 +157,8 @@ def write_models(ds: Dataset, out: Path, library, metas: dict) -> dict[str, int]
         info[str(ids[m.model_id])] = {
             "diameter": _diameter(v_mm), "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
             "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2]),
-            **_symmetries(ds.categories[m.category].symmetry.folds)}
-        cats[str(ids[m.model_id])] = {"category": m.category, "class_id": ds.categories.class_id(m.category),
+            **_symmetries(categories[m.category].symmetry.folds)}
+        cats[str(ids[m.model_id])] = {"category": m.category, "class_id": categories.class_id(m.category),
                                       "model_id": m.model_id, "synset": m.synset}
     _json(models / "models_info.json", info)
     _json(out / "obj_categories.json", cats)
@@ -163,6 +175,11 @@ def _library_split(ds: Dataset, split: str) -> str:
         return split
 
 
+def camera_json(K: dict) -> dict:
+    return {"cx": K["cx"], "cy": K["cy"], "depth_scale": 1.0, "fx": K["fx"], "fy": K["fy"], "height": K["height"],
+            "width": K["width"]}
+
+
 def write_bop(ds: Dataset, out: Path, meshes: str | None = None, progress: bool = True) -> None:
     """The BOP layout of ``ds`` into ``out`` (see the module doc)."""
     from datagen.render import AloneRenderer
@@ -170,13 +187,10 @@ def write_bop(ds: Dataset, out: Path, meshes: str | None = None, progress: bool 
 
     library = find_library(ds, meshes)
     metas = instances(ds, library)
-    ids = write_models(ds, out, library, metas)
+    ids = write_models(ds.categories, out, library, metas)
     K = ds.intrinsics
-    _json(out / "camera.json", {"cx": K["cx"], "cy": K["cy"], "depth_scale": 1.0, "fx": K["fx"], "fy": K["fy"],
-                                "height": K["height"], "width": K["width"]})
-    cam_K = [K["fx"], 0.0, K["cx"], 0.0, K["fy"], K["cy"], 0.0, 0.0, 1.0]
+    _json(out / "camera.json", camera_json(K))
     alone = AloneRenderer(Intrinsics(int(K["width"]), int(K["height"]), K["fx"], K["fy"], K["cx"], K["cy"]), library)
-    targets = []
     try:
         for split, prefixes in ds.frames.items():
             scenes: dict[int, list[tuple[int, str]]] = {}
@@ -186,42 +200,38 @@ def write_bop(ds: Dataset, out: Path, meshes: str | None = None, progress: bool 
             for scene_id, frames in tqdm(sorted(scenes.items()), desc=f"bop {split}", unit="scene",
                                          disable=not progress, leave=False):
                 d = out / split / f"{scene_id:06d}"
-                for sub in ("rgb", "depth", "mask", "mask_visib"):
-                    ensure_dir(d / sub)
-                cams, gts, infos = {}, {}, {}
+                entries = {}
                 for im_id, prefix in frames:
                     src = ds.root / prefix
-                    gt, info = _frame(src, d, im_id, ids, metas, alone)
-                    cams[str(im_id)] = {"cam_K": cam_K, "depth_scale": 1.0}
-                    gts[str(im_id)], infos[str(im_id)] = gt, info
-                    if split == "val":
-                        for obj_id in sorted({g["obj_id"] for g in gt}):
-                            targets.append({"im_id": im_id, "inst_count": sum(g["obj_id"] == obj_id for g in gt),
-                                            "obj_id": obj_id, "scene_id": scene_id})
-                _json(d / "scene_camera.json", cams)
-                _json(d / "scene_gt.json", gts)
-                _json(d / "scene_gt_info.json", infos)
+                    objects = nocs_io.read_gt_info(f"{src}_gt_info.json")["objects"]
+                    entries[im_id] = write_frame(d, im_id, Path(f"{src}_color.png").read_bytes(),
+                                                 Path(f"{src}_depth.png").read_bytes(),
+                                                 nocs_io.read_depth(f"{src}_depth.png"),
+                                                 nocs_io.read_mask(f"{src}_mask.png"), objects, ids, metas, alone,
+                                                 K, f"{src}_gt_info.json", fragment=False)
+                write_scene(d, entries)
     finally:
         alone.close()
-    if "val" in ds.frames:
-        _json(out / "test_targets_bop19.json", targets)
+    write_targets(out)
 
 
-def _frame(src: Path, d: Path, im_id: int, ids: dict, metas: dict, alone) -> tuple[list, list]:
-    """One frame's images, masks, scene_gt and scene_gt_info entries."""
+def write_frame(d: Path, im_id: int, color_png: bytes, depth_png: bytes, depth: np.ndarray, inst: np.ndarray,
+                objects: list[dict], ids: dict, metas: dict, alone, K: dict, where: str, fragment: bool = True,
+                summary: dict | None = None) -> dict:
+    """One frame into scene folder ``d``: rgb/, depth/, mask/, mask_visib/ and its entries of the scene's three JSON
+    files, returned; with ``fragment`` also kept in ``d/.frames/IMID.json``, written last (the frame is whole)."""
     name = f"{im_id:06d}"
-    (d / "rgb" / f"{name}.png").write_bytes(Path(f"{src}_color.png").read_bytes())
-    (d / "depth" / f"{name}.png").write_bytes(Path(f"{src}_depth.png").read_bytes())
-    depth = nocs_io.read_depth(f"{src}_depth.png")
-    inst = nocs_io.read_mask(f"{src}_mask.png")
+    for sub in ("rgb", "depth", "mask", "mask_visib"):
+        ensure_dir(d / sub)
+    _bytes(d / "rgb" / f"{name}.png", color_png)
+    _bytes(d / "depth" / f"{name}.png", depth_png)
     # the objects of the set's categories that the frame shows (one with no visible pixel has no pose on disk)
-    objects = [o for o in nocs_io.read_gt_info(f"{src}_gt_info.json")["objects"] if o["class_id"] > 0
-               and "cam_T_obj" in o]
+    objects = [o for o in objects if o["class_id"] > 0 and "cam_T_obj" in o]
     gts, infos = [], []
     for k, o in enumerate(objects):
         meta = metas.get(o["model_id"])
         if meta is None:
-            raise UserError(f"{src}_gt_info.json: instance {o['model_id']} is not in the mesh library")
+            raise UserError(f"{where}: instance {o['model_id']} is not in the mesh library")
         cam_T_obj = np.asarray(o["cam_T_obj"], np.float64)
         s = float(np.linalg.norm(cam_T_obj[:3, 0]))
         R, t = cam_T_obj[:3, :3] / s, cam_T_obj[:3, 3].copy()
@@ -238,4 +248,45 @@ def _frame(src: Path, d: Path, im_id: int, ids: dict, metas: dict, alone) -> tup
         infos.append({"bbox_obj": _box(large, alone.mx, alone.my), "bbox_visib": _box(visib),
                       "px_count_all": n_all, "px_count_valid": int((amodal & (depth > 0)).sum()),
                       "px_count_visib": n_visib, "visib_fract": n_visib / n_all if n_all else 0.0})
-    return gts, infos
+    entry = {"scene_camera": {"cam_K": [K["fx"], 0.0, K["cx"], 0.0, K["fy"], K["cy"], 0.0, 0.0, 1.0],
+                              "depth_scale": 1.0}, "scene_gt": gts, "scene_gt_info": infos}
+    if fragment:  # with the frame's summary for the render's manifest (not part of BOP's files)
+        atomic_write_text(ensure_dir(d / FRAGMENTS) / f"{name}.json", json.dumps(entry | {"summary": summary}) + "\n")
+    return entry
+
+
+def frame_summary(d: Path, im_id: int) -> dict:
+    """The render summary a rendered frame's fragment keeps."""
+    return json.loads((d / FRAGMENTS / f"{im_id:06d}.json").read_text())["summary"]
+
+
+FRAGMENTS = ".frames"  # a scene folder's per-frame entries while it is rendered (datagen render)
+
+
+def frame_done(d: Path, im_id: int) -> bool:
+    """Whether a frame rendered into scene folder ``d`` is whole (its fragment, written last, is there)."""
+    return (d / FRAGMENTS / f"{im_id:06d}.json").is_file()
+
+
+def write_scene(d: Path, entries: dict[int, dict] | None = None) -> None:
+    """A scene folder's scene_camera.json, scene_gt.json and scene_gt_info.json from ``entries`` (image id ->
+    write_frame's entry), or from the fragments its rendered frames left."""
+    if entries is None:
+        entries = {int(p.stem): json.loads(p.read_text()) for p in sorted((d / FRAGMENTS).glob("*.json"))}
+    ids = sorted(entries)
+    for key in ("scene_camera", "scene_gt", "scene_gt_info"):  # (a fragment's summary is not BOP's)
+        atomic_write_text(d / f"{key}.json", json.dumps({str(i): entries[i][key] for i in ids}, indent=1) + "\n")
+
+
+def write_targets(out: Path) -> None:
+    """test_targets_bop19.json: the val split's (image, object) targets, from its scenes' scene_gt.json."""
+    targets = []
+    val = out / "val"
+    if not val.is_dir():
+        return
+    for d in sorted(p for p in val.iterdir() if (p / "scene_gt.json").is_file()):
+        for im, gts in sorted(json.loads((d / "scene_gt.json").read_text()).items(), key=lambda x: int(x[0])):
+            for obj_id in sorted({g["obj_id"] for g in gts}):
+                targets.append({"im_id": int(im), "inst_count": sum(g["obj_id"] == obj_id for g in gts),
+                                "obj_id": obj_id, "scene_id": int(d.name)})
+    atomic_write_text(out / "test_targets_bop19.json", json.dumps(targets, indent=1) + "\n")

@@ -209,9 +209,14 @@ class OutputConfig:
     png_compression: int = 1  # 0..9 (cv2.IMWRITE_PNG_COMPRESSION); 1 is fast and still lossless
     float_nocs: bool = False  # also write _nocs.npy: (H, W, 3) float32 NOCS, NaN off-instance
     handle_min_pixels: int = 20  # a mug's handle counts as visible with at least this many pixels
+    # nocs: the NOCS layout; bop: BOP's layout alone, in <out>/bop (datagen/bop.py); both. Left out: nocs, and the
+    # written config (its hash) is as it was
+    format: str = field(default="nocs", metadata={"omit_default": True})
 
     def __post_init__(self) -> None:
         p = "data.output."
+        if self.format not in ("nocs", "bop", "both"):
+            raise ValueError(f"data.output.format must be nocs, bop or both, got {self.format!r}")
         _check(p + "png_compression", 0 <= self.png_compression <= 9, "in [0, 9]", self.png_compression)
         _check(p + "handle_min_pixels", self.handle_min_pixels >= 1, ">= 1", self.handle_min_pixels)
 

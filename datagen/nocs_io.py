@@ -186,8 +186,7 @@ def _npy_bytes(a: np.ndarray) -> bytes:
 def encode_frame(frame: FrameData, png_compression: int = 1) -> dict[str, bytes]:
     """The bytes of every file of a frame, keyed by suffix (insertion order: the label last)."""
     files = {
-        "color.png": _png(frame.color[:, :, ::-1], png_compression, rle=True),
-        "depth.png": _png(frame.depth_mm, png_compression),
+        **encode_frame_images(frame, png_compression),
         "mask.png": _png(frame.mask, png_compression, rle=True),
         "coord.png": _png(frame.coord[:, :, ::-1], png_compression, rle=True),
         "meta.txt": "".join(f"{i} {c} {s} {m}\n" for i, c, s, m in frame.meta).encode(),
@@ -200,6 +199,12 @@ def encode_frame(frame: FrameData, png_compression: int = 1) -> dict[str, bytes]
     # protocol 2: readable by the Python 2 NOCS tools as well as by SPD's code
     files[LABEL_FILE] = pickle.dumps(frame.label, protocol=2)
     return files
+
+
+def encode_frame_images(frame: FrameData, png_compression: int = 1) -> dict[str, bytes]:
+    """The colour and depth files of a frame alone, the same bytes as ``encode_frame``'s."""
+    return {"color.png": _png(frame.color[:, :, ::-1], png_compression, rle=True),
+            "depth.png": _png(frame.depth_mm, png_compression)}
 
 
 def remove_temporaries(prefix: str | Path) -> int:

@@ -108,6 +108,8 @@ class FrameMaker:
         self.renderer = SceneRenderer(self.intr, cfg.camera.znear, cfg.camera.zfar, self.library)
         self._layouts: OrderedDict[tuple[str, int], Layout] = OrderedDict()
         self._bg_cache: OrderedDict[int, tuple] = OrderedDict()
+        self._alone = None  # BOP's silhouettes (datagen.render.AloneRenderer), made when first needed
+        self._bop_ids: dict[str, int] | None = None
 
     def layout(self, split: str, index: int) -> Layout:
         """Layout ``index`` of ``split`` (cached: the frames of a folder share it)."""
@@ -206,15 +208,53 @@ class FrameMaker:
               times: dict[str, float]) -> dict:
         """Encodes and writes a made frame (``make``); returns its summary (with stage times). Reads only
         ``frame``: another thread may run it while this maker makes the next frame."""
+        fmt = self.cfg.output.format
+        summary = frame_summary(frame.gt_info, frame.label)
         t = time.perf_counter()
-        files = nocs_io.encode_frame(frame, self.cfg.output.png_compression)
+        if fmt == "bop":  # the colour and depth images alone
+            files = nocs_io.encode_frame_images(frame, self.cfg.output.png_compression)
+        else:
+            files = nocs_io.encode_frame(frame, self.cfg.output.png_compression)
         times["encode"] = time.perf_counter() - t
         t = time.perf_counter()
-        prefix = nocs_io.frame_prefix(root, split, index)
-        nocs_io.remove_temporaries(prefix)
-        nocs_io.write_encoded(prefix, files)
+        if fmt != "bop":
+            prefix = nocs_io.frame_prefix(root, split, index)
+            nocs_io.remove_temporaries(prefix)
+            nocs_io.write_encoded(prefix, files)
         times["write"] = time.perf_counter() - t
-        return frame_summary(frame.gt_info, frame.label) | {"times": times}
+        if fmt != "nocs":
+            t = time.perf_counter()
+            self._bop_frame(root, split, index, frame, files, summary)
+            times["bop"] = time.perf_counter() - t
+        return summary | {"times": times}
+
+    def _bop_frame(self, root, split: str, index: int, frame: nocs_io.FrameData, files: dict, summary: dict) -> None:
+        """The frame in BOP's layout under ``root/bop`` (datagen/bop.py), its amodal masks rendered alone."""
+        from datagen import bop
+        from datagen.render import AloneRenderer
+
+        if self._alone is None:
+            self._alone = AloneRenderer(self.intr, self.library)
+        if self._bop_ids is None:
+            self._bop_ids = bop.object_ids(self.metas.values(), self.cfg.category_set)
+        bop.write_frame(bop_scene(root, split, index), index % nocs_io.FRAMES_PER_FOLDER, files["color.png"],
+                        files["depth.png"], frame.depth_mm, frame.mask, frame.gt_info["objects"], self._bop_ids,
+                        self.metas, self._alone, self.intr.to_json(), frame.gt_info["frame"], summary=summary)
+
+
+def bop_scene(root: str | Path, split: str, index: int) -> Path:
+    """The BOP scene folder of frame ``index`` of a split rendered with data.output.format bop or both."""
+    return Path(root) / "bop" / split / f"{index // nocs_io.FRAMES_PER_FOLDER:06d}"
+
+
+def _frame_done(cfg: DatasetConfig, root: Path, split: str, i: int, extras: tuple[str, ...]) -> bool:
+    """Whether frame i is whole in every layout the config writes."""
+    from datagen.bop import frame_done
+
+    fmt = cfg.output.format
+    if fmt != "bop" and not nocs_io.is_frame_complete(nocs_io.frame_prefix(root, split, i), extras):
+        return False
+    return fmt == "nocs" or frame_done(bop_scene(root, split, i), i % nocs_io.FRAMES_PER_FOLDER)
 
 
 def frame_summary(gt_info: dict, label: dict | None = None) -> dict:
@@ -392,6 +432,12 @@ def _shared_files(cfg: DatasetConfig, root: Path, library: MeshLibrary, pools: d
         atomic_write_text(path, json.dumps(ident, indent=1, sort_keys=True) + "\n")
     intr = Intrinsics.from_config(cfg.camera)
     atomic_write_text(root / "intrinsics.json", json.dumps(intr.to_json(), indent=1) + "\n")
+    if cfg.output.format != "nocs":  # BOP's shared files: camera.json, models/, obj_categories.json
+        from datagen import bop
+
+        metas = {m.model_id: m for s in sorted(pools) for m in pools[s]}
+        bop.write_models(cfg.category_set, root / "bop", library, metas)
+        atomic_write_text(root / "bop" / "camera.json", json.dumps(bop.camera_json(intr.to_json()), indent=1) + "\n")
     atomic_write_text(root / "datagen_config.yaml", yaml.safe_dump({"data": to_dict(cfg)}, sort_keys=False))
     if not cfg.category_set.same_as(NOCS):  # class id k + 1 = entry k; absent: the NOCS six as built in
         atomic_write_text(root / "categories.json", json.dumps(cfg.category_set.describe(), indent=1) + "\n")
@@ -499,7 +545,7 @@ def _render_owned(cfg: DatasetConfig, root: Path, library: MeshLibrary, pools: d
     for s in splits:
         owned = owned_frames(cfg.splits[s].frames, shard, num_shards)
         _remove_temporaries(root, s, owned)
-        todo = [i for i in owned if not nocs_io.is_frame_complete(nocs_io.frame_prefix(root, s, i), extras)]
+        todo = [i for i in owned if not _frame_done(cfg, root, s, i, extras)]
         plan[s] = (owned, todo)
     total = sum(len(t) for _, t in plan.values())
     jobs = [g for s in splits for g in _groups(s, plan[s][1])]
@@ -520,6 +566,10 @@ def _render_owned(cfg: DatasetConfig, root: Path, library: MeshLibrary, pools: d
             name = nocs_io.frame_name(s, i)
             if name in done:
                 summaries.append(done[name])
+            elif cfg.output.format == "bop":  # the summary its BOP fragment keeps
+                from datagen.bop import frame_summary as bop_summary
+
+                summaries.append(bop_summary(bop_scene(root, s, i), i % nocs_io.FRAMES_PER_FOLDER))
             else:
                 summaries.append(frame_summary(nocs_io.read_gt_info(f"{root / name}_gt_info.json")))
         layouts = {r["layout"]: r for r in summaries}
@@ -548,4 +598,13 @@ def _render_owned(cfg: DatasetConfig, root: Path, library: MeshLibrary, pools: d
         atomic_write_text(root / "manifests" / f"{s}_shard-{shard:04d}-of-{num_shards:04d}.json",
                           json.dumps(manifest, indent=1) + "\n")
         manifests.append(manifest)
+    if cfg.output.format != "nocs":  # each scene folder's JSON from its frames' fragments, then the val targets
+        from datagen import bop
+
+        for s in splits:
+            for scene in sorted({i // nocs_io.FRAMES_PER_FOLDER for i in plan[s][0]}):
+                d = bop_scene(root, s, scene * nocs_io.FRAMES_PER_FOLDER)
+                if d.is_dir():
+                    bop.write_scene(d)
+        bop.write_targets(root / "bop")
     return manifests

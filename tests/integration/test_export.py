@@ -173,3 +173,23 @@ def test_bad_export_input_is_one_line_each(tiny_dataset, tmp_path):
                  ["--format", "bop", "--dataset", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")]):
         proc = subprocess.run([sys.executable, "-m", "datagen.cli", "export", *args], capture_output=True, text=True)
         assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and proc.stderr.startswith("error:")
+
+
+@pytest.mark.parametrize("fmt", ["both", "bop"])
+def test_datagen_render_writes_bop_directly_as_the_export_writes_it(fmt, tiny_config, tiny_dataset, bop, tmp_path):
+    """data.output.format both / bop: the BOP layout in <out>/bop while rendering, file for file what `datagen
+    export` makes of the NOCS frames; bop alone writes no NOCS frame; a second run renders nothing again."""
+    import dataclasses
+
+    from datagen.shards import render_shard
+
+    cfg = dataclasses.replace(tiny_config, output=dataclasses.replace(tiny_config.output, format=fmt))
+    out = tmp_path / "frames"
+    render_shard(cfg, shard=0, num_shards=1, out=out)
+    mine = {k: v for k, v in _digest(out / "bop").items() if "/.frames/" not in k}
+    assert mine == _digest(bop)
+    nocs_frames = list(out.glob("*/0000*/*_label.pkl"))
+    assert (len(nocs_frames) == 0) == (fmt == "bop")
+    again = render_shard(cfg, shard=0, num_shards=1, out=out)
+    assert all(m["frames_rendered"] == 0 for m in again)
+    assert {k: v for k, v in _digest(out / "bop").items() if "/.frames/" not in k} == mine
