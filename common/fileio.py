@@ -6,14 +6,33 @@ interrupted run never leaves a half-written file that a later run would take for
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
+import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from common.errors import UserError
+
+
+@contextlib.contextmanager
+def atomic_dir(final: str | Path) -> Iterator[Path]:
+    """A temporary folder beside ``final`` to fill; when the block ends without error it takes ``final``'s place
+    (an older ``final`` removed), else it is removed: a folder appears under its final name only when whole."""
+    final = Path(final)
+    ensure_dir(final.parent)
+    tmp = Path(tempfile.mkdtemp(prefix="." + final.name + ".", dir=final.parent))
+    try:
+        yield tmp
+        if final.exists():  # an older or incomplete folder
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def ensure_dir(path: str | Path) -> Path:

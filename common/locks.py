@@ -58,7 +58,7 @@ class FolderLock:
                 break
             os.close(fd)
         old = _read(fd)
-        if old.get("pid") and old.get("host") == socket.gethostname() and not _alive(int(old["pid"])):
+        if old.get("pid") and old.get("host") == socket.gethostname() and not pid_alive(int(old["pid"])):
             print(f"{self.path}: taking over the lock of pid {old['pid']}, which is no longer running",
                   file=sys.stderr)
         me = {"host": socket.gethostname(), "pid": os.getpid(), "since": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -91,7 +91,8 @@ def _read(fd: int) -> dict:
         return {}
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether a process of this pid runs on this host."""
     if pid <= 0:
         return False
     try:

@@ -25,8 +25,9 @@ _ALLOWED = {
     ("numpy", "ndarray"), ("numpy", "dtype"),
     ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),
     ("_codecs", "encode"),
-    ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "bytearray"), ("builtins", "complex"),
-    ("__builtin__", "set"), ("__builtin__", "frozenset"), ("collections", "OrderedDict"),
+    ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "bytes"), ("builtins", "bytearray"),
+    ("builtins", "complex"), ("__builtin__", "set"), ("__builtin__", "frozenset"), ("__builtin__", "bytes"),
+    ("collections", "OrderedDict"),
 }
 
 

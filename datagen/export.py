@@ -12,12 +12,11 @@ interrupted export leaves no half folder under ``--out``. The formats: datagen/b
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 from common.errors import UserError
+from common.fileio import atomic_dir
 from datagen.categories import CategorySet
 
 FORMATS = ("bop", "coco")
@@ -80,11 +79,7 @@ def export_dataset(fmt: str, dataset: str | Path, out: str | Path, splits: tuple
         raise UserError(f"--out {out} lies inside the dataset {ds.root}; export into a folder of its own")
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
         raise UserError(f"--out {out} exists and is not empty; give a new folder or --overwrite to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.export-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
+    with atomic_dir(out) as tmp:
         if fmt == "bop":
             from datagen.bop import write_bop
 
@@ -93,10 +88,4 @@ def export_dataset(fmt: str, dataset: str | Path, out: str | Path, splits: tuple
             from datagen.coco import write_coco
 
             write_coco(ds, tmp, progress)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out

@@ -23,9 +23,6 @@ from __future__ import annotations
 
 import functools
 import json
-import os
-import shutil
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -34,7 +31,7 @@ import trimesh
 from PIL import Image
 
 from common.errors import UserError
-from common.fileio import atomic_pickle, ensure_dir
+from common.fileio import atomic_dir, atomic_pickle, ensure_dir
 from datagen.categories import CLASS_IDS, NOCS, SPLITS, Category, CategorySet, check_category, check_split
 from datagen.shapes.base import Part, Shape, normalise
 
@@ -337,17 +334,10 @@ def write_instance(root: str | Path, inst: Instance) -> Path:
     meta = inst.meta
     final = Path(root) / "models" / meta.split / meta.category / meta.model_id
     ensure_dir(final.parent)
-    tmp = Path(tempfile.mkdtemp(prefix="." + meta.model_id + ".", dir=final.parent))
-    try:
+    with atomic_dir(final) as tmp:  # an incomplete folder from an interrupted run is replaced
         (tmp / "model.glb").write_bytes(shape_to_scene(inst.shape).export(file_type="glb"))
         np.save(tmp / "points.npy", inst.points)
         (tmp / "meta.json").write_text(json.dumps(asdict(meta), indent=1, sort_keys=True) + "\n")
-        if final.exists():  # an incomplete folder from an interrupted run
-            shutil.rmtree(final)
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return final
 
 

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from common.errors import UserError
+from common.locks import pid_alive
 from pipelines.data.datasets import worker_init
 from pipelines.data.frames import FrameSource, frames_of, read_frame
 from pipelines.data.samples import Crop, Instance, decode_instance
@@ -152,16 +153,6 @@ class InstanceCache:
                         bool(a["handle"][r]))
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return pid != os.getpid()
-
-
 def ensure_cache(sources: list[FrameSource], img_size: int, cache_dir: str | Path, workers: int = 0,
                  progress: bool = True, build_it: bool = True) -> InstanceCache:
     """The cache of these sources and crop size, built first when missing (``build_it`` False: only open it)."""
@@ -171,7 +162,8 @@ def ensure_cache(sources: list[FrameSource], img_size: int, cache_dir: str | Pat
             raise UserError(f"instance cache {folder} is missing (rank 0 builds it)")
         folder.parent.mkdir(parents=True, exist_ok=True)
         for old in folder.parent.glob(f".{folder.name}.*.tmp"):  # an interrupted build, not one in progress
-            if not _alive(int(old.name.rsplit(".", 2)[-2])):
+            pid = int(old.name.rsplit(".", 2)[-2])
+            if not pid_alive(pid) or pid == os.getpid():
                 shutil.rmtree(old, ignore_errors=True)
         if progress:
             print(f"instance cache: decoding {len(frames_of(sources))} frames once into {folder}", flush=True)

@@ -42,6 +42,9 @@ def test_spd_and_nocs_files_load_as_they_were_written(tmp_path):
         assert back.keys() == label.keys() and back["model_list"] == label["model_list"]
         assert all(np.array_equal(back[k], label[k]) and np.asarray(back[k]).dtype == np.asarray(label[k]).dtype
                    for k in label if k != "model_list")
+    # protocol 2 (this project's and SPD's labels, detections): bytes, empty and not, pickle through builtins
+    assert safe_pickle.loads(pickle.dumps({"a": b"", "b": b"xy", "m": np.zeros((2, 0))}, protocol=2), "p2")["b"] \
+        == b"xy"
     mug_meta = {"mug_0001": [np.array([0.1, 0.0, 0.0]), 0.9]}
     assert safe_pickle.loads(pickle.dumps(mug_meta), "mug_meta")["mug_0001"][1] == 0.9
     # Python 2's cPickle (NOCS's own files): {'key': 'value', 'n': 3} with py2 byte strings
