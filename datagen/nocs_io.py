@@ -1,5 +1,5 @@
 """One frame in the NOCS / CAMERA on-disk layout: writing it atomically, and a reader written to
-the spec (/work/shared/spec/data.md) that also reads CAMERA's and REAL275's own files.
+the format (docs/format.md) that also reads CAMERA's and REAL275's own files.
 
 Layout: the frame with index i of a split lives at ``<root>/<split>/<i // 10:05d>/<i % 10:04d>``
 (the "prefix"); its files are ``<prefix>_<suffix>``:

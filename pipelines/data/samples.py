@@ -1,6 +1,6 @@
 """SPD's sample recipe: an instance of a decoded frame -> the network's inputs and targets (6D-ViT reuses it).
 
-Sample recipe (shared/spec/data.md). One instance per image (random in training), a square crop
+Sample recipe (docs/format.md, "Training samples"). One instance per image (random in training), a square crop
 of side (max(h, w) // 40 + 1) * 40 (at most 440) centred on its box and shifted inside the image;
 ``choose`` = crop pixels with mask == id and depth > 0, a random subset of n_pts or wrap-padded;
 points back-projected there (OpenCV camera frame, metres); nocs = decoded coord there; the crop is

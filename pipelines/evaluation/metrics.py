@@ -10,7 +10,7 @@ Conventions
 - Rotation errors in degrees, translation errors in centimetres; 3D IoU thresholds are
   fractions; every AP is a fraction in [0, 1].
 
-The protocol (shared/spec/eval.md):
+The protocol (docs/evaluation.md):
 
 1. 3D IoU of the axis-aligned bounds of the two boxes' corners, in one of two formulas:
    ``"published"`` keeps the defect of the reference code (bounds by ``amax/amin(axis=0)`` of the

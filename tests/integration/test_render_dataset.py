@@ -1,4 +1,4 @@
-"""A rendered tiny dataset against the on-disk contract (/work/shared/spec/data.md).
+"""A rendered tiny dataset against the on-disk format (docs/format.md).
 
 Everything here reads the files back with the spec's reader (datagen.nocs_io) and checks the
 ground truth against the pixels: NOCS against depth, ids against meta and labels, boxes against

@@ -1,6 +1,6 @@
 """The NOCS protocol (pipelines.evaluation.metrics) against known answers and small loop-based references.
 
-The references below are written from shared/spec/eval.md, one pair / threshold at a time.
+The references below are written from docs/evaluation.md, one pair / threshold at a time.
 """
 
 from __future__ import annotations
