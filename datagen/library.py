@@ -245,6 +245,7 @@ def check_one_source(root: str | Path, categories: CategorySet) -> None:
                                 f"{want} go into another library (data.meshes / --out), so that the two never mix")
 
 
+@functools.lru_cache(maxsize=32)  # a synset of hundreds of models is listed once, not once an instance
 def category_files(cat: Category) -> dict[str, list[Path]]:
     """{split: mesh files} of a category from meshes (a mesh folder or a ShapeNetCore synset)."""
     from datagen.user_meshes import split_files, split_named

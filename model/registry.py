@@ -10,8 +10,8 @@ same family, crop 128): every backbone and the heads have a lite spec, documente
 defined (``PIXELFORMER_LITE``, ``POINTFORMER_LITE``, ``PSP_LITE``, ``PVT_LITE``, ``PT_LITE``,
 ``POINT_MLP_LITE``, ``HEADS_LITE``). In short: depthwise 3x3 in Pixelformer's C-FFN, decoder
 width 128, Pointformer at half width and expansion with one block a stage, ResNet-18 at half
-width, heads at half width; same stages, heads, ratios and topology. On a 2-core CPU a lite
-6D-ViT training step (batch 8, 1024 points and prior points) takes about 0.8 s.
+width, heads at half width; same stages, heads, ratios and topology. Their step times: BENCHMARKS.md
+("Speed").
 
 Parameter counts (``count_parameters``), chosen to match the authors' bookkeeping:
 - ``rgb_backbone``: every parameter of ``net.rgb_backbone`` (Pixelformer: 36,264,962; PSPNet:

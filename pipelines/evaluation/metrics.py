@@ -28,8 +28,8 @@ The protocol (docs/evaluation.md):
    matched at IoU 0.1 (``use_matches_for_pose``), so GTs missed at IoU 0.1 do not count in the
    pose recall (as in the reference).
 4. AP per class over all images (:func:`average_precision`); the mean is the plain mean of the
-   per-class APs (the six of NOCS). A class without any GT gets AP 0 (the reference gives 0 without predictions and
-   NaN with some).
+   per-class APs (of the set's K classes). A class without any GT gets AP 0 (the reference gives 0
+   without predictions and NaN with some).
 
 Faithfulness details: pairwise IoUs are stored in float32 before matching and recalls are
 float32, as in the reference; thresholds are ``i / 100``, ``i / 2`` exactly (a strict ``>``

@@ -4,7 +4,7 @@ process or in a pool of worker processes.
 A frame's poses go: Umeyama + RANSAC (``umeyama_ransac``, in the caller: it draws from the run's generator,
 frame after frame), then the depth scale check (``scale_check``), then the refinement (``refine``). The last two
 are NumPy and KD-tree queries of a few hundred points at a time, on one core, and take most of the time after
-the network: on the demo's 100 frames 1.5 s and 5.4 s against Umeyama's 0.6 s (BENCHMARKS.md, "Speed"). A
+the network (their times: BENCHMARKS.md, "Speed"). A
 query is too short to share among threads under the GIL, but frames are independent: a pool of processes takes
 them in turn. The results come back in the order the frames went in, and they are the same bytes as in one
 process, since no draw is made after Umeyama.
@@ -101,7 +101,7 @@ _LIMITS = []
 
 def _one_thread_each() -> None:
     """A worker's start: one thread for each of its BLAS and OpenMP libraries (it is one core's share; their
-    own threads on tiny matrices only contend with the other workers: 14.7 -> 20.6 frames/s on 2 cores)."""
+    own threads on tiny matrices only contend with the other workers; BENCHMARKS.md, "Speed")."""
     from threadpoolctl import threadpool_limits
 
     _LIMITS.append(threadpool_limits(limits=1))

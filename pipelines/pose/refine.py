@@ -33,12 +33,12 @@ The hypothesis of least cost wins, ties to the smaller h (the network's own head
 Coarse to fine, in one batch (``refine_poses``). The starts of every instance of a frame are fitted at
 once, and a hypothesis stops at its ICP fixed point (its pairs repeat: more steps would give the same fit).
 Each start is first fitted to COARSE_POINTS of the observed points, evenly strided through them, for
-COARSE_ITERATIONS steps; the KEEP of least cost go on from there with every point for ITERATIONS steps. On
-the demo's checkpoints that is 4 x faster than fitting all 12 starts to every point, about as accurate on
-detections and more with ground-truth masks (docs/experiments.md, "The refinement fits a frame's starts in
-one batch"). ICP after 25 steps has not reached its fixed point for about 40 % of the starts, so the two
-searches' refined poses differ by more than a degree for most instances, in either direction; ``keep`` 0
-gives the full search (``heading_hypotheses``, the per-instance reference) within rounding.
+COARSE_ITERATIONS steps; the KEEP of least cost go on from there with every point for ITERATIONS steps:
+faster than fitting every start to every point and about as accurate (its speed and accuracy against the
+full search: docs/experiments.md, "The refinement fits a frame's starts in one batch"). ICP after 25 steps
+has not always reached its fixed point, so the two searches' refined poses can differ by more than a degree,
+in either direction; ``keep`` 0 gives the full search (``heading_hypotheses``, the per-instance reference)
+within rounding.
 
 Symmetric categories go through the same search; their heading does not matter, but the 12 starts are
 12 tries of ICP, and the least cost among them finds the up axis better than one.
