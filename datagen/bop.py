@@ -42,7 +42,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -72,10 +71,7 @@ def _json(path: Path, data) -> None:
 
 
 def _png(path: Path, img: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:
-        raise UserError(f"cannot encode {path}")
-    _bytes(path, buf.tobytes())
+    _bytes(path, nocs_io.png_bytes(img))
 
 
 def _bytes(path: Path, data: bytes) -> None:
@@ -84,10 +80,10 @@ def _bytes(path: Path, data: bytes) -> None:
 
 def _box(mask: np.ndarray, dx: int = 0, dy: int = 0) -> list[int]:
     """BOP's [x, y, w, h] of a mask (offset by -dx, -dy); [-1, -1, -1, -1] when empty."""
-    ys, xs = np.nonzero(mask)
-    if not len(xs):
-        return [-1, -1, -1, -1]
-    return [int(xs.min()) - dx, int(ys.min()) - dy, int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+    from datagen.render import _count_and_box
+
+    n, (x, y, w, h) = _count_and_box(mask)
+    return [x - dx, y - dy, w, h] if n else [-1, -1, -1, -1]
 
 
 def _symmetries(folds: int) -> dict:
@@ -151,8 +147,8 @@ def write_models(categories, out: Path, library, metas: dict) -> dict[str, int]:
             v = v + np.asarray(m.mug_T0)
         v_mm = (v * m.scale * 1000.0).astype(np.float32).astype(np.float64)  # as the PLY holds them
         mesh = trimesh.Trimesh(v_mm, f, process=False)
-        (models / f"obj_{ids[m.model_id]:06d}.ply").write_bytes(
-            trimesh.exchange.ply.export_ply(mesh, encoding="binary", vertex_normal=True))
+        _bytes(models / f"obj_{ids[m.model_id]:06d}.ply",
+               trimesh.exchange.ply.export_ply(mesh, encoding="binary", vertex_normal=True))
         lo, hi = v_mm.min(0), v_mm.max(0)
         info[str(ids[m.model_id])] = {
             "diameter": _diameter(v_mm), "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
@@ -171,7 +167,7 @@ def _library_split(ds: Dataset, split: str) -> str:
     try:
         data = yaml.safe_load((ds.root / "datagen_config.yaml").read_text())["data"]
         return data["splits"][split].get("instances") or split
-    except (OSError, KeyError, TypeError, AttributeError):
+    except (OSError, KeyError, TypeError, AttributeError, yaml.YAMLError):
         return split
 
 
@@ -279,14 +275,19 @@ def write_scene(d: Path, entries: dict[int, dict] | None = None) -> None:
 
 
 def write_targets(out: Path) -> None:
-    """test_targets_bop19.json: the val split's (image, object) targets, from its scenes' scene_gt.json."""
-    targets = []
+    """test_targets_bop19.json: the val split's (image, object) targets, from its scenes' scene_gt.json. Shards
+    that finish together take turns (a blocking flock), so the last one writes every scene there is."""
+    import fcntl
+
     val = out / "val"
     if not val.is_dir():
         return
-    for d in sorted(p for p in val.iterdir() if (p / "scene_gt.json").is_file()):
-        for im, gts in sorted(json.loads((d / "scene_gt.json").read_text()).items(), key=lambda x: int(x[0])):
-            for obj_id in sorted({g["obj_id"] for g in gts}):
-                targets.append({"im_id": int(im), "inst_count": sum(g["obj_id"] == obj_id for g in gts),
-                                "obj_id": obj_id, "scene_id": int(d.name)})
-    atomic_write_text(out / "test_targets_bop19.json", json.dumps(targets, indent=1) + "\n")
+    with open(out / ".lock-targets", "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        targets = []
+        for d in sorted(p for p in val.iterdir() if (p / "scene_gt.json").is_file()):
+            for im, gts in sorted(json.loads((d / "scene_gt.json").read_text()).items(), key=lambda x: int(x[0])):
+                for obj_id in sorted({g["obj_id"] for g in gts}):
+                    targets.append({"im_id": int(im), "inst_count": sum(g["obj_id"] == obj_id for g in gts),
+                                    "obj_id": obj_id, "scene_id": int(d.name)})
+        atomic_write_text(out / "test_targets_bop19.json", json.dumps(targets, indent=1) + "\n")

@@ -75,8 +75,12 @@ def export_dataset(fmt: str, dataset: str | Path, out: str | Path, splits: tuple
         raise UserError(f"unknown export format '{fmt}' (expected one of: {', '.join(FORMATS)})")
     ds = open_dataset(dataset, splits)
     out = Path(out)
-    if out.resolve() == ds.root.resolve() or ds.root.resolve() in out.resolve().parents:
-        raise UserError(f"--out {out} lies inside the dataset {ds.root}; export into a folder of its own")
+    root, dest = ds.root.resolve(), out.resolve()
+    if dest == root or root in dest.parents or dest in root.parents:
+        raise UserError(f"--out {out} and the dataset {ds.root} overlap (one holds the other); export into a folder "
+                        f"of its own")
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} is a file; give a folder")
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
         raise UserError(f"--out {out} exists and is not empty; give a new folder or --overwrite to replace it")
     with atomic_dir(out) as tmp:

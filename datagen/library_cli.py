@@ -23,7 +23,8 @@ def check_mesh_folders(categories: CategorySet, counts: dict[str, int], library:
 
     for cat in categories:
         if not cat.source:
-            _raw_shape(cat, "train", 0, np.random.default_rng(0))  # the one line of a category without a source
+            raise UserError(f"category '{cat.name}' has no source of instances (generator:, meshes: or shapenet:); "
+                            f"a described category serves frames and checkpoints made elsewhere")
         if cat.generator and not cat.generator.startswith("datagen.shapes."):
             try:
                 _raw_shape(cat, "train", 0, np.random.default_rng(0))

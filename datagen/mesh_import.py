@@ -202,8 +202,30 @@ def _clean(v: np.ndarray, f: np.ndarray, uv, colors, look, tol: float):
     ms.meshing_remove_unreferenced_vertices()
     if not ms.current_mesh().face_number():
         return None
+    before = ms.current_mesh().face_matrix().copy()
     ms.meshing_re_orient_faces_coherently()
+    if uv is not None:  # pymeshlab turns faces without their corners' texture coordinates: carry them along
+        ms = _carry_wedges(ms, before, colors is not None)
     return ms.current_mesh(), ms, (uv is not None, colors is not None, look)
+
+
+def _carry_wedges(ms, before: np.ndarray, coloured: bool):
+    """A MeshSet whose mesh has the turned faces of ``ms``'s with each corner's texture coordinate moved with it
+    (``before``: the faces before the turn, row for row)."""
+    import pymeshlab
+
+    m = ms.current_mesh()
+    after = m.face_matrix()
+    if after.shape != before.shape or np.array_equal(after, before) or not np.array_equal(
+            np.sort(after, axis=1), np.sort(before, axis=1)):
+        return ms
+    perm = np.argmax(after[:, :, None] == before[:, None, :], axis=2)  # (F, 3): corner j was corner perm[j]
+    wedge = np.take_along_axis(m.wedge_tex_coord_matrix().reshape(-1, 3, 2), perm[:, :, None], axis=1)
+    kwargs = {"v_color_matrix": m.vertex_color_matrix()} if coloured else {}
+    out = pymeshlab.MeshSet()
+    out.add_mesh(pymeshlab.Mesh(vertex_matrix=m.vertex_matrix(), face_matrix=after,
+                                w_tex_coords_matrix=wedge.reshape(-1, 2), **kwargs))
+    return out
 
 
 def _decimate(ms, mesh, target: int):

@@ -115,7 +115,7 @@ def decode_depth(raw: np.ndarray) -> np.ndarray:
     raise ValueError(f"depth image must be (H, W) or (H, W, 3), got {d.shape}")
 
 
-def _png(img: np.ndarray, compression: int, rle: bool = False) -> bytes:
+def png_bytes(img: np.ndarray, compression: int = 1, rle: bool = False) -> bytes:
     """Lossless PNG bytes; ``rle`` (zlib's run-length strategy) is faster and smaller for images with
     flat regions or noise (colour, coord, mask), the default strategy better for smooth depth."""
     params = [cv2.IMWRITE_PNG_COMPRESSION, int(compression)]
@@ -187,15 +187,15 @@ def encode_frame(frame: FrameData, png_compression: int = 1) -> dict[str, bytes]
     """The bytes of every file of a frame, keyed by suffix (insertion order: the label last)."""
     files = {
         **encode_frame_images(frame, png_compression),
-        "mask.png": _png(frame.mask, png_compression, rle=True),
-        "coord.png": _png(frame.coord[:, :, ::-1], png_compression, rle=True),
+        "mask.png": png_bytes(frame.mask, png_compression, rle=True),
+        "coord.png": png_bytes(frame.coord[:, :, ::-1], png_compression, rle=True),
         "meta.txt": "".join(f"{i} {c} {s} {m}\n" for i, c, s, m in frame.meta).encode(),
         "gt_info.json": (json.dumps(frame.gt_info, indent=1, sort_keys=True) + "\n").encode(),
     }
     if frame.nocs_float is not None:
         files[FLOAT_NOCS_FILE] = _npy_bytes(frame.nocs_float)
     if frame.depth_clean_mm is not None:
-        files[CLEAN_DEPTH_FILE] = _png(frame.depth_clean_mm, png_compression)
+        files[CLEAN_DEPTH_FILE] = png_bytes(frame.depth_clean_mm, png_compression)
     # protocol 2: readable by the Python 2 NOCS tools as well as by SPD's code
     files[LABEL_FILE] = pickle.dumps(frame.label, protocol=2)
     return files
@@ -203,8 +203,8 @@ def encode_frame(frame: FrameData, png_compression: int = 1) -> dict[str, bytes]
 
 def encode_frame_images(frame: FrameData, png_compression: int = 1) -> dict[str, bytes]:
     """The colour and depth files of a frame alone, the same bytes as ``encode_frame``'s."""
-    return {"color.png": _png(frame.color[:, :, ::-1], png_compression, rle=True),
-            "depth.png": _png(frame.depth_mm, png_compression)}
+    return {"color.png": png_bytes(frame.color[:, :, ::-1], png_compression, rle=True),
+            "depth.png": png_bytes(frame.depth_mm, png_compression)}
 
 
 def remove_temporaries(prefix: str | Path) -> int:

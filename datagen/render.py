@@ -682,16 +682,16 @@ class AloneRenderer:
     The canvas is (H + 2 my) x (W + 2 mx) with the frame at offset (mx, my); double-sided parts draw both sides
     as in the frames (``load_instance_assets``), so a silhouette covers what the frame's renderer draws."""
 
-    def __init__(self, intr: Intrinsics, library, margin: tuple[int, int] | None = None, znear: float = 0.05,
-                 zfar: float = 20.0):
+    def __init__(self, intr: Intrinsics, library, znear: float = 0.05, zfar: float = 20.0):
         self.intr, self.library = intr, library
-        self.mx, self.my = margin if margin is not None else (intr.width, intr.height)
+        self.mx, self.my = intr.width, intr.height  # a canvas three times the frame's size, as BOP's toolkit
         self._r = pyrender.OffscreenRenderer(intr.width + 2 * self.mx, intr.height + 2 * self.my)
         self._scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0])
         cam = pyrender.IntrinsicsCamera(intr.fx, intr.fy, intr.cx + self.mx + 0.5, intr.cy + self.my + 0.5,
                                         znear=znear, zfar=zfar)
         self._scene.add(cam, pose=GL_T_CV)  # the camera frame is the world
-        self._cache: dict[str, InstanceAssets] = {}
+        self._cache: OrderedDict[str, InstanceAssets] = OrderedDict()
+        self._single_sample = os.environ.get("PYOPENGL_PLATFORM") != "osmesa"
 
     def silhouette(self, meta, cam_T_obj: np.ndarray) -> np.ndarray:
         """(H + 2 my, W + 2 mx) bool: the instance ``meta`` at ``cam_T_obj`` = [sR | t] (NOCS units -> camera)."""
@@ -701,9 +701,14 @@ class AloneRenderer:
         a = self._cache.get(meta.model_id)
         if a is None:
             a = self._cache[meta.model_id] = load_instance_assets(self.library, meta)
+            while len(self._cache) > 96:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(meta.model_id)
         nodes = [self._scene.add(mesh, pose=cam_T_obj) for _, mesh in a.nocs]
-        try:
-            depth = self._r.render(self._scene, flags=pyrender.RenderFlags.DEPTH_ONLY)
+        try:  # one sample a pixel, as the frames' passes (EGL would multisample the edges)
+            with _single_sample() if self._single_sample else contextlib.nullcontext():
+                depth = self._r.render(self._scene, flags=pyrender.RenderFlags.DEPTH_ONLY)
         finally:
             for n in nodes:
                 self._scene.remove_node(n)

@@ -111,6 +111,13 @@ class FrameMaker:
         self._alone = None  # BOP's silhouettes (datagen.render.AloneRenderer), made when first needed
         self._bop_ids: dict[str, int] | None = None
 
+    def close(self) -> None:
+        """Releases the GL contexts."""
+        self.renderer.close()
+        if self._alone is not None:
+            self._alone.close()
+            self._alone = None
+
     def layout(self, split: str, index: int) -> Layout:
         """Layout ``index`` of ``split`` (cached: the frames of a folder share it)."""
         key = (split, index)
@@ -234,9 +241,13 @@ class FrameMaker:
         from datagen.render import AloneRenderer
 
         if self._alone is None:
-            self._alone = AloneRenderer(self.intr, self.library)
-        if self._bop_ids is None:
-            self._bop_ids = bop.object_ids(self.metas.values(), self.cfg.category_set)
+            self._alone = AloneRenderer(self.intr, self.library, znear=self.cfg.camera.znear,
+                                        zfar=self.cfg.camera.zfar)
+        if self._bop_ids is None:  # from every split's instances, as models/ numbers them (_shared_files)
+            cfg = self.cfg
+            every = {m.model_id: m for s in sorted(cfg.splits)
+                     for m in self.library.instances(cfg.library_split(s), categories=cfg.category_set)}
+            self._bop_ids = bop.object_ids(every.values(), cfg.category_set)
         bop.write_frame(bop_scene(root, split, index), index % nocs_io.FRAMES_PER_FOLDER, files["color.png"],
                         files["depth.png"], frame.depth_mm, frame.mask, frame.gt_info["objects"], self._bop_ids,
                         self.metas, self._alone, self.intr.to_json(), frame.gt_info["frame"], summary=summary)
@@ -296,7 +307,11 @@ def write_frames(maker: FrameMaker, root: str | Path, split: str, indices: list[
             frame, times = maker.make(split, i)
             if pending is not None:
                 done(pending.result())
-            pending = writer.submit(maker.store, root, split, i, frame, times)
+                pending = None
+            if maker.cfg.output.format == "nocs":
+                pending = writer.submit(maker.store, root, split, i, frame, times)
+            else:  # BOP's silhouettes render with GL: on this thread, as the frames do
+                done(maker.store(root, split, i, frame, times))
         if pending is not None:
             done(pending.result())
 
@@ -341,7 +356,7 @@ def _run(cfg: DatasetConfig, root: Path, jobs: list[tuple[str, list[int]]], work
                 write_frames(maker, root, split, indices, done)
             return out
         finally:
-            maker.renderer.close()
+            maker.close()
     ctx = mp.get_context("spawn")
     progress = ctx.Queue()
     lp_threads = max(1, (os.cpu_count() or 1) // workers)

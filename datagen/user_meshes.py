@@ -168,6 +168,7 @@ def load_user_mesh(path: str | Path, name: str, up: str, front: str, size: tuple
         parts.append(Part(f"part{k}", v, p.faces, _material(p, rng, kinds), p.uv, not p.double_sided, p.colors,
                           p.double_sided))
     params = {"source": path.name, "diagonal_m": metric, "faces_read": mesh.faces_read,
+              "faces_clean": mesh.faces_clean, "decimated": mesh.decimated,
               "faces": int(sum(len(p.faces) for p in parts))}
     axis = None
     if name == "mug":  # SPD's mug frame needs the body's axis; the renderer the handle's faces

@@ -55,8 +55,9 @@ def _train(args: argparse.Namespace) -> None:
     cfg = load_pipeline_config(args.config, args.set)
     run_dir = Path(args.out or Path("runs") / cfg.name)
     d = ddp.init_from_env(resolve_device(cfg.train.device))  # under torchrun: rank 0 makes and writes the files
-    lock = FolderLock(run_dir, "run folder").acquire() if d.is_main else None  # torchrun's ranks: one writer
+    lock = None
     try:
+        lock = FolderLock(run_dir, "run folder").acquire() if d.is_main else None  # torchrun's ranks: one writer
         if d.is_main:
             ensure_meshes(cfg)
             priors, _ = ensure_priors(cfg)
@@ -108,8 +109,9 @@ def _train_detector(args: argparse.Namespace) -> None:
         raise UserError(f"{args.config} has no detector: section")
     run_dir = Path(args.out or Path("runs") / cfg.name)
     d = ddp.init_from_env(resolve_device(cfg.detector.device))
-    lock = FolderLock(run_dir, "run folder").acquire() if d.is_main else None  # torchrun's ranks: one writer
+    lock = None
     try:
+        lock = FolderLock(run_dir, "run folder").acquire() if d.is_main else None  # torchrun's ranks: one writer
         if d.is_main:
             save_config(cfg, run_dir / "config.yaml")
         res = train_detector(cfg, run_dir, resume=args.resume)
