@@ -91,9 +91,14 @@ def _category_hash(cat: Category, code: str) -> str:
                 st = f.stat()
                 h.update(f"{mid}/{f.name}:{st.st_size}:{st.st_mtime_ns}".encode())
     else:
-        raise UserError(f"category '{cat.name}' has no source of instances (generator:, meshes: or shapenet:); a "
-                        f"described category serves frames and checkpoints made elsewhere")
+        raise no_source(cat)
     return h.hexdigest()[:16]
+
+
+def no_source(cat: Category) -> UserError:
+    """The one line of making instances of a category without a source (a described one)."""
+    return UserError(f"category '{cat.name}' has no source of instances (generator:, meshes: or shapenet:); a "
+                     f"described category serves frames and checkpoints made elsewhere")
 N_SURFACE_SAMPLES = 3072  # SPD: area-weighted samples before farthest-point sampling
 N_MODEL_POINTS = 1024
 
@@ -279,7 +284,7 @@ def _raw_shape(cat: Category, split: str, index: int, rng: np.random.Generator) 
                             f"instance {index} asked for")
         return mesh_file_shape(cat, files[index], rng)
     if not cat.generator:
-        category_hash(cat)  # the one line of a category without a source
+        raise no_source(cat)
     import importlib
 
     try:

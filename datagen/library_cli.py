@@ -19,12 +19,11 @@ def check_mesh_folders(categories: CategorySet, counts: dict[str, int], library:
     One UserError naming the module, file or library otherwise."""
     import numpy as np
 
-    from datagen.library import _raw_shape, check_one_source, mesh_file_shape
+    from datagen.library import _raw_shape, check_one_source, mesh_file_shape, no_source
 
     for cat in categories:
         if not cat.source:
-            raise UserError(f"category '{cat.name}' has no source of instances (generator:, meshes: or shapenet:); "
-                            f"a described category serves frames and checkpoints made elsewhere")
+            raise no_source(cat)
         if cat.generator and not cat.generator.startswith("datagen.shapes."):
             try:
                 _raw_shape(cat, "train", 0, np.random.default_rng(0))

@@ -525,7 +525,6 @@ def render_shard(config: str | Path | DatasetConfig, shard: int, num_shards: int
     split's frame count. workers: rendering processes. seed: overrides the config's seed.
     split: render only this split. Returns the manifests written (one per split).
     """
-
     if num_shards < 1 or not 0 <= shard < num_shards:
         raise UserError(f"--shard must be in [0, --num-shards = {num_shards}), got {shard}")
     if workers < 1:
