@@ -257,12 +257,12 @@ def run_config(path: Path, cats: CategorySet, what: str):
     if isinstance(data, dict):
         entries = list(data.get("categories") or ())
         named = [e if isinstance(e, str) else e.get("name") if isinstance(e, dict) else None for e in entries]
-        if entries and (len(entries) != len(cats) or any(n and n != c for n, c in zip(named, cats.names))):
+        differs = (len(entries) != len(cats) or any(n and n != c for n, c in zip(named, cats.names))) if entries \
+            else not cats.is_nocs
+        if differs:
+            listed = ", ".join(n or "?" for n in named) if entries else "the NOCS six"
             raise UserError(f"{what} was made for the categories [{', '.join(cats.names)}], its run's config {path} "
-                            f"lists [{', '.join(n or '?' for n in named)}]")
-        if not entries and not cats.is_nocs:
-            raise UserError(f"{what} was made for the categories [{', '.join(cats.names)}], its run's config {path} "
-                            f"has the NOCS six")
+                            f"lists [{listed}]")
         raw = dict(raw, data=dict(data, categories=described_entries(cats)))
     return pipeline_config_from_dict(raw, str(path))
 
