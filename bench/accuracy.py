@@ -44,7 +44,8 @@ CATS = ("bottle", "bowl", "camera", "can", "laptop", "mug")
 def prepare(config: str, overrides: list[str]) -> None:
     """Meshes, priors and frames of the benchmark, before the timed runs start."""
     from pipelines.config import load_pipeline_config
-    from pipelines.run import ensure_dataset, ensure_meshes, ensure_priors, stage
+    from pipelines.console import stage
+    from pipelines.data.prepare import ensure_dataset, ensure_meshes, ensure_priors
 
     cfg = load_pipeline_config(config, overrides)
     t = time.perf_counter()
@@ -56,7 +57,7 @@ def prepare(config: str, overrides: list[str]) -> None:
     stage(f"frames ready in {time.perf_counter() - t:.0f} s: {cfg.dataset_root}")
     if cfg.train.instance_cache:  # once, with every core, not twice at once inside the timed runs
         from pipelines.data.instance_cache import ensure_cache
-        from pipelines.training.loop import train_sources
+        from pipelines.data.sources import train_sources
 
         t = time.perf_counter()
         ensure_cache(train_sources(cfg), cfg.model.img_size, cfg.train.cache_dir, workers=os.cpu_count() or 1)
@@ -155,10 +156,11 @@ def nocs_error_table(runs: dict[str, dict], n: int = 192) -> str:
     import torch
 
     from model.outputs import nocs_estimate
+    from pipelines.checkpoints import load_model
     from pipelines.config import SourceConfig, load_pipeline_config
     from pipelines.data.datasets import TrainDataset, collate
-    from pipelines.run import ensure_priors
-    from pipelines.training.loop import load_model, resolve_source
+    from pipelines.data.prepare import ensure_priors
+    from pipelines.data.sources import resolve_source
 
     out = ["| network | frames | " + " | ".join(CATS) + " | mean | zero |", "|---|---|" + "---|" * (len(CATS) + 2)]
     for net, r in runs.items():

@@ -44,7 +44,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from pipelines.config import load_pipeline_config
-    from pipelines.run import ensure_dataset, ensure_meshes, ensure_priors
+    from pipelines.data.prepare import ensure_dataset, ensure_meshes, ensure_priors
 
     sets = [*args.set, "train.epochs=2", f"train.iters_per_epoch={args.iters}", "train.val_frames=0",
             "train.time_budget_min=0"]

@@ -32,10 +32,10 @@ def main() -> None:
     import torch
 
     from pipelines.config import load_pipeline_config
+    from pipelines.data.sources import train_sources
     from pipelines.detection.data import DetectionDataset, collate
     from pipelines.detection.model import build_detector, use_autocast
     from pipelines.detection.train import _optimizer
-    from pipelines.training.loop import train_sources
 
     cfg = load_pipeline_config(args.config, args.set)
     dc = cfg.detector

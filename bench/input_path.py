@@ -37,8 +37,8 @@ def main() -> None:
 
     from pipelines.config import load_pipeline_config
     from pipelines.data.instance_cache import ensure_cache
-    from pipelines.run import ensure_dataset, ensure_meshes, ensure_priors
-    from pipelines.training.loop import train_sources
+    from pipelines.data.prepare import ensure_dataset, ensure_meshes, ensure_priors
+    from pipelines.data.sources import train_sources
 
     cache_dir = Path(args.out) / "cache"
     sets = ["train.epochs=2", f"train.iters_per_epoch={args.iters}", "train.val_frames=0", "train.time_budget_min=0",

@@ -32,12 +32,12 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from datagen.categories import CATEGORIES  # noqa: E402
+from pipelines.checkpoints import load_model
 from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.data.frames import open_source  # noqa: E402
 from pipelines.evaluation.metrics import pose_errors  # noqa: E402
 from pipelines.pose.umeyama_ransac import ransac_umeyama, recover_pose, similarity_matrix, unique_valid_rows  # noqa: E402
-from pipelines.training.loop import load_model  # noqa: E402
 
 
 def _rms(x: np.ndarray) -> float:

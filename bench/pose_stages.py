@@ -23,16 +23,17 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.record import append_row, load_note  # noqa: E402
+from pipelines.checkpoints import load_model
 from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
+from pipelines.data.size_prior import checkpoint_size_range
+from pipelines.data.sources import resolve_source
 from pipelines.evaluation.metrics import pose_errors  # noqa: E402
 from pipelines.evaluation.predictions import NetworkEstimates, depth_job  # noqa: E402
 from pipelines.pose.depth_stages import MIN_POOL_FRAMES, DepthJob, DepthMM, DepthStages, check_scales, resolve_workers  # noqa: E402
 from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402
-from pipelines.pose.size_prior import checkpoint_size_range  # noqa: E402
 from pipelines.pose.umeyama_ransac import recover_pose  # noqa: E402
-from pipelines.training.loop import load_model, resolve_source  # noqa: E402
 
 
 @torch.inference_mode()

@@ -28,14 +28,15 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from pipelines.checkpoints import load_model
 from pipelines.config import HeadingSpans, load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
+from pipelines.data.size_prior import checkpoint_size_range
+from pipelines.data.sources import resolve_source
 from pipelines.evaluation.metrics import evaluate, is_symmetric, pose_errors  # noqa: E402
 from pipelines.evaluation.predictions import estimate_poses, gt_pose  # noqa: E402
 from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402
-from pipelines.pose.size_prior import checkpoint_size_range  # noqa: E402
-from pipelines.training.loop import load_model, resolve_source  # noqa: E402
 
 KEYS = {"headings": ("headings", int), "iters": ("iterations", int), "free": ("free_weight", float),
         "margin": ("margin", float), "cap": ("cap", float), "trim": ("trim", float),

@@ -48,9 +48,11 @@ def _train(args: argparse.Namespace) -> None:
 
     from common.configtools import save_config
     from pipelines.config import load_pipeline_config
-    from pipelines.run import ensure_meshes, ensure_priors, make_validator
+    from pipelines.data.prepare import ensure_meshes, ensure_priors
+    from pipelines.device import resolve_device
+    from pipelines.run import make_validator
     from pipelines.training import distributed as ddp
-    from pipelines.training.loop import resolve_device, train
+    from pipelines.training.loop import train
 
     cfg = load_pipeline_config(args.config, args.set)
     run_dir = Path(args.out or Path("runs") / cfg.name)
@@ -81,7 +83,8 @@ def _eval(args: argparse.Namespace) -> None:
     from pathlib import Path
 
     from pipelines.config import load_pipeline_config
-    from pipelines.run import ensure_priors, evaluate_run
+    from pipelines.data.prepare import ensure_priors
+    from pipelines.run import evaluate_run
 
     cfg = load_pipeline_config(args.config, args.set)
     run_dir = Path(args.out or Path("runs") / cfg.name)
@@ -101,8 +104,8 @@ def _train_detector(args: argparse.Namespace) -> None:
     from common.errors import UserError
     from pipelines.config import load_pipeline_config
     from pipelines.detection.train import train_detector
+    from pipelines.device import resolve_device
     from pipelines.training import distributed as ddp
-    from pipelines.training.loop import resolve_device
 
     cfg = load_pipeline_config(args.config, args.set)
     if cfg.detector is None:
@@ -130,8 +133,8 @@ def _detect(args: argparse.Namespace) -> None:
 
     from common.errors import UserError
     from pipelines.config import load_pipeline_config
+    from pipelines.data.sources import resolve_source
     from pipelines.run import run_detector
-    from pipelines.training.loop import resolve_source
 
     cfg = load_pipeline_config(args.config, args.set)
     if cfg.detector is None:

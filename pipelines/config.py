@@ -6,7 +6,7 @@ Top-level sections::
     dataset: data/tiny            # where `datagen render` writes the frames of `data`
     data: {...}                   # the dataset config of datagen (datagen/dataset_config.py)
     meshes: {train: 4, val: 2}    # instances per category and library split for `datagen meshes`
-    priors: {source: build, per_category: 20}   # or source: <path to a (6, 1024, 3) .npy>
+    priors: {source: build, per_category: 20}   # or source: <path to a (K, 1024, 3) .npy, K categories>
     model: {rgb: pixelformer, point: pointformer, variant: lite}
     train: {...}                  # TrainConfig
     detector: {...}               # DetectorConfig (optional): train-eval then scores on detections
@@ -353,7 +353,7 @@ class EvalConfig:
     # not in SPD or 6D-ViT, whose pose is Umeyama + RANSAC alone
     scale_check: bool = False
     # with the scale check: keep each scale to the category's training sizes, widened by a quarter either way
-    # (pipelines/pose/size_prior.py; the range travels in the checkpoint); false: the depth alone decides
+    # (pipelines/data/size_prior.py; the range travels in the checkpoint); false: the depth alone decides
     size_range: bool = True
     # after the scale check, refine each rotation and translation against the observed points and the depth:
     # a search over the heading about the model's up axis, then ICP with the scale kept (pipelines/pose/refine.py);

@@ -21,7 +21,6 @@ detections of the eval split and ``coco_metrics.json``), ``results_detections/*.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import platform
@@ -38,72 +37,12 @@ from common.errors import UserError
 from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from common.locks import FolderLock
 from pipelines.config import PipelineConfig, load_pipeline_config
-
-
-def stage(msg: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
-
-
-def ensure_meshes(cfg: PipelineConfig) -> None:
-    from datagen.library_cli import check_mesh_folders, make_meshes
-
-    counts = {split: getattr(cfg.meshes, split) for split in ("train", "val", "test")}
-    check_mesh_folders(cfg.categories, {s: n for s, n in counts.items() if n}, cfg.data.meshes)  # before any write
-    for split, n in counts.items():
-        if n:
-            make_meshes("all", split, n, cfg.data.meshes, seed=cfg.meshes.seed, progress=False,
-                        categories=cfg.categories, check=False)
-
-
-def fit_priors(priors: np.ndarray, n: int) -> np.ndarray:
-    """The priors with ``n`` points each: all of them, or a farthest-point subset (lite models)."""
-    from datagen.library import farthest_point_sampling
-
-    if n == priors.shape[1]:
-        return priors
-    if n > priors.shape[1]:
-        raise UserError(f"model.nv_prior is {n} but the priors have {priors.shape[1]} points")
-    return np.stack([p[farthest_point_sampling(p.astype(np.float64), n)] for p in priors]).astype(np.float32)
-
-
-def ensure_priors(cfg: PipelineConfig) -> tuple[np.ndarray, str]:
-    """The category priors the model uses, (6, model.nv_prior, 3), and how they were made."""
-    priors, how = _priors_file(cfg)
-    if cfg.model.nv_prior < priors.shape[1]:
-        how += f"; {cfg.model.nv_prior} farthest points of each"
-    return fit_priors(priors, cfg.model.nv_prior), how
-
-
-def _priors_file(cfg: PipelineConfig) -> tuple[np.ndarray, str]:
-    from datagen.library import category_hash
-    from datagen.priors import build_priors, load_priors
-
-    p = cfg.priors
-    if p.source != "build":
-        return load_priors(p.source, len(cfg.categories)), f"loaded from {p.source}"
-    # The categories' hashes are in the name: after a change to the shape code (or a category's mesh files)
-    # the library's instances are regenerated, and priors built from the old ones must not be taken for theirs.
-    tag = hashlib.sha256(" ".join(f"{c.name}:{category_hash(c)}" for c in cfg.categories).encode()).hexdigest()[:12]
-    path = Path(cfg.data.meshes) / f"priors_n{p.per_category}_s{cfg.meshes.seed}_it{p.iterations}_g{tag}.npy"
-    how = (f"Chamfer barycentre of {p.per_category} training instances per category "
-           f"({p.iterations} iterations), {path}")
-    if path.is_file():
-        return load_priors(path, len(cfg.categories)), how
-    stage(f"priors: building from {p.per_category} training instances per category")
-    priors = build_priors(p.per_category, cfg.meshes.seed, p.iterations, cfg.categories)
-    atomic_write(path, lambda f: np.save(f, priors))
-    return priors, how
-
-
-def ensure_dataset(cfg: PipelineConfig, workers: int) -> None:
-    from datagen.shards import render_shard
-
-    render_shard(config=cfg.data, shard=0, num_shards=1, out=cfg.dataset_root, frames=None, workers=workers,
-                 seed=None, split=None)
+from pipelines.console import stage
+from pipelines.data.prepare import ensure_dataset, ensure_meshes, ensure_priors
 
 
 def _eval_source(cfg: PipelineConfig):
-    from pipelines.training.loop import resolve_source
+    from pipelines.data.sources import resolve_source
 
     return resolve_source(cfg.eval.source, cfg)
 
@@ -165,7 +104,7 @@ def _train_eval(cfg: PipelineConfig, run_dir: Path, workers: int, progress: bool
         res = train(cfg, run_dir, priors, resume=True, validate=make_validator(cfg, priors), progress=progress)
         minutes = done.get("minutes", 0.0) + (time.perf_counter() - t0) / 60
         # a checkpoint trained elsewhere (torchrun): this call found it finished; its epochs' time is the record
-        from pipelines.training.loop import history_minutes, read_checkpoint
+        from pipelines.checkpoints import history_minutes, read_checkpoint
 
         epochs_min = history_minutes(read_checkpoint(res.checkpoint)["history"])
         done = {"config_hash": chash, "epochs": res.epochs, "stopped_by_budget": res.stopped_by_budget,
@@ -212,11 +151,12 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
                  progress: bool = True) -> dict | None:
     """Detections of ``source`` into ``out`` (SPD layout) and, where its frames have masks, COCO AP in
     ``out/coco_metrics.json``; returns those metrics (None without ground truth)."""
+    from pipelines.checkpoints import history_minutes
     from pipelines.detection.coco import coco_metrics
     from pipelines.detection.data import FRAME_FILES, frame_instances
     from pipelines.detection.infer import detect_source
     from pipelines.detection.train import open_detector
-    from pipelines.training.loop import history_minutes, resolve_device
+    from pipelines.device import resolve_device
 
     out = Path(out)
     # the architecture must match the config; thresholds, precision and device are the config's
@@ -263,8 +203,8 @@ def _size_range(cfg: PipelineConfig, state: dict, ckpt: Path) -> tuple[np.ndarra
     """The category sizes the scale check keeps to, and where they come from: none where ``eval.size_range``
     is false, else the checkpoint's, else (a checkpoint from before they were stored) the config's training
     labels, else none."""
-    from pipelines.pose.size_prior import checkpoint_size_range, training_size_range
-    from pipelines.training.loop import train_sources
+    from pipelines.data.size_prior import checkpoint_size_range, training_size_range
+    from pipelines.data.sources import train_sources
 
     if not cfg.eval.size_range:
         return None, "no size range: eval.size_range is false"
@@ -287,12 +227,13 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     """
     from datagen.nocs_io import read_color
     from model.registry import count_parameters
+    from pipelines.checkpoints import history_minutes, load_model
+    from pipelines.device import resolve_device
     from pipelines.evaluation.drawing import draw_detections, draw_results
     from pipelines.evaluation.error_split import as_json, error_split
     from pipelines.evaluation.metrics import evaluate
     from pipelines.evaluation.report import plot_curves, write_metrics, write_report_md
     from pipelines.evaluation.results import load_results, metrics_json
-    from pipelines.training.loop import history_minutes, load_model, resolve_device
 
     source = _eval_source(cfg)
     n_frames = len(source.prefixes) if not cfg.eval.max_frames else min(cfg.eval.max_frames, len(source.prefixes))
@@ -304,7 +245,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         check_detections_folder(det_dir, source, n_frames)  # before anything is written
     ckpt = checkpoint or run_dir / "checkpoints" / "last.pt"
     net, mcfg, state = load_model(ckpt)
-    from pipelines.training.loop import check_priors, checkpoint_categories
+    from pipelines.checkpoints import check_priors, checkpoint_categories
 
     cfg.categories.check_same(checkpoint_categories(state, ckpt), f"checkpoint {ckpt}")
     check_priors(state, priors, f"checkpoint {ckpt}")

@@ -10,8 +10,8 @@ from pathlib import Path
 from common.configtools import from_dict
 from common.errors import UserError
 from datagen.categories import CategorySet
+from pipelines.checkpoints import checkpoint_categories, read_checkpoint
 from pipelines.config import DetectorConfig
-from pipelines.training.loop import checkpoint_categories, read_checkpoint
 
 # what must match between a checkpoint and the config that loads it (the rest is training schedule)
 ARCH_KEYS = {"maskrcnn": ("kind", "backbone", "resolved_norm", "width", "height", "fpn_channels", "anchor_sizes"),

@@ -47,6 +47,7 @@ from common.configtools import to_dict
 from common.errors import UserError
 from common.fileio import atomic_write, ensure_dir
 from datagen.nocs_io import read_color, read_depth
+from pipelines.checkpoints import TrainResult, history_minutes
 from pipelines.config import DetectorConfig, PipelineConfig
 from pipelines.data.frames import FrameSource
 from pipelines.detection.checkpoint import read_detector_checkpoint
@@ -55,7 +56,7 @@ from pipelines.detection.data import check_frames, frame_instances, masks_to_box
 from pipelines.detection.infer import FrameDetections
 from pipelines.detection.schedule import lr_at
 from pipelines.detection.segments import Segments, depth_segments
-from pipelines.training.loop import TrainResult, append_log, history_minutes, truncate_log
+from pipelines.run_log import append_log, truncate_log
 
 LOG_FIELDS = ("epoch", "loss", "accuracy", "lr", "steps", "seconds", "samples_per_s", "samples")
 MATCH_IOU = 0.5

@@ -28,7 +28,7 @@ from pipelines.config import DetectorConfig
 from pipelines.data.frames import FrameSource, detections_path, spread_subset
 from pipelines.detection.data import scale_image, to_tensor
 from pipelines.detection.model import use_autocast
-from pipelines.training.loop import autocast_dtype
+from pipelines.device import autocast_dtype
 
 
 @dataclass

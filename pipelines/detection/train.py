@@ -27,21 +27,17 @@ from common.configtools import to_dict
 from common.errors import UserError
 from common.fileio import atomic_write, ensure_dir
 from datagen.categories import CategorySet
+from pipelines.checkpoints import TrainResult
 from pipelines.config import DetectorConfig, PipelineConfig
 from pipelines.data.datasets import worker_init
+from pipelines.data.sources import train_sources
 from pipelines.detection.checkpoint import ARCH_KEYS, read_detector_checkpoint
 from pipelines.detection.data import DetectionDataset, check_frames, collate
 from pipelines.detection.model import build_detector, use_autocast
 from pipelines.detection.schedule import lr_at
+from pipelines.device import autocast_dtype, resolve_device
+from pipelines.run_log import append_log, truncate_log
 from pipelines.training import distributed as ddp
-from pipelines.training.loop import (
-    TrainResult,
-    append_log,
-    autocast_dtype,
-    resolve_device,
-    train_sources,
-    truncate_log,
-)
 
 LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
 LOG_FIELDS = ("epoch", "loss", *LOSSES, "lr", "steps", "seconds", "images_per_s", "skipped", "processes")

@@ -28,12 +28,13 @@ from datagen.categories import NOCS, CategorySet
 from pipelines.data.datasets import EvalDataset
 from pipelines.data.frames import Frame, FrameSource, detections_path, read_detections
 from pipelines.data.samples import crop_inputs
+from pipelines.data.size_prior import model_size
 from pipelines.evaluation.metrics import chamfer_distance
 from pipelines.evaluation.results import write_results
 from pipelines.pose.depth_stages import DepthJob, DepthMM, DepthResult, DepthStages, resolve_workers, run_depth_stages
 from pipelines.pose.refine import TURNED_DEG, rotation_change
 from pipelines.pose.scale_check import FrameDepth
-from pipelines.pose.umeyama_ransac import PoseEstimate, model_size, recover_pose
+from pipelines.pose.umeyama_ransac import PoseEstimate, recover_pose
 
 
 @dataclass
@@ -180,7 +181,7 @@ def estimate_poses(net: torch.nn.Module, samples: list[dict], batch_size: int, r
     A sample holds rgb, points, choose, raw_choose, cat_id and prior (``crop_inputs`` + class and prior).
     With ``depth`` (the samples' frame's depth and intrinsics): if ``scale_check``, each Umeyama scale
     is checked against the depth (``pipelines.pose.scale_check``), among the sizes ``size_range`` (K, 2)
-    admits for the sample's category (``pipelines.pose.size_prior``) where it is given; then if ``refine``,
+    admits for the sample's category (``pipelines.data.size_prior``) where it is given; then if ``refine``,
     each pose is refined against the sample's points and the depth (``pipelines.pose.refine``), its heading
     search reaching ``spans[category]`` degrees (one per category of ``categories``, in its order; None: all
     headings).
@@ -208,7 +209,7 @@ def predict(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_s
     results in SPD's layout), from the detected masks, classes and scores (the paper's setting;
     no reconstruction Chamfer then, as detections have no GT model). ``scale_check`` checks each
     Umeyama scale against the frame's depth (``pipelines.pose.scale_check``; not in the paper), within
-    the category sizes of ``size_range`` (K, 2) where given (``pipelines.pose.size_prior``). ``refine``
+    the category sizes of ``size_range`` (K, 2) where given (``pipelines.data.size_prior``). ``refine``
     then refines each pose against the frame's depth (``pipelines.pose.refine``; not in the paper), the heading
     search of each category reaching its ``spans`` degrees (``estimate_poses``). Categories are the source's.
     ``pose_workers``: processes for the scale check and refinement (``depth_stages.resolve_workers``; the same

@@ -30,9 +30,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from pipelines.data.size_prior import admissible
 from pipelines.pose.refine import refine_poses
 from pipelines.pose.scale_check import FrameDepth, check_scale
-from pipelines.pose.size_prior import admissible
 from pipelines.pose.umeyama_ransac import PoseEstimate
 
 MAX_AUTO_WORKERS = 8

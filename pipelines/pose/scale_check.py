@@ -26,7 +26,7 @@ placed model is X_k = mean(observed) + k s R (model - mean(NOCS)). Each k costs
 
 The k of least cost wins (ties to the smaller |log k|, so a consistent pose keeps k = 1).
 
-With the category's size range (``pipelines.pose.size_prior``: the training instances' box diagonals,
+With the category's size range (``pipelines.data.size_prior``: the training instances' box diagonals,
 widened by a quarter either way), k is searched over the 4 % steps whose box lies in that range
 instead of the fixed grid. Where the depth cannot decide, the range's geometric middle is taken:
 no k fits (least cost above NO_FIT_COST: the rotation is wrong, or the object is cut by the

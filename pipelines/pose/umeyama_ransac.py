@@ -31,6 +31,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from pipelines.data.size_prior import model_size
+
 MIN_POINTS = 32  # fewer valid points than this: identity pose (SPD's rule)
 
 
@@ -192,14 +194,6 @@ def similarity_matrix(scale: float, rotation: np.ndarray, translation: np.ndarra
     m[:3, :3] = scale * rotation
     m[:3, 3] = translation
     return m
-
-
-def model_size(model: np.ndarray) -> np.ndarray:
-    """(3,) = 2 max |p| per axis of a model (Nc, 3), NOCS units."""
-    model = _check_points("model", model)
-    if len(model) == 0:
-        raise ValueError("model must have at least one point, got shape (0, 3)")
-    return 2.0 * np.abs(model).max(axis=0)
 
 
 def unique_valid_rows(nocs: np.ndarray, points: np.ndarray, choose: np.ndarray) -> np.ndarray:

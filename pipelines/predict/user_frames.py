@@ -44,8 +44,9 @@ from datagen.categories import NOCS_NAMES, CategorySet
 from datagen.nocs_io import decode_depth
 from pipelines.data.frames import detections_path, read_detections
 from pipelines.data.samples import crop_inputs
+from pipelines.device import intra_op_threads
 from pipelines.evaluation.drawing import box_corners, category_color, draw_pose, project
-from pipelines.evaluation.predictions import StageTimes, depth_job, intra_op_threads, network_estimates, pose_outputs
+from pipelines.evaluation.predictions import StageTimes, depth_job, network_estimates, pose_outputs
 from pipelines.evaluation.results import write_results
 from pipelines.pose.depth_stages import DepthMM, DepthResult, DepthStages, resolve_workers
 
@@ -198,7 +199,7 @@ def _instances(det: dict, min_score: float, n_classes: int) -> list[tuple[int, f
 def _ground_truth(prefix: Path, n_models: dict) -> dict:
     """gt_* of the NOCS results layout from a _label.pkl beside the frame (empty without one)."""
     from datagen.nocs_io import read_label
-    from pipelines.pose.umeyama_ransac import model_size
+    from pipelines.data.size_prior import model_size
 
     lab_path = Path(f"{prefix}_label.pkl")
     if not lab_path.is_file():
@@ -240,7 +241,7 @@ class RunModels(NamedTuple):
     priors: np.ndarray  # (K, nv_prior, 3), the run's own
     detector: Any  # a detector of train.open_detector (Mask R-CNN or depth), or None with --masks
     dc: Any  # its DetectorConfig (the run config's thresholds), or None
-    size_range: np.ndarray | None  # (K, 2) the training sizes the scale check keeps to (pipelines.pose.size_prior)
+    size_range: np.ndarray | None  # (K, 2) the training sizes the scale check keeps to (pipelines.data.size_prior)
     categories: Any  # the datagen.categories.CategorySet the checkpoint was trained for
 
 
@@ -269,8 +270,9 @@ def run_config(path: Path, cats: CategorySet, what: str):
 
 def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
     """The networks, configs and priors of a train-eval run folder."""
+    from pipelines.checkpoints import checkpoint_categories, load_model
     from pipelines.detection.train import checkpoint_path, open_detector
-    from pipelines.training.loop import checkpoint_categories, load_model, resolve_device
+    from pipelines.device import resolve_device
 
     run = Path(run)
     if not (run / "config.yaml").is_file():
@@ -289,10 +291,10 @@ def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
     if pri.is_file():
         priors = np.load(pri)
     else:  # runs made before the run folder kept its priors
-        from pipelines.run import ensure_priors
+        from pipelines.data.prepare import ensure_priors
 
         priors, _ = ensure_priors(cfg)
-    from pipelines.training.loop import check_priors
+    from pipelines.checkpoints import check_priors
 
     check_priors(state, priors, f"checkpoint {ckpt}")
     if priors.shape != (len(cats), mcfg.nv_prior, 3):
@@ -306,7 +308,7 @@ def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
         det, _ = open_detector(dpath, expect=cfg.detector, thresholds=cfg.detector, categories=cats)
         dc = det.dc
         det = det.to(dev)
-    from pipelines.pose.size_prior import checkpoint_size_range
+    from pipelines.data.size_prior import checkpoint_size_range
 
     return RunModels(cfg, net, mcfg, priors, det, dc, checkpoint_size_range(state, f"checkpoint {ckpt}", len(cats)),
                      cats)

@@ -29,7 +29,7 @@ def ground_truth_items(folder: Path, img_size: int = 64, n_pts: int = 256):
     from pipelines.config import load_pipeline_config
     from pipelines.data.datasets import EvalDataset
     from pipelines.data.frames import open_source
-    from pipelines.run import ensure_priors
+    from pipelines.data.prepare import ensure_priors
 
     cfg = load_pipeline_config(write_config(folder))
     priors, _ = ensure_priors(cfg)
@@ -44,7 +44,7 @@ def ground_truth_items(folder: Path, img_size: int = 64, n_pts: int = 256):
 def tiny_world(tmp_path_factory) -> Path:
     """Meshes, priors and frames of the tiny config, made once per test session."""
     from pipelines.config import load_pipeline_config
-    from pipelines.run import ensure_dataset, ensure_meshes, ensure_priors
+    from pipelines.data.prepare import ensure_dataset, ensure_meshes, ensure_priors
 
     folder = tmp_path_factory.mktemp("tiny")
     cfg = load_pipeline_config(write_config(folder))

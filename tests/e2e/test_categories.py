@@ -25,7 +25,7 @@ SEVEN = ("bottle", "bowl", "camera", "can", "mug", "teapot", "crate")
 @pytest.fixture(scope="module")
 def seven_world(tmp_path_factory):
     """Meshes, priors and frames of the tiny config with the seven categories; its config path."""
-    from pipelines.run import ensure_dataset, ensure_meshes, ensure_priors
+    from pipelines.data.prepare import ensure_dataset, ensure_meshes, ensure_priors
 
     folder = tmp_path_factory.mktemp("seven")
     crates = write_crate_folder(folder / "crate_meshes")
@@ -71,8 +71,8 @@ def test_frames_of_the_set_carry_its_class_ids_synsets_and_exact_nocs(seven_worl
 
 
 def test_train_eval_detect_and_predict_with_seven_categories(seven_world, tmp_path):
+    from pipelines.checkpoints import read_checkpoint
     from pipelines.predict.user_frames import predict_frames
-    from pipelines.training.loop import read_checkpoint
 
     folder, path = seven_world
     run = tmp_path / "run"
@@ -123,8 +123,9 @@ def test_train_eval_detect_and_predict_with_seven_categories(seven_world, tmp_pa
 
 
 def test_a_set_that_differs_from_the_datasets_or_the_checkpoints_is_one_line(seven_world, tiny_world, tmp_path):
-    from pipelines.run import ensure_priors
-    from pipelines.training.loop import train, train_sources
+    from pipelines.data.prepare import ensure_priors
+    from pipelines.data.sources import train_sources
+    from pipelines.training.loop import train
 
     folder, path = seven_world
     six = load_pipeline_config(write_config(tiny_world))

@@ -116,8 +116,8 @@ def test_predict_finds_objects_with_the_depth_detector(depth_run, tiny_world, tm
 
     from common.configtools import save_config
     from pipelines.data.frames import open_source
+    from pipelines.data.prepare import ensure_priors
     from pipelines.predict.user_frames import predict_frames
-    from pipelines.run import ensure_priors
     from pipelines.training.loop import train
 
     cfg, det_run, _ = depth_run

@@ -11,7 +11,7 @@ import torch
 
 from common.errors import UserError
 from pipelines.config import load_pipeline_config
-from pipelines.run import ensure_priors
+from pipelines.data.prepare import ensure_priors
 from tests.e2e.conftest import TINY, write_config
 
 

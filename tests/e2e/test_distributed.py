@@ -12,10 +12,11 @@ import pytest
 import torch
 
 from common.errors import UserError
+from pipelines.checkpoints import read_checkpoint
 from pipelines.config import load_pipeline_config
-from pipelines.run import ensure_priors
+from pipelines.data.prepare import ensure_priors
 from pipelines.training import distributed as ddp
-from pipelines.training.loop import read_checkpoint, train
+from pipelines.training.loop import train
 from tests.e2e.conftest import write_config
 
 
@@ -50,7 +51,8 @@ def test_the_global_batch_gradient_is_the_mean_of_the_ranks_gradients(tiny_world
     between the samples of a batch (6D-ViT normalises per sample), so the gradient of a batch of 4 is the
     mean of the gradients of its halves."""
     from pipelines.data.datasets import TrainDataset, collate
-    from pipelines.training.loop import _forward_losses, train_sources
+    from pipelines.data.sources import train_sources
+    from pipelines.training.loop import _forward_losses
 
     cfg = load_pipeline_config(write_config(tiny_world, model={"img_size": 32, "n_pts": 64}))
     priors, _ = ensure_priors(cfg)

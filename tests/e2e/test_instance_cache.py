@@ -8,11 +8,13 @@ import os
 import numpy as np
 import torch
 
+from pipelines.checkpoints import read_checkpoint
 from pipelines.config import load_pipeline_config
 from pipelines.data.datasets import TrainDataset
 from pipelines.data.instance_cache import cache_key, ensure_cache
-from pipelines.run import ensure_priors
-from pipelines.training.loop import read_checkpoint, train, train_sources
+from pipelines.data.prepare import ensure_priors
+from pipelines.data.sources import train_sources
+from pipelines.training.loop import train
 from tests.e2e.conftest import write_config
 
 

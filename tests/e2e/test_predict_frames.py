@@ -13,7 +13,7 @@ import pytest
 
 from common.errors import UserError
 from pipelines.config import load_pipeline_config
-from pipelines.run import ensure_priors
+from pipelines.data.prepare import ensure_priors
 from tests.e2e.conftest import write_config
 
 
@@ -57,9 +57,9 @@ def plain_input(run_folder, tmp_path):
 
 
 def test_poses_equal_those_of_eval_for_the_same_checkpoint_and_masks(run_folder, plain_input, tmp_path):
+    from pipelines.checkpoints import load_model
     from pipelines.evaluation.predictions import predict
     from pipelines.predict.user_frames import predict_frames
-    from pipelines.training.loop import load_model
 
     cfg, run, priors = run_folder
     source, inp, masks = plain_input
@@ -90,10 +90,10 @@ def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_inpu
     import dataclasses
 
     from common.configtools import save_config
+    from pipelines.checkpoints import load_model
+    from pipelines.data.size_prior import checkpoint_size_range
     from pipelines.evaluation.predictions import predict
-    from pipelines.pose.size_prior import checkpoint_size_range
     from pipelines.predict.user_frames import predict_frames
-    from pipelines.training.loop import load_model
 
     cfg, run, priors = run_folder
     source, inp, masks = plain_input

@@ -15,9 +15,10 @@ def _errors(tiny_world, turn_deg: float) -> np.ndarray:
     turned by ``turn_deg`` about the model's y axis, with the instance's own model."""
     from datagen.categories import CATEGORIES
     from pipelines.data.frames import read_frame
+    from pipelines.data.size_prior import model_size
     from pipelines.pose.refine import refine_pose, rotation_change
     from pipelines.pose.scale_check import FrameDepth
-    from pipelines.pose.umeyama_ransac import PoseEstimate, model_size, similarity_matrix
+    from pipelines.pose.umeyama_ransac import PoseEstimate, similarity_matrix
 
     a = np.radians(turn_deg)
     turn = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])

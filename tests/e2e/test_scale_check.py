@@ -53,8 +53,8 @@ def test_training_size_range_spans_the_instances_the_labels_show(tiny_world) -> 
     from datagen.categories import CATEGORIES
     from datagen.nocs_io import read_label
     from pipelines.config import load_pipeline_config
-    from pipelines.pose.size_prior import admissible, check_size_range, training_size_range
-    from pipelines.training.loop import train_sources
+    from pipelines.data.size_prior import admissible, check_size_range, training_size_range
+    from pipelines.data.sources import train_sources
     from tests.e2e.conftest import write_config
 
     cfg = load_pipeline_config(write_config(tiny_world))
@@ -88,9 +88,9 @@ def test_training_size_range_spans_the_instances_the_labels_show(tiny_world) -> 
 
 def test_eval_of_a_checkpoint_without_sizes_reads_them_from_the_training_labels(tiny_world, tmp_path) -> None:
     from pipelines.config import load_pipeline_config
-    from pipelines.pose.size_prior import training_size_range
+    from pipelines.data.size_prior import training_size_range
+    from pipelines.data.sources import train_sources
     from pipelines.run import _size_range
-    from pipelines.training.loop import train_sources
     from tests.e2e.conftest import write_config
 
     cfg = load_pipeline_config(write_config(tiny_world))

@@ -12,9 +12,10 @@ import pytest
 import torch
 
 from common.errors import UserError
+from pipelines.checkpoints import load_model, read_checkpoint
 from pipelines.config import load_pipeline_config
-from pipelines.run import ensure_priors
-from pipelines.training.loop import load_model, read_checkpoint, train
+from pipelines.data.prepare import ensure_priors
+from pipelines.training.loop import train
 from tests.e2e.conftest import TINY, ground_truth_items, write_config
 
 REPORT_FILES = ("config.yaml", "metrics.json", "report.md", "ap_iou.png", "ap_rotation.png", "ap_translation.png",
@@ -64,9 +65,9 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world, tmp_path):
             f"checkpoint's training sizes): {run_facts['scales_corrected']} of {run_facts['eval_instances']} corrected "
             f"with ground-truth masks, {wd['scales_corrected']} of {wd['instances']} on detections.") in \
         (run / "report.md").read_text()
-    # the checkpoint carries its training sizes (pipelines/pose/size_prior.py), for pipeline predict on a user's frames
-    from pipelines.pose.size_prior import checkpoint_size_range, training_size_range
-    from pipelines.training.loop import train_sources
+    # the checkpoint carries its training sizes (pipelines/data/size_prior.py), for pipeline predict on a user's frames
+    from pipelines.data.size_prior import checkpoint_size_range, training_size_range
+    from pipelines.data.sources import train_sources
 
     stored = checkpoint_size_range(read_checkpoint(run / "checkpoints" / "last.pt"), "last.pt")
     np.testing.assert_array_equal(stored, training_size_range(train_sources(load_pipeline_config(cfg_path))))

@@ -186,7 +186,7 @@ def test_too_few_pixels_gives_none():
 
 def test_fit_priors_keeps_or_subsamples_points():
     from common.errors import UserError
-    from pipelines.run import fit_priors
+    from pipelines.data.prepare import fit_priors
 
     priors = np.random.default_rng(3).random((6, 1024, 3)).astype(np.float32)
     assert fit_priors(priors, 1024) is priors

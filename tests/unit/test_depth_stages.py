@@ -86,7 +86,7 @@ def test_intra_op_threads_are_set_inside_and_set_back(tmp_path) -> None:
 
     from common.errors import UserError
     from pipelines.config import load_pipeline_config
-    from pipelines.evaluation.predictions import intra_op_threads
+    from pipelines.device import intra_op_threads
     from tests.e2e.conftest import write_config
 
     before = torch.get_num_threads()

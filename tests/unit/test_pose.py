@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from pipelines.data.size_prior import model_size
 from pipelines.pose.umeyama_ransac import (
     MIN_POINTS,
-    model_size,
     ransac_umeyama,
     recover_pose,
     similarity_matrix,

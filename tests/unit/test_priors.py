@@ -119,7 +119,7 @@ def test_make_priors_writes_atomically(tmp_path):
 def test_cached_priors_belong_to_the_generator_that_built_them(tmp_path, monkeypatch):
     import datagen.library
     from pipelines.config import load_pipeline_config
-    from pipelines.run import ensure_priors
+    from pipelines.data.prepare import ensure_priors
 
     cfg = load_pipeline_config("configs/tiny.yaml", [f"data.meshes={tmp_path}", "priors.per_category=1",
                                                      "priors.iterations=1"])

@@ -86,7 +86,7 @@ def test_a_pickle_with_a_payload_is_refused_and_never_runs(reader, tmp_path):
 
 
 def test_a_checkpoint_with_a_payload_is_refused_and_never_runs(tmp_path):
-    from pipelines.training.loop import read_checkpoint
+    from pipelines.checkpoints import read_checkpoint
 
     target = tmp_path / "written_by_the_payload"
     path = tmp_path / "last.pt"

@@ -9,7 +9,7 @@ The check then searches only the scales whose box lies within the category's ran
 
 Size of an instance: its metric box diagonal ``s |2 max |p||``, with s the label's scale and p the
 points of its object model in the prior's frame (mugs in SPD's mug frame), the quantity
-``umeyama_ransac.model_size`` and the error split's size ratio measure. A range is (K, 2) [smallest, largest]
+``model_size`` and the error split's size ratio measure. A range is (K, 2) [smallest, largest]
 metres, one row per category of the set (class id order), nan where the training
 frames show none of a category. It is computed when training starts and stored in the checkpoint,
 so that evaluation and ``pipeline predict`` on a user's frames have it without the training data.
@@ -24,10 +24,19 @@ import numpy as np
 from datagen.categories import NOCS
 from datagen.nocs_io import read_label
 from pipelines.data.frames import FrameSource, check_label
-from pipelines.pose.umeyama_ransac import model_size
 
 SIZE_MARGIN = 1.25  # unseen instances may be this much smaller or larger than the training range
 MAX_FRAMES = 2000  # labels read per source (evenly spaced): CAMERA25 has 275k frames, a few hundred models
+
+
+def model_size(model: np.ndarray) -> np.ndarray:
+    """(3,) = 2 max |p| per axis of a model (Nc, 3), NOCS units: the size of its box about the origin."""
+    model = np.asarray(model, dtype=np.float64)
+    if model.ndim != 2 or model.shape[1] != 3:
+        raise ValueError(f"model must have shape (N, 3), got {model.shape}")
+    if len(model) == 0:
+        raise ValueError("model must have at least one point, got shape (0, 3)")
+    return 2.0 * np.abs(model).max(axis=0)
 
 
 def check_size_range(size_range: np.ndarray, what: str = "size range", n_categories: int = len(NOCS)) -> np.ndarray:
