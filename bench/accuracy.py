@@ -124,8 +124,8 @@ def pose_error_table(runs: dict[str, dict]) -> str:
     """Median rotation / translation error and predicted / true scale per category (GT masks: pairs in order)."""
     import numpy as np
 
-    from pipelines.evaluation.metrics import pose_errors
     from pipelines.evaluation.results import load_results
+    from pipelines.pose.geometry import pose_errors
 
     out = ["| network | " + " | ".join(f"{c}" for c in CATS) + " |", "|---|" + "---|" * len(CATS)]
     for net, r in runs.items():

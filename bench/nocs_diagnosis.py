@@ -36,7 +36,7 @@ from pipelines.checkpoints import load_model
 from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.data.frames import open_source  # noqa: E402
-from pipelines.evaluation.metrics import pose_errors  # noqa: E402
+from pipelines.pose.geometry import pose_errors
 from pipelines.pose.umeyama_ransac import ransac_umeyama, recover_pose, similarity_matrix, unique_valid_rows  # noqa: E402
 
 

@@ -32,8 +32,8 @@ from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.record import append_row, load_note  # noqa: E402
-from pipelines.evaluation.metrics import evaluate  # noqa: E402
-from pipelines.evaluation.results import evaluate_results, load_results, write_results  # noqa: E402
+from pipelines.evaluation.protocol import evaluate, evaluate_results
+from pipelines.evaluation.results import load_results, write_results
 from pipelines.pose.umeyama_ransac import recover_pose, umeyama  # noqa: E402
 
 WHOLE_RUNS = 5  # `pipeline evaluate-results` processes timed; their median is reported

@@ -26,7 +26,7 @@ def _model_summary(args: argparse.Namespace) -> None:
 def _evaluate_results(args: argparse.Namespace) -> None:
     from datagen.categories import NOCS
     from pipelines.config import load_pipeline_config
-    from pipelines.evaluation.results import evaluate_results
+    from pipelines.evaluation.protocol import evaluate_results
 
     cats = NOCS if args.config is None else load_pipeline_config(args.config).categories
     summary = evaluate_results(args.results, args.out, cats)

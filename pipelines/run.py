@@ -49,8 +49,8 @@ def _eval_source(cfg: PipelineConfig):
 
 def make_validator(cfg: PipelineConfig, priors: np.ndarray):
     """Quick validation: 5°5cm, 10°5cm and 3D50 on the first ``train.val_frames`` eval frames."""
-    from pipelines.evaluation.metrics import evaluate
     from pipelines.evaluation.predictions import predict
+    from pipelines.evaluation.protocol import evaluate
 
     source = _eval_source(cfg)
 
@@ -231,9 +231,9 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     from pipelines.device import resolve_device
     from pipelines.evaluation.drawing import draw_detections, draw_results
     from pipelines.evaluation.error_split import as_json, error_split
-    from pipelines.evaluation.metrics import evaluate
+    from pipelines.evaluation.protocol import evaluate, metrics_json
     from pipelines.evaluation.report import plot_curves, write_metrics, write_report_md
-    from pipelines.evaluation.results import load_results, metrics_json
+    from pipelines.evaluation.results import load_results
 
     source = _eval_source(cfg)
     n_frames = len(source.prefixes) if not cfg.eval.max_frames else min(cfg.eval.max_frames, len(source.prefixes))

@@ -22,7 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from datagen.categories import NOCS, CategorySet
-from pipelines.evaluation.metrics import check_result, pose_errors, symmetry_folds
+from pipelines.evaluation.protocol import symmetry_folds
+from pipelines.evaluation.results import check_result
+from pipelines.pose.geometry import pose_errors
 
 FAILURE_RATIO = 2.0
 MIN_BOX_IOU = 0.5

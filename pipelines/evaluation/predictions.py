@@ -29,7 +29,7 @@ from pipelines.data.datasets import EvalDataset
 from pipelines.data.frames import Frame, FrameSource, detections_path, read_detections
 from pipelines.data.samples import crop_inputs
 from pipelines.data.size_prior import model_size
-from pipelines.evaluation.metrics import chamfer_distance
+from pipelines.evaluation.chamfer import chamfer_distance
 from pipelines.evaluation.results import write_results
 from pipelines.pose.depth_stages import DepthJob, DepthMM, DepthResult, DepthStages, resolve_workers, run_depth_stages
 from pipelines.pose.refine import TURNED_DEG, rotation_change

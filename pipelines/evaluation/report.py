@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from common.fileio import atomic_write, atomic_write_text  # noqa: E402
-from pipelines.evaluation.metrics import NOCSMetrics  # noqa: E402
+from pipelines.evaluation.protocol import NOCSMetrics
 from pipelines.pose.refine import TURNED_DEG  # noqa: E402
 
 TABLE_KEYS = ("3D50", "3D75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm")

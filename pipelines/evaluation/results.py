@@ -1,21 +1,16 @@
-"""Results pickles (the NOCS layout, one per image) -> the NOCS metrics as JSON.
+"""Results dicts (the NOCS layout, one per image): their check, their pickles written and read.
 
 A results file is a pickled dict (protocol 2, readable by the Python 2 NOCS tools) with
 ``gt_class_ids`` (N,), ``gt_bboxes`` (N, 4), ``gt_RTs`` (N, 4, 4) = [sR | t] (camera frame, OpenCV,
 metres), ``gt_scales`` (N, 3) (model extents, NOCS units), ``gt_handle_visibility`` (N,),
 ``pred_class_ids`` (M,), ``pred_bboxes`` (M, 4), ``pred_scores`` (M,), ``pred_RTs`` (M, 4, 4),
 ``pred_scales`` (M, 3); optionally ``image_id`` and ``image_path``. Class ids 1..K follow
-the category set (``datagen.categories``; the NOCS six by default). Pickles run code when loaded: only
-evaluate results folders you trust.
-
-The JSON written by :func:`evaluate_results` holds fractions in [0, 1] (not percentages):
-``{"published": {key: AP}, "corrected": {key: AP}, "per_class": {class: {key: AP (published)}},
-"images": n}`` with the keys of ``pipelines.evaluation.metrics.SUMMARY_KEYS``.
+the category set (``datagen.categories``; the NOCS six by default). They load through ``common.safe_pickle``:
+plain data only, a pickle that would run code is refused.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -24,9 +19,56 @@ import numpy as np
 
 from common import safe_pickle
 from common.errors import UserError
-from common.fileio import atomic_pickle, atomic_write_text
-from datagen.categories import NOCS, CategorySet
-from pipelines.evaluation.metrics import NOCSMetrics, check_result, evaluate
+from common.fileio import atomic_pickle
+
+RESULT_KEYS: tuple[str, ...] = ("gt_class_ids", "gt_bboxes", "gt_RTs", "gt_scales", "gt_handle_visibility",
+                                "pred_class_ids", "pred_bboxes", "pred_scores", "pred_RTs", "pred_scales")
+
+
+
+def check_result(result: Mapping) -> dict[str, np.ndarray]:
+    """Validates one image's results dict and returns its arrays (shapes below; empty arrays allowed).
+
+    gt_class_ids (N,), gt_bboxes (N, 4), gt_RTs (N, 4, 4), gt_scales (N, 3), gt_handle_visibility
+    (N,), pred_class_ids (M,), pred_bboxes (M, 4), pred_scores (M,), pred_RTs (M, 4, 4),
+    pred_scales (M, 3). Raises ValueError ("missing key '...'" or "'...' has shape ...").
+    """
+    if not isinstance(result, Mapping):
+        raise ValueError(f"a results entry must be a dict, got {type(result).__name__}")
+    for key in RESULT_KEYS:
+        if key not in result:
+            raise ValueError(f"missing key '{key}'")
+    out: dict[str, np.ndarray] = {}
+    n = np.asarray(result["gt_class_ids"]).reshape(-1).shape[0] if np.ndim(result["gt_class_ids"]) <= 1 else -1
+    m = np.asarray(result["pred_class_ids"]).reshape(-1).shape[0] if np.ndim(result["pred_class_ids"]) <= 1 else -1
+    spec = {"gt_class_ids": ("N", ()), "gt_bboxes": ("N", (4,)), "gt_RTs": ("N", (4, 4)), "gt_scales": ("N", (3,)),
+            "gt_handle_visibility": ("N", ()), "pred_class_ids": ("M", ()), "pred_bboxes": ("M", (4,)),
+            "pred_scores": ("M", ()), "pred_RTs": ("M", (4, 4)), "pred_scales": ("M", (3,))}
+    for key, (dim, tail) in spec.items():
+        count = n if dim == "N" else m
+        try:
+            a = np.asarray(result[key])
+        except (ValueError, TypeError):
+            a = None
+        expected = "(" + ", ".join([dim] + [str(t) for t in tail]) + ")"
+        if a is None or count < 0 or a.dtype == object or not (np.issubdtype(a.dtype, np.number)
+                                                               or a.dtype == bool):
+            raise ValueError(f"'{key}' is not a numeric array of shape {expected}")
+        if a.size == 0 and count == 0:
+            a = a.reshape((0,) + tail)
+        if a.shape != (count,) + tail:
+            raise ValueError(f"'{key}' has shape {a.shape}, expected {expected} with {dim} = {count}")
+        out[key] = a
+    for key in ("gt_class_ids", "pred_class_ids", "gt_handle_visibility"):
+        if not np.array_equal(out[key], np.round(out[key])):
+            raise ValueError(f"'{key}' must hold integers")
+        out[key] = out[key].astype(np.int64)
+    for key in ("gt_RTs", "pred_RTs", "gt_scales", "pred_scales", "pred_scores"):
+        out[key] = out[key].astype(np.float64)
+    for key in ("gt_RTs", "pred_RTs"):
+        if len(out[key]) and not (np.abs(out[key][:, 3] - [0.0, 0.0, 0.0, 1.0]) <= 1e-8).all():
+            raise ValueError(f"'{key}' must have [0, 0, 0, 1] as last row")
+    return out
 
 
 def _load_one(path: Path) -> dict[str, Any]:
@@ -72,26 +114,3 @@ def write_results(path: str | Path, result: Mapping[str, Any]) -> None:
     obj = dict(result)
     obj.update(check_result(result))
     atomic_pickle(path, obj)
-
-
-def metrics_json(metrics: Mapping[str, NOCSMetrics]) -> dict[str, Any]:
-    """{"published", "corrected", "per_class", "images"} from :func:`pipelines.evaluation.metrics.evaluate`'s output."""
-    pub = metrics["published"]
-    return {"published": pub.summary(), "corrected": metrics["corrected"].summary(),
-            "per_class": {c: pub.summary(c) for c in pub.classes}, "images": int(pub.n_images)}
-
-
-def evaluate_results(results_dir: str | Path, out_json: str | Path, categories: CategorySet = NOCS) -> dict[str, Any]:
-    """Loads ``results_dir``, runs the protocol with both IoU formulas (class id k + 1 = ``categories``' k-th)
-    and writes ``out_json`` atomically.
-
-    Returns the dict written (see the module docstring).
-    """
-    results = load_results(results_dir)
-    top = max((int(np.max(r["gt_class_ids"], initial=0)) for r in results), default=0)
-    if top > len(categories):
-        raise UserError(f"{results_dir}: ground truth of class id {top}, but the category set has {len(categories)} "
-                        f"([{', '.join(categories.names)}]); give --config of the run that made the results")
-    summary = metrics_json(evaluate(results, formulas=("published", "corrected"), categories=categories))
-    atomic_write_text(out_json, json.dumps(summary, indent=2) + "\n")
-    return summary

@@ -66,7 +66,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipelines.evaluation.metrics import pose_errors
+from pipelines.pose.geometry import pose_errors
 from pipelines.pose.scale_check import FrameDepth, seen_through
 from pipelines.pose.umeyama_ransac import PoseEstimate, rotation_from_covariance, similarity_matrix, umeyama_batched
 

@@ -68,8 +68,8 @@ def test_ground_truth_as_detections_scores_like_ground_truth_masks(tiny_world, t
     from pipelines.detection.coco import coco_metrics
     from pipelines.detection.data import frame_instances
     from pipelines.detection.infer import FrameDetections
-    from pipelines.evaluation.metrics import evaluate
     from pipelines.evaluation.predictions import predict
+    from pipelines.evaluation.protocol import evaluate
     from pipelines.run import _eval_source
 
     cfg = load_pipeline_config(write_config(tiny_world))

@@ -217,8 +217,8 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
 
     from datagen.nocs_io import read_label, read_mask
     from pipelines.data.frames import detections_path, open_source
-    from pipelines.evaluation.metrics import evaluate
     from pipelines.evaluation.predictions import predict
+    from pipelines.evaluation.protocol import evaluate
 
     over = {"train": {"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
             "model": {"img_size": 32, "n_pts": 64}}
@@ -249,8 +249,8 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
 
 def test_ground_truth_nocs_round_trip_scores_perfectly(tiny_world):
     """render -> decode coord and depth -> back-project -> Umeyama pose -> NOCS metrics: AP 1 everywhere."""
-    from pipelines.evaluation.metrics import evaluate
     from pipelines.evaluation.predictions import gt_pose
+    from pipelines.evaluation.protocol import evaluate
     from pipelines.pose.umeyama_ransac import recover_pose
 
     results = []

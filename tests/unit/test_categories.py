@@ -201,7 +201,8 @@ def _random_pairs(rng, k):
 
 
 def test_nfold_pose_errors_and_iou_against_a_loop_over_the_rotations():
-    from pipelines.evaluation.metrics import iou_3d, pose_errors, symmetric_iou_3d
+    from pipelines.evaluation.iou import iou_3d, symmetric_iou_3d
+    from pipelines.pose.geometry import pose_errors
 
     rng = np.random.default_rng(3)
     pred, gt = _random_pairs(rng, 30)
@@ -225,7 +226,7 @@ def test_nfold_pose_errors_and_iou_against_a_loop_over_the_rotations():
 
 
 def test_symmetry_folds_follow_the_set():
-    from pipelines.evaluation.metrics import is_symmetric, symmetry_folds
+    from pipelines.evaluation.protocol import is_symmetric, symmetry_folds
 
     cats = resolve_categories(("mug", "can", {"name": "crate", "generator": "datagen.shapes.bowl",
                                                "symmetry": "4-fold", "size": [0.2, 0.3]}))
@@ -285,7 +286,8 @@ def test_per_category_keys_of_a_smaller_set_are_written_for_it_alone(tmp_path):
 
 
 def test_evaluate_results_refuses_class_ids_beyond_the_set(tmp_path):
-    from pipelines.evaluation.results import evaluate_results, write_results
+    from pipelines.evaluation.protocol import evaluate_results
+    from pipelines.evaluation.results import write_results
 
     eye = np.eye(4)[None]
     eye[0, :3, 3] = (0.1, 0.2, 1.0)  # in front of the camera

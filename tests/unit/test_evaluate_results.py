@@ -15,8 +15,8 @@ import pytest
 
 from common.errors import UserError
 from datagen.categories import CATEGORIES
-from pipelines.evaluation.metrics import SUMMARY_KEYS
-from pipelines.evaluation.results import evaluate_results, load_results, write_results
+from pipelines.evaluation.protocol import SUMMARY_KEYS, evaluate_results
+from pipelines.evaluation.results import load_results, write_results
 
 REPO = Path(__file__).resolve().parents[2]
 

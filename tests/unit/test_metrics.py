@@ -1,4 +1,4 @@
-"""The NOCS protocol (pipelines.evaluation.metrics) against known answers and small loop-based references.
+"""The NOCS protocol (pipelines.evaluation: protocol, iou, matching) against known answers and loop references.
 
 The references below are written from docs/evaluation.md, one pair / threshold at a time.
 """
@@ -12,24 +12,19 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from datagen.categories import CATEGORIES, CLASS_IDS
-from pipelines.evaluation.metrics import (
+from pipelines.evaluation.chamfer import chamfer_distance
+from pipelines.evaluation.iou import iou_3d, symmetric_iou_3d
+from pipelines.evaluation.matching import (
     DEGREE_THRESHOLDS,
     IOU_THRESHOLDS,
     SHIFT_THRESHOLDS,
-    SUMMARY_KEYS,
     average_precision,
-    box_corners,
-    chamfer_distance,
-    check_result,
-    evaluate,
-    iou_3d,
-    is_symmetric,
     match_by_iou,
     match_by_pose,
-    pose_errors,
-    symmetric_iou_3d,
-    y_rotation,
 )
+from pipelines.evaluation.protocol import SUMMARY_KEYS, evaluate, is_symmetric
+from pipelines.evaluation.results import check_result
+from pipelines.pose.geometry import box_corners, pose_errors, y_rotation
 
 SYM_NAMES = ("bottle", "bowl", "can")
 

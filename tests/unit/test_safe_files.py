@@ -64,7 +64,7 @@ def test_a_pickle_with_a_payload_is_refused_and_never_runs(reader, tmp_path):
         with pytest.raises(UserError, match=r"0000_label.pkl: a pickle that needs builtins.exec.*none of its code ran"):
             nocs_io.read_label(p)
     elif reader == "results":
-        from pipelines.evaluation.results import evaluate_results
+        from pipelines.evaluation.protocol import evaluate_results
 
         (tmp_path / "results").mkdir()
         (tmp_path / "results" / "results_val_00000_0000.pkl").write_bytes(pickle.dumps(evil))
