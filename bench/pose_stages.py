@@ -28,8 +28,8 @@ from pipelines.config import load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.data.size_prior import checkpoint_size_range
 from pipelines.data.sources import resolve_source
-from pipelines.evaluation.predictions import NetworkEstimates, depth_job  # noqa: E402
 from pipelines.pose.depth_stages import MIN_POOL_FRAMES, DepthJob, DepthMM, DepthStages, check_scales, resolve_workers  # noqa: E402
+from pipelines.pose.frame_poses import NetworkEstimates, depth_job
 from pipelines.pose.geometry import pose_errors
 from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402

@@ -33,8 +33,9 @@ from pipelines.config import HeadingSpans, load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.data.size_prior import checkpoint_size_range
 from pipelines.data.sources import resolve_source
-from pipelines.evaluation.predictions import estimate_poses, gt_pose  # noqa: E402
+from pipelines.evaluation.predictions import gt_pose
 from pipelines.evaluation.protocol import evaluate, is_symmetric
+from pipelines.pose.frame_poses import estimate_poses
 from pipelines.pose.geometry import pose_errors
 from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402

@@ -49,17 +49,17 @@ def _eval_source(cfg: PipelineConfig):
 
 def make_validator(cfg: PipelineConfig, priors: np.ndarray):
     """Quick validation: 5°5cm, 10°5cm and 3D50 on the first ``train.val_frames`` eval frames."""
-    from pipelines.evaluation.predictions import predict
+    from pipelines.evaluation.predictions import predict_dataset
     from pipelines.evaluation.protocol import evaluate
 
     source = _eval_source(cfg)
 
     def validate(net, epoch: int, size_range: np.ndarray | None = None) -> dict:
         sizes = size_range if cfg.eval.size_range else None
-        s = predict(net, source, priors, cfg.model.img_size, cfg.model.n_pts, max_frames=cfg.train.val_frames,
-                    batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=False,
-                    scale_check=cfg.eval.scale_check, size_range=sizes, refine=cfg.eval.refine,
-                    spans=cfg.eval.refine_span_deg.as_tuple(cfg.categories.names))
+        s = predict_dataset(net, source, priors, cfg.model.img_size, cfg.model.n_pts,
+                            max_frames=cfg.train.val_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed,
+                            progress=False, scale_check=cfg.eval.scale_check, size_range=sizes,
+                            refine=cfg.eval.refine, spans=cfg.eval.refine_span_deg.as_tuple(cfg.categories.names))
         net.train()
         if not s.results:
             return {}
@@ -185,12 +185,12 @@ def run_detector(cfg: PipelineConfig, checkpoint: Path, source, out: Path, max_f
 
 
 def _predict_partial(res_dir: Path, **kwargs):
-    """Runs predict into a fresh ``.<name>.partial`` folder beside ``res_dir``; returns (summary, folder)."""
-    from pipelines.evaluation.predictions import predict
+    """Runs predict_dataset into a fresh ``.<name>.partial`` folder beside ``res_dir``; returns (summary, folder)."""
+    from pipelines.evaluation.predictions import predict_dataset
 
     tmp = res_dir.with_name("." + res_dir.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
-    s = predict(results_dir=tmp, **kwargs)
+    s = predict_dataset(results_dir=tmp, **kwargs)
     return s, ensure_dir(tmp)
 
 

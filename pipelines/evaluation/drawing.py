@@ -1,7 +1,8 @@
 """3D boxes drawn on images: ground truth in green, predictions in red (the papers' figures).
 
 A box is the 8 corners of +-size/2 (NOCS units) mapped by cam_T_obj = [sR | t] into the OpenCV
-camera frame (metres) and projected with the pinhole intrinsics (fx, fy, cx, cy).
+camera frame (metres; ``pipelines.pose.geometry.box_corners``) and projected with the pinhole intrinsics
+(fx, fy, cx, cy).
 """
 
 from __future__ import annotations
@@ -12,21 +13,10 @@ import cv2
 import numpy as np
 
 from datagen.categories import NOCS
+from pipelines.pose.geometry import BOX_EDGES, box_corners
 
 GREEN = (0, 200, 0)
 RED = (230, 30, 30)
-# corner index bits: (x, y, z) signs; edges join corners that differ in one bit
-_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-_EDGES = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
-
-
-def box_corners(sRT: np.ndarray, size: np.ndarray) -> np.ndarray:
-    """(8, 3) camera-frame corners of the box of ``size`` (3,) posed by ``sRT`` (4, 4)."""
-    sRT, size = np.asarray(sRT, np.float64), np.asarray(size, np.float64)
-    if sRT.shape != (4, 4) or size.shape != (3,):
-        raise ValueError(f"expected sRT (4, 4) and size (3,), got {sRT.shape} and {size.shape}")
-    local = _SIGNS * size / 2
-    return local @ sRT[:3, :3].T + sRT[:3, 3]
 
 
 def project(points: np.ndarray, K: tuple[float, float, float, float]) -> np.ndarray:
@@ -39,11 +29,11 @@ def project(points: np.ndarray, K: tuple[float, float, float, float]) -> np.ndar
 def draw_box(rgb: np.ndarray, sRT: np.ndarray, size: np.ndarray, K, color, thickness: int = 2) -> np.ndarray:
     """Draws one 3D box (and its y axis, the object's up) on a copy of ``rgb`` (H, W, 3) uint8 RGB."""
     img = np.ascontiguousarray(rgb.copy())
-    corners = box_corners(sRT, size)
+    corners = box_corners(size, sRT)
     if np.any(corners[:, 2] <= 0):
         return img
     uv = np.round(project(corners, K)).astype(np.int32)
-    for i, j in _EDGES:
+    for i, j in BOX_EDGES:
         cv2.line(img, tuple(int(x) for x in uv[i]), tuple(int(x) for x in uv[j]), color, thickness, cv2.LINE_AA)
     centre = np.asarray(sRT, np.float64)[:3, 3]
     up = centre + np.asarray(sRT, np.float64)[:3, 1] * size[1] / 2
@@ -104,7 +94,7 @@ def draw_pose(rgb: np.ndarray, sRT: np.ndarray, size: np.ndarray, K, color, labe
     long) and ``label`` beside the box, on a copy of ``rgb`` (H, W, 3) uint8 RGB."""
     img = draw_box(rgb, sRT, size, K, color, thickness)
     sRT, size = np.asarray(sRT, np.float64), np.asarray(size, np.float64)
-    corners = box_corners(sRT, size)
+    corners = box_corners(size, sRT)
     if np.any(corners[:, 2] <= 0):
         return img
     centre = sRT[:3, 3]

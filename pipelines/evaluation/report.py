@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 
 from common.fileio import atomic_write, atomic_write_text  # noqa: E402
 from pipelines.evaluation.protocol import NOCSMetrics
-from pipelines.pose.refine import TURNED_DEG  # noqa: E402
+from pipelines.evaluation.summary import TURNED_DEG  # noqa: E402
 
 TABLE_KEYS = ("3D50", "3D75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm")
 HEADERS = ("3D50", "3D75", "5°2cm", "5°5cm", "10°2cm", "10°5cm", "10°10cm")

@@ -11,7 +11,7 @@ plain data only, a pickle that would run code is refused.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +20,8 @@ import numpy as np
 from common import safe_pickle
 from common.errors import UserError
 from common.fileio import atomic_pickle
+from pipelines.data.size_prior import model_size
+from pipelines.pose.umeyama_ransac import PoseEstimate
 
 RESULT_KEYS: tuple[str, ...] = ("gt_class_ids", "gt_bboxes", "gt_RTs", "gt_scales", "gt_handle_visibility",
                                 "pred_class_ids", "pred_bboxes", "pred_scores", "pred_RTs", "pred_scales")
@@ -114,3 +116,52 @@ def write_results(path: str | Path, result: Mapping[str, Any]) -> None:
     obj = dict(result)
     obj.update(check_result(result))
     atomic_pickle(path, obj)
+
+
+def instance_ground_truth(label: Mapping[str, Any], i: int, models: Mapping[str, np.ndarray],
+                          size_from_label: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Instance i's ground truth as the label stores it (datagen/labels.py; mugs in SPD's mug frame, the
+    prior's): cam_T_obj (4, 4) = [s R | t] and size (3,) = 2 max |p| per axis of its model points in
+    ``models`` (by model id); with ``size_from_label``, where its model is not there, the label's ``size``
+    (else KeyError)."""
+    sRT = np.eye(4)
+    sRT[:3, :3] = float(np.asarray(label["scales"][i]).reshape(-1)[0]) * np.asarray(label["rotations"][i],
+                                                                                   dtype=np.float64)
+    sRT[:3, 3] = np.asarray(label["translations"][i], dtype=np.float64)
+    name = str(label["model_list"][i])
+    if name in models or not size_from_label:
+        return sRT, model_size(np.asarray(models[name]))
+    return sRT, np.asarray(label["size"][i], dtype=np.float64).reshape(3)
+
+
+def label_ground_truth(label: Mapping[str, Any], models: Mapping[str, np.ndarray],
+                       size_from_label: bool = False) -> dict[str, np.ndarray]:
+    """The ``gt_*`` arrays of a frame's results dict from its label: each instance as ``instance_ground_truth``
+    has it; handle_visibility 1 where the label has none."""
+    n = len(label["instance_ids"])
+    gts = [instance_ground_truth(label, i, models, size_from_label) for i in range(n)]
+    return {"gt_class_ids": np.asarray(label["class_ids"], dtype=np.int64).reshape(-1),
+            "gt_bboxes": np.asarray(label["bboxes"], dtype=np.int64).reshape(-1, 4),
+            "gt_RTs": np.stack([g[0] for g in gts]) if gts else np.zeros((0, 4, 4)),
+            "gt_scales": np.stack([g[1] for g in gts]) if gts else np.zeros((0, 3)),
+            "gt_handle_visibility": np.asarray(label.get("handle_visibility", np.ones(n)),
+                                               dtype=np.int64).reshape(-1)}
+
+
+def no_ground_truth() -> dict[str, np.ndarray]:
+    """The ``gt_*`` arrays of a frame without a label."""
+    return {"gt_class_ids": np.zeros(0, np.int64), "gt_bboxes": np.zeros((0, 4), np.int64),
+            "gt_RTs": np.zeros((0, 4, 4)), "gt_scales": np.zeros((0, 3)),
+            "gt_handle_visibility": np.zeros(0, np.int64)}
+
+
+def frame_result(image_path: str, ground_truth: Mapping[str, np.ndarray], class_ids: Sequence[int],
+                 boxes: np.ndarray, scores: Sequence[float], estimates: Sequence[PoseEstimate]) -> dict[str, Any]:
+    """One frame's results dict: its ground truth (``label_ground_truth``) and its M predictions, class ids (M,),
+    boxes (M, 4) [y1, x1, y2, x2], scores (M,) and their poses."""
+    return {"image_path": image_path, **ground_truth,
+            "pred_class_ids": np.asarray(class_ids, dtype=np.int64).reshape(-1),
+            "pred_bboxes": np.asarray(boxes, dtype=np.int64).reshape(-1, 4),
+            "pred_scores": np.asarray(scores, dtype=np.float64).reshape(-1),
+            "pred_RTs": np.stack([e.sRT for e in estimates]) if len(estimates) else np.zeros((0, 4, 4)),
+            "pred_scales": np.stack([e.size for e in estimates]) if len(estimates) else np.zeros((0, 3))}

@@ -80,7 +80,6 @@ COARSE_POINTS = 64  # observed points every start is first fitted to ...
 COARSE_ITERATIONS = 8  # ... for this many ICP steps, ...
 KEEP = 3  # ... before the best few of an instance go on with every point
 PAIR_GUARD = 1e-9  # NOCS units: a pair stands only where it wins by more than rounding
-TURNED_DEG = 15.0  # the predictions' summary and the report count the poses turned by more than this
 
 
 def y_rotations(n: int) -> np.ndarray:

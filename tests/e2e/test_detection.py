@@ -68,7 +68,7 @@ def test_ground_truth_as_detections_scores_like_ground_truth_masks(tiny_world, t
     from pipelines.detection.coco import coco_metrics
     from pipelines.detection.data import frame_instances
     from pipelines.detection.infer import FrameDetections
-    from pipelines.evaluation.predictions import predict
+    from pipelines.evaluation.predictions import predict_dataset
     from pipelines.evaluation.protocol import evaluate
     from pipelines.run import _eval_source
 
@@ -86,8 +86,8 @@ def test_ground_truth_as_detections_scores_like_ground_truth_masks(tiny_world, t
         frames.append(FrameDetections(prefix, boxes, inst.class_ids, np.ones(len(inst.ids)), inst.masks))
     net = build_model(cfg.model, seed=0).eval()
     kw = dict(img_size=cfg.model.img_size, n_pts=cfg.model.n_pts, progress=False)
-    a = predict(net, source, priors, **kw)
-    b = predict(net, source, priors, detections=det_dir, **kw)
+    a = predict_dataset(net, source, priors, **kw)
+    b = predict_dataset(net, source, priors, detections=det_dir, **kw)
     assert a.instances == b.instances > 0
     for ra, rb in zip(a.results, b.results):
         for key in ("pred_class_ids", "pred_bboxes", "pred_scores", "pred_RTs", "pred_scales"):
@@ -157,11 +157,11 @@ def test_bad_detections_are_one_clear_error_and_nothing_is_written(trained, tiny
     del det["scores"]
     detections_path(det_dir, source.prefixes[0]).write_bytes(pickle.dumps(det, protocol=2))
     from model.registry import build_model
-    from pipelines.evaluation.predictions import predict
+    from pipelines.evaluation.predictions import predict_dataset
 
     with pytest.raises(UserError, match="has no key 'scores'"):
-        predict(build_model(ext.model, seed=0), source, priors, ext.model.img_size, ext.model.n_pts,
-                detections=det_dir, progress=False)
+        predict_dataset(build_model(ext.model, seed=0), source, priors, ext.model.img_size, ext.model.n_pts,
+                        detections=det_dir, progress=False)
 
 
 def test_frames_without_masks_and_an_empty_train_split_are_one_clear_error(tiny_world, tmp_path):

@@ -58,7 +58,7 @@ def plain_input(run_folder, tmp_path):
 
 def test_poses_equal_those_of_eval_for_the_same_checkpoint_and_masks(run_folder, plain_input, tmp_path):
     from pipelines.checkpoints import load_model
-    from pipelines.evaluation.predictions import predict
+    from pipelines.evaluation.predictions import predict_dataset
     from pipelines.predict.user_frames import predict_frames
 
     cfg, run, priors = run_folder
@@ -66,7 +66,7 @@ def test_poses_equal_those_of_eval_for_the_same_checkpoint_and_masks(run_folder,
     s = predict_frames(run, inp, tmp_path / "out", masks=str(masks), progress=False)
     assert s.frames == len(source.prefixes) and not s.failed
     net, mcfg, _ = load_model(run / "checkpoints" / "last.pt")
-    ref = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False)
+    ref = predict_dataset(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False)
     total = 0
     for prefix, r in zip(source.prefixes, ref.results):
         doc = json.loads((tmp_path / "out" / f"{prefix}_poses.json").read_text())
@@ -92,7 +92,7 @@ def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_inpu
     from common.configtools import save_config
     from pipelines.checkpoints import load_model
     from pipelines.data.size_prior import checkpoint_size_range
-    from pipelines.evaluation.predictions import predict
+    from pipelines.evaluation.predictions import predict_dataset
     from pipelines.predict.user_frames import predict_frames
 
     cfg, run, priors = run_folder
@@ -106,9 +106,9 @@ def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_inpu
     net, mcfg, state = load_model(run / "checkpoints" / "last.pt")
     sizes = checkpoint_size_range(state, "last.pt")  # the training sizes the check keeps to travel in the checkpoint
     assert sizes is not None
-    ref = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False, scale_check=True,
-                  size_range=sizes, refine=True)
-    plain = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False)
+    ref = predict_dataset(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False,
+                          scale_check=True, size_range=sizes, refine=True)
+    plain = predict_dataset(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False)
     # a one-step network's NOCS are collapsed: the check changes some of its scales, the refinement its rotations
     assert any(not np.allclose(a["pred_RTs"], b["pred_RTs"]) for a, b in zip(ref.results, plain.results))
     for prefix, r in zip(source.prefixes, ref.results):
@@ -117,8 +117,8 @@ def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_inpu
         for o, sRT in zip(doc["objects"], r["pred_RTs"]):
             np.testing.assert_allclose(o["cam_T_obj"], sRT, atol=2e-6)
     # the depth stages in two worker processes: the same poses, the same files
-    pooled = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False,
-                     scale_check=True, size_range=sizes, refine=True, pose_workers=2)
+    pooled = predict_dataset(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False,
+                             scale_check=True, size_range=sizes, refine=True, pose_workers=2)
     for a, b in zip(pooled.results, ref.results, strict=True):
         np.testing.assert_array_equal(a["pred_RTs"], b["pred_RTs"])
     s2 = predict_frames(checked, inp, tmp_path / "out2", masks=str(masks), progress=False, pose_workers=2)

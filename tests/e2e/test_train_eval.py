@@ -217,7 +217,7 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
 
     from datagen.nocs_io import read_label, read_mask
     from pipelines.data.frames import detections_path, open_source
-    from pipelines.evaluation.predictions import predict
+    from pipelines.evaluation.predictions import predict_dataset
     from pipelines.evaluation.protocol import evaluate
 
     over = {"train": {"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0},
@@ -236,7 +236,7 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
         det = {"class_ids": np.asarray(lab["class_ids"]), "rois": np.asarray(lab["bboxes"]),
                "scores": np.linspace(0.9, 0.5, n), "masks": np.stack([mask == i for i in lab["instance_ids"]], -1)}
         (detections_path(det_dir, prefix)).write_bytes(pickle.dumps(det, protocol=2))
-    s = predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=det_dir, progress=False)
+    s = predict_dataset(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=det_dir, progress=False)
     assert s.frames == len(source.prefixes)
     for r in s.results:
         assert len(r["pred_scores"]) >= 1 and np.all(r["pred_scores"] < 1.0)
@@ -244,7 +244,7 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
     missing = tmp_path / "none"
     missing.mkdir()
     with pytest.raises(UserError, match="detections file not found"):
-        predict(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=missing, progress=False)
+        predict_dataset(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=missing, progress=False)
 
 
 def test_ground_truth_nocs_round_trip_scores_perfectly(tiny_world):

@@ -180,7 +180,7 @@ def test_the_config_gives_each_category_its_span() -> None:
 
 
 def test_estimate_poses_wants_a_span_for_each_category() -> None:
-    from pipelines.evaluation.predictions import estimate_poses
+    from pipelines.pose.frame_poses import estimate_poses
 
     with pytest.raises(ValueError, match="spans of the 6 categories, got 5"):
         estimate_poses(None, [], 1, np.random.default_rng(0), spans=(180.0,) * 5)  # checked before the network runs
