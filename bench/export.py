@@ -29,7 +29,7 @@ def main() -> None:
     from datagen.dataset_config import load_dataset_config
     from datagen.export import export_dataset
     from datagen.library_cli import make_meshes
-    from datagen.shards import render_shard
+    from datagen.shard_writer import render_shard
 
     base = load_dataset_config(REPO / "configs" / "default.yaml")
     rate = {}

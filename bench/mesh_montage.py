@@ -29,7 +29,7 @@ def main() -> None:
     ap.add_argument("--categories", default=",".join(NOCS_NAMES),
                     help="built-in categories or mesh folders, comma-separated")
     args = ap.parse_args()
-    from datagen.render import pyrender  # the one module that sets up the GL platform and imports pyrender
+    from datagen.gl_context import pyrender  # the one module that sets up the GL platform and imports pyrender
 
     renderer = pyrender.OffscreenRenderer(args.size, args.size)
     eye = np.array([1.2, 0.8, 1.0])

@@ -4,7 +4,7 @@
     .venv/bin/python bench/render.py --frames 200 --workers 1 2 4 --meshes data/meshes
 
 Renders the train split of configs/default.yaml (its `data:` section, CAMERA intrinsics, room
-backgrounds, 3-10 objects + distractors) with ``datagen.shards.render_shard`` into a fresh folder
+backgrounds, 3-10 objects + distractors) with ``datagen.shard_writer.render_shard`` into a fresh folder
 per run, so every frame is rendered and written (all files, atomically). frames/s is end to end:
 frames / wall time of render_shard, worker start-up and GL context creation included. CPU per
 frame (user + system, this process and its workers) is less sensitive to other load on the
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     from datagen.dataset_config import load_dataset_config
-    from datagen.shards import render_shard
+    from datagen.shard_writer import render_shard
 
     cfg = load_dataset_config(args.config)
     with tempfile.TemporaryDirectory(prefix="bench-render-") as tmp:

@@ -39,9 +39,9 @@ def main() -> int:
 
     from datagen import nocs_io
     from datagen.dataset_config import load_dataset_config
-    from datagen.render import GL  # PyOpenGL's GL, on the platform datagen.render chose
+    from datagen.frame_maker import FrameMaker
+    from datagen.gl_context import GL  # PyOpenGL's GL, on the platform datagen.gl_context chose
     from datagen.scene import layout_index, sample_view
-    from datagen.shards import FrameMaker
 
     cfg = load_dataset_config(args.config)
     maker = FrameMaker(cfg, splits=["train"])

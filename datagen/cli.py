@@ -65,8 +65,8 @@ def _shard(text: str) -> str | int:
 
 
 def _render(args: argparse.Namespace) -> None:
-    from datagen.sharding import resolve_shard
-    from datagen.shards import render_shard
+    from datagen.shard_plan import resolve_shard
+    from datagen.shard_writer import render_shard
 
     shard = resolve_shard(args.shard, args.num_shards)
     if shard.source != "command line":
@@ -76,7 +76,7 @@ def _render(args: argparse.Namespace) -> None:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from datagen.shards import resolve_config
+    from datagen.shard_writer import resolve_config
     from datagen.verify import verify_dataset
 
     cfg = resolve_config(args.config, args.frames, args.seed, args.split)

@@ -33,7 +33,7 @@ from common import safe_pickle
 from common.errors import UserError
 from datagen import nocs_io
 from datagen.dataset_config import DatasetConfig
-from datagen.sharding import shard_of
+from datagen.shard_plan import shard_of
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 LABEL_KEYS = ("class_ids", "instance_ids", "model_list", "scales", "rotations", "translations", "bboxes")
@@ -158,7 +158,7 @@ def _manifest_shard_counts(root: Path, splits: list[str]) -> set[int]:
 
 def _check_shared(cfg: DatasetConfig, root: Path, splits: list[str]) -> tuple[list[str], list[Path]]:
     """Problems of the files every shard writes, and those files (for the checksum)."""
-    from datagen.shards import content_hash
+    from datagen.shard_writer import content_hash
 
     problems, files = [], []
     ident = root / "dataset.json"
@@ -214,7 +214,7 @@ def verify_dataset(cfg: DatasetConfig, root: str | Path, splits: list[str] | Non
         num_shards = counts.pop() if len(counts) == 1 else 1
     if num_shards < 1:
         raise UserError(f"--num-shards must be >= 1, got {num_shards}")
-    from datagen.shards import frame_extras
+    from datagen.frame_maker import frame_extras
 
     suffixes = [*nocs_io.BASE_FILES, *frame_extras(cfg), nocs_io.LABEL_FILE]  # nocs_io.frame_files' order
     shared_problems, shared = _check_shared(cfg, root, splits)

@@ -96,7 +96,7 @@ def _priors_file(cfg: PipelineConfig) -> tuple[np.ndarray, str]:
 
 
 def ensure_dataset(cfg: PipelineConfig, workers: int) -> None:
-    from datagen.shards import render_shard
+    from datagen.shard_writer import render_shard
 
     render_shard(config=cfg.data, shard=0, num_shards=1, out=cfg.dataset_root, frames=None, workers=workers,
                  seed=None, split=None)

@@ -35,7 +35,7 @@ def tiny_config(library) -> DatasetConfig:
 @pytest.fixture(scope="session")
 def tiny_dataset(tiny_config, tmp_path_factory) -> Path:
     """configs/tiny.yaml rendered as one shard, one process: the reference the other tests compare to."""
-    from datagen.shards import render_shard
+    from datagen.shard_writer import render_shard
 
     root = tmp_path_factory.mktemp("tiny")
     render_shard(tiny_config, shard=0, num_shards=1, out=root)

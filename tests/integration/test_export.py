@@ -181,7 +181,7 @@ def test_datagen_render_writes_bop_directly_as_the_export_writes_it(fmt, tiny_co
     export` makes of the NOCS frames; bop alone writes no NOCS frame; a second run renders nothing again."""
     import dataclasses
 
-    from datagen.shards import render_shard
+    from datagen.shard_writer import render_shard
 
     cfg = dataclasses.replace(tiny_config, output=dataclasses.replace(tiny_config.output, format=fmt))
     out = tmp_path / "frames"

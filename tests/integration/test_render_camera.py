@@ -129,8 +129,8 @@ def test_bad_renderer_arguments():
 
 def test_px_count_all_is_each_object_rendered_alone(tiny_config):
     """BOP's px_count_all of every object of real frames equals its pixel count rendered alone."""
+    from datagen.frame_maker import FrameMaker
     from datagen.scene import sample_view
-    from datagen.shards import FrameMaker
 
     maker = FrameMaker(tiny_config, splits=["train"])
     try:
@@ -155,10 +155,7 @@ def test_uniforms_set_at_known_locations_hold_what_pyrenders_own_setter_sets(ren
     """Every active uniform of every program a frame used, set by pyrender's ``set_uniform`` and by the
     renderer's (locations looked up once): GL holds the same values afterwards, for floats, vectors, matrices,
     ints and unsigned ints; an unknown name is skipped by both."""
-    import pyrender
-    from OpenGL import GL
-
-    from datagen.render import _set_uniform_at_known_location
+    from datagen.gl_context import GL, _set_uniform_at_known_location, pyrender
 
     renderer.render(_layout([_box(1, (-0.1, 0.1), (-0.1, 0.1), 0.2)]), _view(DOWN), {})
     rng = np.random.default_rng(0)
@@ -206,9 +203,7 @@ def test_uniforms_set_at_known_locations_hold_what_pyrenders_own_setter_sets(ren
 def test_a_value_the_program_holds_is_not_sent_again(renderer, monkeypatch):
     """The renderer's setter skips a call that would send the value the program already holds, and sends every
     change: after 0.3125, 0.3125, 0.5625, 0.3125 (values no frame sets) GL holds 0.3125, in three calls."""
-    from OpenGL import GL
-
-    from datagen.render import _set_uniform_at_known_location
+    from datagen.gl_context import GL, _set_uniform_at_known_location
 
     renderer.render(_layout([_box(1, (-0.1, 0.1), (-0.1, 0.1), 0.2)], index=7), _view(DOWN), {})
     renderer._r._platform.make_current()
@@ -257,8 +252,8 @@ def _assert_same_frame(a, b):
 def test_the_merged_ids_nocs_pass_gives_the_two_passes_bytes(tiny_config):
     """Real frames (props, distractors, mugs' handles, occlusions): ids, handle, depth and NOCS of the one flat
     pass whose alpha codes the instance are, byte for byte, what the SEG pass and the NOCS pass give."""
+    from datagen.frame_maker import FrameMaker
     from datagen.scene import sample_view
-    from datagen.shards import FrameMaker
 
     maker = FrameMaker(tiny_config, splits=["train", "val"])
     try:

@@ -1,7 +1,7 @@
 """The EGL path (a GPU's OpenGL) against the OSMesa reference: the same frames, geometry within a pixel's edge.
 
 Runs where NVIDIA's EGL driver and a GPU are present, and is skipped elsewhere. The platform is chosen once per
-process before pyrender is imported (datagen/render.py), so the EGL shard renders in a subprocess; the reference
+process before pyrender is imported (datagen/gl_context.py), so the EGL shard renders in a subprocess; the reference
 is the session's OSMesa shard of configs/tiny.yaml. Colour differs between rasterisers (multisampling, shading
 precision), so it is compared loosely; depth, instance masks and NOCS maps must agree but for edge pixels.
 """
@@ -37,7 +37,7 @@ def test_egl_frames_match_the_osmesa_frames(tiny_config, tiny_dataset, tmp_path:
     cfg.write_text(yaml.safe_dump({"data": to_dict(tiny_config)}))
     out = tmp_path / "egl"
     env = dict(os.environ, PYOPENGL_PLATFORM="egl")
-    code = ("import sys; from datagen.dataset_config import load_dataset_config; from datagen.shards import "
+    code = ("import sys; from datagen.dataset_config import load_dataset_config; from datagen.shard_writer import "
             "render_shard; render_shard(load_dataset_config(sys.argv[1]), shard=0, num_shards=1, out=sys.argv[2])")
     subprocess.run([sys.executable, "-c", code, str(cfg), str(out)], check=True, env=env,
                    cwd=Path(__file__).resolve().parents[2])

@@ -11,7 +11,7 @@ from common.configtools import to_dict
 from common.errors import UserError
 from datagen.cli import main
 from datagen.dataset_config import BackgroundConfig, SplitConfig
-from datagen.shards import render_shard
+from datagen.shard_writer import render_shard
 
 
 def _yaml(tmp_path, cfg, **data_changes):

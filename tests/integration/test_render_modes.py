@@ -9,7 +9,7 @@ import numpy as np
 
 from datagen import nocs_io
 from datagen.dataset_config import BackgroundConfig, NoiseConfig, SplitConfig
-from datagen.shards import render_shard
+from datagen.shard_writer import render_shard
 
 
 def test_compositing_over_background_images(tiny_config, tmp_path):

@@ -14,8 +14,8 @@ import yaml
 
 from common.configtools import to_dict
 from datagen import nocs_io
-from datagen.sharding import owned_frames
-from datagen.shards import render_shard
+from datagen.shard_plan import owned_frames
+from datagen.shard_writer import render_shard
 
 
 def test_ownership_partitions_the_frames_by_folder():

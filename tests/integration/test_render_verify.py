@@ -10,7 +10,7 @@ import yaml
 
 from common.configtools import to_dict
 from datagen import cli as datagen_cli
-from datagen.shards import render_shard
+from datagen.shard_writer import render_shard
 from datagen.verify import png_problem, verify_dataset
 
 

@@ -29,7 +29,7 @@ def _world(quirk: str, tmp_path):
     from datagen.dataset_config import dataset_config_from_dict
     from datagen.library_cli import make_meshes
     from datagen.priors import build_priors
-    from datagen.shards import render_shard
+    from datagen.shard_writer import render_shard
 
     folder = write_quirk_folder(quirk, tmp_path / "meshes_in")
     with open(folder / "category.yaml", "a") as fh:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from common.errors import UserError
-from datagen.sharding import owned_frames, resolve_shard, shard_from_env, shard_of
+from datagen.shard_plan import owned_frames, resolve_shard, shard_from_env, shard_of
 
 
 def test_shard_of_is_the_owner_of_owned_frames():
