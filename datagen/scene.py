@@ -206,7 +206,7 @@ def look_at(eye: np.ndarray, target: np.ndarray, roll: float = 0.0, up=(0.0, 0.0
     return rigid(np.stack([x, y, z], 1), eye)
 
 
-def box_corners(extent: np.ndarray) -> np.ndarray:
+def extent_corners(extent: np.ndarray) -> np.ndarray:
     """The 8 corners (8, 3) of a box of size ``extent`` (3,) centred at the origin."""
     if np.shape(extent) != (3,):
         raise ValueError(f"extent must be (3,), got {np.shape(extent)}")
@@ -223,7 +223,7 @@ def projected_box(obj: PlacedObject, cam_T_world: np.ndarray, intr: Intrinsics) 
     corners; a pixel is covered when its centre (integer coordinates) is. A box with corners behind
     the camera projects onto the whole image.
     """
-    pts = box_corners(obj.extent) * obj.scale
+    pts = extent_corners(obj.extent) * obj.scale
     cam = (cam_T_world @ obj.world_T_obj)[:3]
     p = pts @ cam[:, :3].T + cam[:, 3]
     if np.all(p[:, 2] <= 1e-3):

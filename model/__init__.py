@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import importlib
 
-from model.config import POINT_BACKBONES, RGB_BACKBONES, VARIANTS, LossWeights, ModelConfig
+from model.backbones import POINT_BACKBONES, RGB_BACKBONES
+from model.config import VARIANTS, LossWeights, ModelConfig
 
 _LAZY = {
     "LossTerms": "model.losses", "chamfer_distance": "model.losses", "correspondence_loss": "model.losses",

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-RGB_BACKBONES: tuple[str, ...] = ("pixelformer", "psp", "pvt")
-POINT_BACKBONES: tuple[str, ...] = ("pointformer", "mlp", "pt")
+from model.backbones import POINT_BACKBONES, RGB_BACKBONES
+
 VARIANTS: tuple[str, ...] = ("paper", "lite")
 DEFAULT_IMG_SIZE: dict[str, int] = {"paper": 256, "lite": 128}
 

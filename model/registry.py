@@ -1,9 +1,10 @@
-"""Backbone names -> constructors, the two variants, and ``build_model``.
+"""``build_model``: a ``DeformNet`` of the backbones a config names, the two variants, the parameter counts.
 
 RGB backbones (``ModelConfig.rgb``): ``pixelformer`` (6D-ViT), ``psp`` (SPD's PSPNet), ``pvt``
 (PVT v1 with Table I's settings); each maps (B, 3, S, S) -> (B, 32, S, S), S divisible by 32.
 Point backbones (``ModelConfig.point``): ``pointformer`` (6D-ViT), ``mlp`` (SPD's), ``pt``
-(Point Transformer); each maps (B, N, 3) -> (B, N, 64). Any pair makes a ``DeformNet``.
+(Point Transformer); each maps (B, N, 3) -> (B, N, 64). Any pair makes a ``DeformNet``. The names and
+their builders are one mapping a branch, ``model.backbones``.
 
 Variants: ``paper`` (the published sizes, crop 256) and ``lite`` (a CPU-trainable member of the
 same family, crop 128): every backbone and the heads have a lite spec, documented where it is
@@ -26,20 +27,15 @@ Parameter counts (``count_parameters``), chosen to match the authors' bookkeepin
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-from model.config import POINT_BACKBONES, RGB_BACKBONES, ModelConfig
+from model.backbones import POINT_BACKBONES, RGB_BACKBONES
+from model.config import ModelConfig
 from model.deformnet import HEADS_LITE, HEADS_PAPER, DeformNet, MultiSourceAggregation
 from model.init import init_parameters
-from model.pixelformer import PIXELFORMER_LITE, PIXELFORMER_PAPER, Pixelformer
-from model.point_mlp import POINT_MLP_LITE, POINT_MLP_PAPER, PointMLP
-from model.point_transformer import PT_LITE, PT_PAPER, PointTransformer
-from model.pointformer import POINTFORMER_LITE, POINTFORMER_PAPER, Pointformer
-from model.psp import PSP_LITE, PSP_PAPER, PSPNet
-from model.pvt import PVT, PVT_LITE, PVT_PAPER
 
 
 @dataclass(frozen=True)
@@ -52,27 +48,19 @@ class ParameterCounts:
 
 
 def build_rgb_backbone(name: str, variant: str = "paper", img_size: int = 256) -> nn.Module:
-    """(B, 3, S, S) -> (B, 32, S, S). Parameters are left as their constructors made them."""
-    lite = variant == "lite"
-    if name == "pixelformer":
-        return Pixelformer(PIXELFORMER_LITE if lite else PIXELFORMER_PAPER)
-    if name == "psp":
-        return PSPNet(PSP_LITE if lite else PSP_PAPER)
-    if name == "pvt":
-        return PVT(PVT_LITE if lite else PVT_PAPER, img_size=img_size)
-    raise ValueError(f"unknown RGB backbone {name!r} (expected one of: {', '.join(RGB_BACKBONES)})")
+    """(B, 3, S, S) -> (B, 32, S, S), by ``model.backbones.RGB_BACKBONES``. Parameters are left as their
+    constructors made them."""
+    if name not in RGB_BACKBONES:
+        raise ValueError(f"unknown RGB backbone {name!r} (expected one of: {', '.join(RGB_BACKBONES)})")
+    return RGB_BACKBONES[name](variant, img_size)
 
 
 def build_point_backbone(name: str, variant: str = "paper", k: int = 16) -> nn.Module:
-    """(B, N, 3) -> (B, N, 64). Parameters are left as their constructors made them."""
-    lite = variant == "lite"
-    if name == "pointformer":
-        return Pointformer(POINTFORMER_LITE if lite else POINTFORMER_PAPER)
-    if name == "mlp":
-        return PointMLP(POINT_MLP_LITE if lite else POINT_MLP_PAPER)
-    if name == "pt":
-        return PointTransformer(replace(PT_LITE if lite else PT_PAPER, k=k))
-    raise ValueError(f"unknown point backbone {name!r} (expected one of: {', '.join(POINT_BACKBONES)})")
+    """(B, N, 3) -> (B, N, 64), by ``model.backbones.POINT_BACKBONES``. Parameters are left as their
+    constructors made them."""
+    if name not in POINT_BACKBONES:
+        raise ValueError(f"unknown point backbone {name!r} (expected one of: {', '.join(POINT_BACKBONES)})")
+    return POINT_BACKBONES[name](variant, k)
 
 
 def build_model(cfg: ModelConfig, seed: int = 0) -> DeformNet:

@@ -16,7 +16,8 @@ import time
 import torch
 
 from common.errors import UserError
-from model.config import POINT_BACKBONES, RGB_BACKBONES, VARIANTS, ModelConfig
+from model.backbones import POINT_BACKBONES, RGB_BACKBONES
+from model.config import VARIANTS, ModelConfig
 from model.registry import build_model, count_parameters
 
 

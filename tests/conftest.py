@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from tests.helpers import REPO
+
 REFERENCE_PRIORS = REPO / "assets" / "spd_mean_shapes.npy"  # SPD's published means (assets/README.md)
 
 

@@ -54,7 +54,7 @@ from pipelines.detection.checkpoint import read_detector_checkpoint
 from pipelines.detection.classifier import CropClassifier, segment_inputs, without_plane
 from pipelines.detection.data import check_frames, frame_instances, masks_to_boxes
 from pipelines.detection.infer import FrameDetections
-from pipelines.detection.schedule import lr_at
+from pipelines.detection.schedule import detector_lr
 from pipelines.detection.segments import Segments, depth_segments
 from pipelines.run_log import append_log, truncate_log
 
@@ -230,7 +230,7 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
             idx = order[i * dc.batch_size : (i + 1) * dc.batch_size]
             x, shape = _augment(images[idx].float(), geo[idx], gen)
             y = labels[idx]
-            lr = lr_at(dc, step, epoch, total)
+            lr = detector_lr(dc, step, epoch, total)
             for g in opt.param_groups:
                 g["lr"] = lr
             logits = net(x, shape)
@@ -249,7 +249,8 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
             bar.set_postfix(loss=f"{loss_sum / seen:.3f}")
         secs = time.perf_counter() - t_ep
         row = {"epoch": epoch, "loss": round(loss_sum / max(seen, 1), 5), "accuracy": round(correct / max(seen, 1), 4),
-               "lr": round(lr_at(dc, max(step - 1, 0), epoch, total), 8), "steps": steps, "seconds": round(secs, 2),
+               "lr": round(detector_lr(dc, max(step - 1, 0), epoch, total), 8), "steps": steps,
+               "seconds": round(secs, 2),
                "samples_per_s": round(seen / max(secs, 1e-9), 1), "samples": len(labels)}
         history.append(row)
         state = {"version": 1, "kind": "detector", "detector_kind": "depth", "epoch": epoch, "step": step,

@@ -13,7 +13,7 @@ import math
 from pipelines.config import DetectorConfig
 
 
-def lr_at(dc: DetectorConfig, step: int, epoch: int, total: int) -> float:
+def detector_lr(dc: DetectorConfig, step: int, epoch: int, total: int) -> float:
     """The learning rate of global step ``step`` (0-based) of ``total`` (the module doc gives the schedules)."""
     if dc.schedule == "cosine":
         warm = max(1, round(dc.warmup_fraction * total))

@@ -34,7 +34,7 @@ from pipelines.data.sources import train_sources
 from pipelines.detection.checkpoint import ARCH_KEYS, read_detector_checkpoint
 from pipelines.detection.data import DetectionDataset, check_frames, collate
 from pipelines.detection.model import build_detector, use_autocast
-from pipelines.detection.schedule import lr_at
+from pipelines.detection.schedule import detector_lr
 from pipelines.device import autocast_dtype, resolve_device
 from pipelines.run_log import append_log, truncate_log
 from pipelines.training import distributed as ddp
@@ -198,7 +198,7 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
                 break
             if no_image:  # every rank skips a step some rank has no image for
                 continue
-            lr = lr_at(dc, step, epoch, total)
+            lr = detector_lr(dc, step, epoch, total)
             for g in opt.param_groups:
                 g["lr"] = lr
             imgs = [i.to(device, non_blocking=True) for i in imgs]
@@ -223,7 +223,8 @@ def train_detector(cfg: PipelineConfig, run_dir: str | Path, resume: bool = True
         secs = time.perf_counter() - t0
         *loss_sums, images, skipped = ddp.all_sum([*sums.values(), images, skipped], d, device)
         row = {"epoch": epoch, **{k: round(v / max(steps * d.world, 1), 5) for k, v in zip(sums, loss_sums)},
-               "lr": round(lr_at(dc, max(step - 1, 0), epoch, total), 8), "steps": steps, "seconds": round(secs, 2),
+               "lr": round(detector_lr(dc, max(step - 1, 0), epoch, total), 8), "steps": steps,
+               "seconds": round(secs, 2),
                "images_per_s": round(images / max(secs, 1e-9), 3), "skipped": int(skipped), "processes": d.world}
         history.append(row)
         if main:

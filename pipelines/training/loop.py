@@ -1,6 +1,6 @@
 """The training loop: Adam with a step or cosine schedule, a checkpoint every epoch, resume, logs, validation.
 
-Schedule: ``schedule.lr_at`` sets each step's learning rate (step or cosine, with a warm-up).
+Schedule: ``schedule.pose_net_lr`` sets each step's learning rate (step or cosine, with a warm-up).
 
 Checkpoints (``<run>/checkpoints/last.pt``, ``pipelines.checkpoints`` says what they hold) are written every
 epoch, so that ``--resume`` continues where a run stopped. A non-finite loss stops the run with a clear message
@@ -45,7 +45,7 @@ from pipelines.data.sources import train_sources
 from pipelines.device import autocast_dtype, resolve_device
 from pipelines.run_log import append_log, truncate_log
 from pipelines.training import distributed as ddp
-from pipelines.training.schedule import lr_at
+from pipelines.training.schedule import pose_net_lr
 
 LOG_FIELDS = ("epoch", "loss", "cd", "cor", "deform", "spar", "ce", "lr", "steps", "seconds", "samples_per_s",
               "skipped", "processes", "val_5deg5cm", "val_10deg5cm", "val_3D50")
@@ -162,7 +162,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
             if skip:
                 continue
             for g in opt.param_groups:
-                g["lr"] = lr_at(tc, epoch, gstep, progress_now)
+                g["lr"] = pose_net_lr(tc, gstep, epoch, progress_now)
             terms = _forward_losses(model, batch, tc.loss, device, amp)
             opt.zero_grad(set_to_none=True)
             terms.total.backward()
@@ -178,7 +178,7 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
                 sums[k] += float(v.detach())
             bar.set_postfix(loss=f"{sums['loss'] / steps:.4f}")
         lr_last = opt.param_groups[0]["lr"]
-        sched.step()  # kept for the checkpoint's format; lr_at sets every step's rate
+        sched.step()  # kept for the checkpoint's format; pose_net_lr sets every step's rate
         secs = time.perf_counter() - t0
         *loss_sums, samples, skipped = ddp.all_sum([*sums.values(), samples, skipped], d, device)
         row = {"epoch": epoch, **{k: round(v / max(steps * d.world, 1), 6) for k, v in zip(names, loss_sums)},

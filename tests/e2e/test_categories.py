@@ -16,8 +16,7 @@ from common.errors import UserError
 from datagen import nocs_io
 from pipelines.config import load_pipeline_config
 from tests.category_meshes import write_crate_folder
-from tests.e2e.conftest import write_config
-from tests.e2e.test_depth_detector import DEPTH
+from tests.helpers import DEPTH_DETECTOR, write_config
 
 SEVEN = ("bottle", "bowl", "camera", "can", "mug", "teapot", "crate")
 
@@ -32,7 +31,7 @@ def seven_world(tmp_path_factory):
     path = write_config(folder, data={"categories": [*SEVEN[:-1], {"meshes": str(crates)}],
                                       "scene": {"min_objects": 4, "max_objects": 6, "max_distractors": 1,
                                                 "clutter": [2, 4]}},
-                        detector=DEPTH)  # the demo's detector
+                        detector=DEPTH_DETECTOR)  # the demo's detector
     cfg = load_pipeline_config(path)
     assert cfg.categories.names == SEVEN and cfg.model.n_cat == 7
     ensure_meshes(cfg)

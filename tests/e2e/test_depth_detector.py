@@ -9,14 +9,11 @@ import pytest
 
 from common.errors import UserError
 from pipelines.config import load_pipeline_config
-from tests.e2e.conftest import write_config
-
-DEPTH = {"kind": "depth", "epochs": 2, "batch_size": 8, "iters_per_epoch": 3, "lr": 2.0e-3, "schedule": "cosine",
-         "classifier_width": 8, "crop": 32, "min_score": 0.0, "max_detections": 8, "workers": 0}
+from tests.helpers import DEPTH_DETECTOR, write_config
 
 
 def _cfg(tiny_world, **detector):
-    return load_pipeline_config(write_config(tiny_world, detector=dict(DEPTH, **detector)))
+    return load_pipeline_config(write_config(tiny_world, detector=dict(DEPTH_DETECTOR, **detector)))
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +118,7 @@ def test_predict_finds_objects_with_the_depth_detector(depth_run, tiny_world, tm
     from pipelines.training.loop import train
 
     cfg, det_run, _ = depth_run
-    cfg = load_pipeline_config(write_config(tiny_world, detector=DEPTH, model={"img_size": 32, "n_pts": 64},
+    cfg = load_pipeline_config(write_config(tiny_world, detector=DEPTH_DETECTOR, model={"img_size": 32, "n_pts": 64},
                                             train={"epochs": 1, "iters_per_epoch": 1, "batch_size": 2,
                                                    "val_frames": 0}))
     run = tmp_path / "run"

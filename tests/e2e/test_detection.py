@@ -12,7 +12,7 @@ import torch
 from common.errors import UserError
 from pipelines.config import load_pipeline_config
 from pipelines.data.prepare import ensure_priors
-from tests.e2e.conftest import TINY, write_config
+from tests.helpers import TINY, gt_detections_of, write_config
 
 
 @pytest.fixture(scope="module")
@@ -24,13 +24,6 @@ def trained(tiny_world, tmp_path_factory):
     run = tmp_path_factory.mktemp("det_run")
     res = train_detector(cfg, run, progress=False)
     return cfg, run, res
-
-
-def _gt_detections(source, prefix: str) -> dict:
-    """The frame's category instances (mask + meta) as an SPD-layout detections dict with score 1."""
-    from bench.gt_detections import gt_detections
-
-    return gt_detections(str(source.root / prefix))
 
 
 def test_detector_trains_and_writes_detections_the_reader_accepts(trained, tmp_path):
@@ -79,7 +72,7 @@ def test_ground_truth_as_detections_scores_like_ground_truth_masks(tiny_world, t
     det_dir.mkdir()
     frames = []
     for prefix in source.prefixes:
-        det = _gt_detections(source, prefix)
+        det = gt_detections_of(source, prefix)
         detections_path(det_dir, prefix).write_bytes(pickle.dumps(det, protocol=2))
         inst = frame_instances(str(source.root / prefix))
         boxes = det["rois"][:, [1, 0, 3, 2]].astype(np.float64)
@@ -145,7 +138,7 @@ def test_bad_detections_are_one_clear_error_and_nothing_is_written(trained, tiny
     det_dir = tmp_path / "det"
     det_dir.mkdir()
     for prefix in source.prefixes[1:]:  # the first frame lacks its file
-        detections_path(det_dir, prefix).write_bytes(pickle.dumps(_gt_detections(source, prefix), protocol=2))
+        detections_path(det_dir, prefix).write_bytes(pickle.dumps(gt_detections_of(source, prefix), protocol=2))
     ext = load_pipeline_config(write_config(tiny_world, detector=None,
                                             eval=dict(TINY["eval"], masks="detections", detections=str(det_dir))))
     priors, _ = ensure_priors(ext)
@@ -153,7 +146,7 @@ def test_bad_detections_are_one_clear_error_and_nothing_is_written(trained, tiny
     with pytest.raises(UserError, match=r"lacks 1 of 3 frames .* first results_val_00000_0000.pkl"):
         evaluate_run(ext, out, priors, "", {}, checkpoint=tmp_path / "pose.pt")  # checked before the model loads
     assert not (out / "results").exists() and not (out / "metrics.json").exists()
-    det = _gt_detections(source, source.prefixes[0])
+    det = gt_detections_of(source, source.prefixes[0])
     del det["scores"]
     detections_path(det_dir, source.prefixes[0]).write_bytes(pickle.dumps(det, protocol=2))
     from model.registry import build_model
@@ -255,7 +248,7 @@ def test_frame_detections_in_spds_layout(tiny_world):
     scores = np.linspace(0.9, 0.1, len(inst.ids))
     det = FrameDetections(prefix, masks_to_boxes(inst.masks).astype(np.float64), inst.class_ids, scores, inst.masks)
     spd = det.spd(0.5)
-    want = _gt_detections(source, prefix)
+    want = gt_detections_of(source, prefix)
     keep = scores >= 0.5
     assert 0 < keep.sum() < len(scores)
     np.testing.assert_array_equal(spd["rois"], want["rois"][keep])

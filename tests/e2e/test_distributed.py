@@ -17,7 +17,7 @@ from pipelines.config import load_pipeline_config
 from pipelines.data.prepare import ensure_priors
 from pipelines.training import distributed as ddp
 from pipelines.training.loop import train
-from tests.e2e.conftest import write_config
+from tests.helpers import write_config
 
 
 def torchrun(nproc: int, *args: str, timeout: int = 300) -> subprocess.CompletedProcess:

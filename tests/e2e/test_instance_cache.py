@@ -15,7 +15,7 @@ from pipelines.data.instance_cache import cache_key, ensure_cache
 from pipelines.data.prepare import ensure_priors
 from pipelines.data.sources import train_sources
 from pipelines.training.loop import train
-from tests.e2e.conftest import write_config
+from tests.helpers import write_config
 
 
 def _setup(tiny_world, **train_section):

@@ -14,7 +14,7 @@ import pytest
 from common.errors import UserError
 from pipelines.config import load_pipeline_config
 from pipelines.data.prepare import ensure_priors
-from tests.e2e.conftest import write_config
+from tests.helpers import write_config
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +40,7 @@ def run_folder(tiny_world, tmp_path_factory):
 def plain_input(run_folder, tmp_path):
     """The val frames as plain input: colour, depth and intrinsics.json only; GT masks as a detections folder."""
     from pipelines.data.frames import detections_path, open_source
-    from tests.e2e.test_detection import _gt_detections
+    from tests.helpers import gt_detections_of
 
     cfg, _, _ = run_folder
     source = open_source(cfg.dataset_root, "val")
@@ -51,7 +51,7 @@ def plain_input(run_folder, tmp_path):
         dst.parent.mkdir(parents=True, exist_ok=True)
         for suffix in ("color.png", "depth.png"):
             shutil.copy(f"{source.root / prefix}_{suffix}", f"{dst}_{suffix}")
-        detections_path(masks, prefix).write_bytes(pickle.dumps(_gt_detections(source, prefix), protocol=2))
+        detections_path(masks, prefix).write_bytes(pickle.dumps(gt_detections_of(source, prefix), protocol=2))
     shutil.copy(source.root / "intrinsics.json", inp / "intrinsics.json")
     return source, inp, masks
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.e2e.conftest import ground_truth_items
+from tests.helpers import ground_truth_items
 
 TURN_DEG = 60.0
 

@@ -12,7 +12,7 @@ import subprocess
 import sys
 import time
 
-from tests.e2e.conftest import write_config
+from tests.helpers import write_config
 
 
 def _train(path, run, *extra):

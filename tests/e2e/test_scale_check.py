@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.e2e.conftest import ground_truth_items
+from tests.helpers import ground_truth_items
 
 
 def _ratios(tiny_world, shrink: float) -> tuple[np.ndarray, np.ndarray]:
@@ -55,7 +55,7 @@ def test_training_size_range_spans_the_instances_the_labels_show(tiny_world) -> 
     from pipelines.config import load_pipeline_config
     from pipelines.data.size_prior import admissible, check_size_range, training_size_range
     from pipelines.data.sources import train_sources
-    from tests.e2e.conftest import write_config
+    from tests.helpers import write_config
 
     cfg = load_pipeline_config(write_config(tiny_world))
     sources = train_sources(cfg)
@@ -91,7 +91,7 @@ def test_eval_of_a_checkpoint_without_sizes_reads_them_from_the_training_labels(
     from pipelines.data.size_prior import training_size_range
     from pipelines.data.sources import train_sources
     from pipelines.run import _size_range
-    from tests.e2e.conftest import write_config
+    from tests.helpers import write_config
 
     cfg = load_pipeline_config(write_config(tiny_world))
     stored = np.full((6, 2), 0.2)

@@ -12,7 +12,7 @@ import numpy as np
 
 from datagen import nocs_io
 from pipelines.config import load_pipeline_config
-from tests.e2e.conftest import write_config
+from tests.helpers import write_config
 from tests.mesh_quirks import write_fake_shapenet
 
 

@@ -16,7 +16,7 @@ from pipelines.checkpoints import load_model, read_checkpoint
 from pipelines.config import load_pipeline_config
 from pipelines.data.prepare import ensure_priors
 from pipelines.training.loop import train
-from tests.e2e.conftest import TINY, ground_truth_items, write_config
+from tests.helpers import TINY, ground_truth_items, write_config
 
 REPORT_FILES = ("config.yaml", "metrics.json", "report.md", "ap_iou.png", "ap_rotation.png", "ap_translation.png",
                 "train_log.csv", "checkpoints/last.pt", "boxes_0.png", "boxes_1.png")
@@ -371,16 +371,16 @@ def test_a_checkpoint_scored_with_other_priors_is_one_clear_error(tiny_world, tm
 
 def test_learning_rate_schedules():
     from pipelines.config import TrainConfig
-    from pipelines.training.schedule import lr_at
+    from pipelines.training.schedule import pose_net_lr
 
     step = TrainConfig(lr=1e-3, lr_step_epochs=4, lr_gamma=0.5)
-    assert [lr_at(step, e, 0, 0.0) for e in (0, 3, 4, 9)] == [1e-3, 1e-3, 5e-4, 2.5e-4]
+    assert [pose_net_lr(step, 0, e, 0.0) for e in (0, 3, 4, 9)] == [1e-3, 1e-3, 5e-4, 2.5e-4]
     cos = TrainConfig(lr=1e-3, schedule="cosine", final_lr_ratio=0.01, warmup_iters=10)
-    assert lr_at(cos, 0, 0, 0.0) == pytest.approx(1e-5)  # warm-up from lr / 100
-    assert lr_at(cos, 0, 5, 0.0) == pytest.approx(1e-3 * (0.01 + 0.99 * 0.5))
-    assert lr_at(cos, 3, 100, 0.0) == pytest.approx(1e-3)
-    assert lr_at(cos, 3, 100, 0.5) == pytest.approx(1e-3 * (0.01 + 0.99 * 0.5))
-    assert lr_at(cos, 3, 100, 1.0) == lr_at(cos, 3, 100, 7.0) == pytest.approx(1e-5)  # past the budget: the floor
+    assert pose_net_lr(cos, 0, 0, 0.0) == pytest.approx(1e-5)  # warm-up from lr / 100
+    assert pose_net_lr(cos, 5, 0, 0.0) == pytest.approx(1e-3 * (0.01 + 0.99 * 0.5))
+    assert pose_net_lr(cos, 100, 3, 0.0) == pytest.approx(1e-3)
+    assert pose_net_lr(cos, 100, 3, 0.5) == pytest.approx(1e-3 * (0.01 + 0.99 * 0.5))
+    assert pose_net_lr(cos, 100, 3, 1.0) == pose_net_lr(cos, 100, 3, 7.0) == pytest.approx(1e-5)  # past the budget
     with pytest.raises(ValueError, match="final_lr_ratio"):
         TrainConfig(final_lr_ratio=0.0)
 

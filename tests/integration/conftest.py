@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from datagen.dataset_config import DatasetConfig, load_dataset_config
+from tests.helpers import REPO
 
-REPO = Path(__file__).resolve().parents[2]
 TINY = REPO / "configs" / "tiny.yaml"
 
 

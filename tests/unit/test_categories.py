@@ -273,7 +273,7 @@ def test_per_category_keys_of_a_smaller_set_are_written_for_it_alone(tmp_path):
 
     from common.configtools import save_config
     from pipelines.config import load_pipeline_config
-    from tests.conftest import REPO
+    from tests.helpers import REPO
 
     cfg = load_pipeline_config(REPO / "configs" / "tiny.yaml", ["data.categories=[bottle, mug]",
                                                                "train.category_weights.mug=2"])

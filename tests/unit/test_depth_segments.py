@@ -10,7 +10,7 @@ import torch
 from pipelines.config import DetectorConfig, SegmentConfig
 from pipelines.detection.classifier import N_CHANNELS, N_GEOMETRY, NUM_CLASSES, CropClassifier, geometry, segment_inputs
 from pipelines.detection.depth_detector import label_segments
-from pipelines.detection.schedule import lr_at
+from pipelines.detection.schedule import detector_lr
 from pipelines.detection.segments import Plane, back_project, depth_segments, fit_plane
 
 K = (300.0, 300.0, 159.5, 119.5)
@@ -131,12 +131,12 @@ def test_segment_inputs_and_classifier_shapes_and_gradients():
 def test_cosine_schedule_warms_up_for_its_fraction_and_ends_at_zero():
     dc = DetectorConfig(kind="depth", schedule="cosine", lr=1e-3, warmup_fraction=0.1)
     total = 200
-    lrs = [lr_at(dc, s, 0, total) for s in range(total)]
+    lrs = [detector_lr(dc, s, 0, total) for s in range(total)]
     assert lrs[0] == pytest.approx(1e-3 / 20) and lrs[19] == pytest.approx(1e-3)
     assert all(x >= y for x, y in zip(lrs[19:], lrs[20:]))
-    assert lr_at(dc, total, 0, total) == pytest.approx(0.0, abs=1e-12)
+    assert detector_lr(dc, total, 0, total) == pytest.approx(0.0, abs=1e-12)
     step = DetectorConfig(warmup_iters=10, lr=1e-3, lr_step_epochs=2, lr_gamma=0.1)
-    assert lr_at(step, 100, 3, total) == pytest.approx(1e-4)
+    assert detector_lr(step, 100, 3, total) == pytest.approx(1e-4)
 
 
 def test_touching_segments_with_a_small_step_also_give_their_union():

@@ -15,7 +15,7 @@ from pipelines.pose.depth_stages import (
     run_depth_stages,
 )
 from pipelines.pose.scale_check import FrameDepth
-from tests.unit.test_refine import K, _frame_instances
+from tests.helpers import SCENE_K, mug_frame_instances
 
 
 def _jobs(n: int) -> list[DepthJob]:
@@ -24,11 +24,11 @@ def _jobs(n: int) -> list[DepthJob]:
     depth = np.full((48, 64), 900, np.uint16)
     jobs = []
     for f in range(n):
-        ests, points, models, _ = _frame_instances(rng)
+        ests, points, models, _ = mug_frame_instances(rng)
         nocs = [(p - e.sRT[:3, 3]) @ (e.sRT[:3, :3] / e.scale) / e.scale for e, p in zip(ests, points)]
         sizes = np.array([[0.05, 0.5]] * 6)
         jobs.append(DepthJob(ests, nocs, points, [np.arange(len(p)) for p in points], [0, 1, 2], models,
-                             DepthMM(depth, K), sizes if f % 2 else None, True, True, [180.0, 90.0, 30.0]))
+                             DepthMM(depth, SCENE_K), sizes if f % 2 else None, True, True, [180.0, 90.0, 30.0]))
     return jobs
 
 
@@ -40,7 +40,7 @@ def test_workers_give_the_bytes_of_this_process_in_order() -> None:
     jobs = _jobs(5)
     here = [_poses(run_depth_stages(j)) for j in jobs]
     # a FrameDepth made here is the DepthMM made into one
-    j0 = jobs[0]._replace(depth=FrameDepth.from_mm(jobs[0].depth.depth, K))
+    j0 = jobs[0]._replace(depth=FrameDepth.from_mm(jobs[0].depth.depth, SCENE_K))
     np.testing.assert_array_equal(_poses(run_depth_stages(j0)), here[0])
     for workers in (0, 2):
         got = []
@@ -87,7 +87,7 @@ def test_intra_op_threads_are_set_inside_and_set_back(tmp_path) -> None:
     from common.errors import UserError
     from pipelines.config import load_pipeline_config
     from pipelines.device import intra_op_threads
-    from tests.e2e.conftest import write_config
+    from tests.helpers import write_config
 
     before = torch.get_num_threads()
     with intra_op_threads(1):

@@ -188,7 +188,7 @@ def test_evaluate_results_starts_without_torch_or_scipy() -> None:
     import subprocess
     import sys
 
-    code = ("import sys; import pipelines.cli, pipelines.config, pipelines.evaluation.results, model; "
+    code = ("import sys; import pipelines.cli, pipelines.config, pipelines.evaluation.protocol, model; "
             "heavy = [m for m in ('torch', 'scipy.spatial') if m in sys.modules]; print(heavy); sys.exit(bool(heavy))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr

@@ -19,8 +19,7 @@ from pipelines.pose.refine import (
 )
 from pipelines.pose.scale_check import FrameDepth, seen_through
 from pipelines.pose.umeyama_ransac import PoseEstimate, similarity_matrix
-
-K = (500.0, 500.0, 32.0, 24.0)
+from tests.helpers import SCENE_K, mug_frame_instances, mug_scene
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -68,11 +67,11 @@ def test_seen_through_matches_a_loop_reference() -> None:
     rng = np.random.default_rng(1)
     depth = rng.integers(600, 900, (48, 64)).astype(np.uint16)
     depth[rng.random(depth.shape) < 0.3] = 0
-    frame = FrameDepth.from_mm(depth, K)
+    frame = FrameDepth.from_mm(depth, SCENE_K)
     X = np.array([0.0, 0.0, 0.7]) + rng.normal(0, 0.06, (3, 80, 3))
     X[0, :5, 2] = -0.1  # behind the camera
     got = seen_through(X, frame, 0.015)
-    fx, fy, cx, cy = K
+    fx, fy, cx, cy = SCENE_K
     for h in range(3):
         seen = through = 0
         for x, y, z in X[h]:
@@ -86,31 +85,10 @@ def test_seen_through_matches_a_loop_reference() -> None:
         assert got[h] == pytest.approx(through / max(seen, 1), abs=1e-12)
 
 
-def _mug(rng: np.random.Generator) -> np.ndarray:
-    """(1200, 3) NOCS-like points: a cylinder's wall and a handle on its +x side, the heading's only cue."""
-    a = rng.uniform(0, 2 * np.pi, 1000)
-    body = np.stack([0.25 * np.cos(a), rng.uniform(-0.3, 0.3, 1000), 0.25 * np.sin(a)], 1)
-    b = rng.uniform(-np.pi / 2, np.pi / 2, 200)
-    handle = np.stack([0.25 + 0.12 * np.cos(b), 0.15 * np.sin(b), rng.normal(0, 0.01, 200)], 1)
-    return np.concatenate([body, handle])
-
-
-def _scene(rng):
-    """A mug model, a true pose that shows its handle, and the points a camera at the origin sees of it."""
-    model = _mug(rng)
-    s = 0.2
-    R = y_rotations(8)[1] @ np.array([[1, 0, 0], [0, np.cos(0.3), -np.sin(0.3)], [0, np.sin(0.3), np.cos(0.3)]])
-    t = np.array([0.02, 0.01, 0.8])
-    X = s * model @ R.T + t
-    normals_out = X - t  # the camera sees the half facing it (a crude visibility, enough here)
-    seen = X[(normals_out * (X - 0)).sum(1) < 0]
-    return model, s, R, t, seen
-
-
 def test_refine_finds_the_heading_from_a_turned_start_and_keeps_a_true_pose() -> None:
     rng = np.random.default_rng(2)
-    model, s, R, t, seen = _scene(rng)
-    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), K)  # no depth: the points alone decide
+    model, s, R, t, seen = mug_scene(rng)
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), SCENE_K)  # no depth: the points alone decide
     points = seen[rng.choice(len(seen), 256, replace=False)]
     size = np.array([0.74, 0.6, 0.5])
     for turn in (0, 2, 4, 6):  # 0, 60, 120 and 180 degrees about the model's up axis
@@ -125,8 +103,8 @@ def test_refine_finds_the_heading_from_a_turned_start_and_keeps_a_true_pose() ->
 
 def test_the_span_keeps_the_start_headings_near_the_network_heading() -> None:
     rng = np.random.default_rng(2)
-    model, s, R, t, seen = _scene(rng)
-    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), K)
+    model, s, R, t, seen = mug_scene(rng)
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), SCENE_K)
     points = seen[rng.choice(len(seen), 256, replace=False)]
     est = PoseEstimate(similarity_matrix(s, R @ y_rotations(12)[6], t), s, np.ones(3), True)  # turned 180 degrees
     true = PoseEstimate(similarity_matrix(s, R, t), s, np.ones(3), True)
@@ -142,8 +120,8 @@ def test_the_span_keeps_the_start_headings_near_the_network_heading() -> None:
 
 def test_refine_contract() -> None:
     rng = np.random.default_rng(3)
-    model, s, R, t, seen = _scene(rng)
-    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), K)
+    model, s, R, t, seen = mug_scene(rng)
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), SCENE_K)
     est = PoseEstimate(similarity_matrix(s, R, t), s, np.ones(3), True)
     failed = PoseEstimate(np.eye(4), 1.0, np.ones(3), False)
     assert refine_pose(failed, seen, model, frame) is failed
@@ -167,7 +145,7 @@ def test_refine_contract() -> None:
 def test_the_config_gives_each_category_its_span() -> None:
     from common.errors import UserError
     from pipelines.config import load_pipeline_config
-    from tests.conftest import REPO
+    from tests.helpers import REPO
 
     cfg = load_pipeline_config(REPO / "configs" / "tiny.yaml", ["eval.refine_span_deg.laptop=90"])
     assert cfg.eval.refine_span_deg.as_tuple() == (180, 180, 180, 180, 90, 180)
@@ -186,30 +164,12 @@ def test_estimate_poses_wants_a_span_for_each_category() -> None:
         estimate_poses(None, [], 1, np.random.default_rng(0), spans=(180.0,) * 5)  # checked before the network runs
 
 
-def _frame_instances(rng: np.random.Generator, n: int = 3):
-    """n instances of the test model, each turned and shifted, started off its heading, and their points."""
-    ests, points, models, truth = [], [], [], []
-    for k in range(n):
-        model, s, R, t, seen = _scene(rng)
-        t = t + np.array([0.25 * (k - 1), 0.0, 0.1 * k])
-        start = R @ y_rotations(12)[(3 * k + 1) % 12]
-        ests.append(PoseEstimate(similarity_matrix(s, start, t), s, np.ones(3), True))
-        points.append(seen[rng.choice(len(seen), 200 + 20 * k, replace=False)] + (t - _scene_t()))
-        models.append(model)
-        truth.append(PoseEstimate(similarity_matrix(s, R, t), s, np.ones(3), True))
-    return ests, points, np.stack(models), truth
-
-
-def _scene_t() -> np.ndarray:
-    return np.array([0.02, 0.01, 0.8])
-
-
 def test_batched_full_search_equals_the_per_instance_loop() -> None:
     """keep 0: every start of every instance on every point, in one batch, stopped at fixed points, gives the
     loop's poses (heading_hypotheses, its least cost) within rounding; a failed estimate comes back as it is."""
     rng = np.random.default_rng(5)
-    ests, points, models, _ = _frame_instances(rng)
-    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), K)
+    ests, points, models, _ = mug_frame_instances(rng)
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), SCENE_K)
     failed = PoseEstimate(np.eye(4), 1.0, np.ones(3), False)
     spans = [180.0, 90.0, 30.0, 180.0]
     got = refine_poses(ests + [failed], points + [points[0]], np.concatenate([models, models[:1]]), frame, spans,
@@ -223,8 +183,8 @@ def test_batched_full_search_equals_the_per_instance_loop() -> None:
 
 def test_coarse_to_fine_batch_equals_one_instance_at_a_time_and_finds_the_headings() -> None:
     rng = np.random.default_rng(6)
-    ests, points, models, truth = _frame_instances(rng)
-    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), K)
+    ests, points, models, truth = mug_frame_instances(rng)
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), SCENE_K)
     got = refine_poses(ests, points, models, frame)
     for est, pts, model, g, true in zip(ests, points, models, got, truth):
         one = refine_pose(est, pts, model, frame)
@@ -234,7 +194,6 @@ def test_coarse_to_fine_batch_equals_one_instance_at_a_time_and_finds_the_headin
         refine_poses(ests, points, models, frame, [180.0])
     with pytest.raises(ValueError, match="coarse_points"):
         refine_poses(ests, points, models, frame, coarse_points=2)
-
 
 
 def _icp_looking_up_every_pair(b, models, steps):
