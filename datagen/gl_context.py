@@ -67,7 +67,7 @@ class _StableProgramCache(pyrender.shader_program.ShaderProgramCache):
 
     pyrender keys compiled programs by ``OpenGL.contextdata.getContext()``; on OSMesa PyOpenGL
     returns a fresh ctypes pointer on every call, so the cache never hits: every draw call
-    compiles (and leaks) its shader program, ~4 ms each. One renderer owns one context, so the
+    compiles (and leaks) its shader program. One renderer owns one context, so the
     shader names and defines are key enough.
     """
 

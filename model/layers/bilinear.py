@@ -9,8 +9,8 @@ row-major into the H x W output grid; result (B, C, N).
 
 ``resize(x, size)`` equals ``F.interpolate(x, size=size, mode="bilinear", align_corners=False)`` as
 two products with the (H, h) and (W, w) interpolation matrices of the same rule (bilinear
-interpolation is separable). On the CPU PyTorch's kernel copied its output between layouts and
-ran 3-6 x slower, forward and backward, at the decoders' sizes (64 channels, 8-64 px to 64-128).
+interpolation is separable). On the CPU PyTorch's kernel copied its output between layouts and ran
+slower, forward and backward, at the decoders' sizes (BENCHMARKS.md, "Speed").
 """
 
 from __future__ import annotations

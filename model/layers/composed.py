@@ -27,8 +27,7 @@ def composition_pays(positions: int, plain: int, composed: int, composing: int, 
     """Whether the composed layer pays at ``positions`` (B * H * W or B * N), given the multiply-adds a
     position of the plain pair and of the composed layer costs and those of composing the weight (counted
     unless reused). It must need under 3/4 of the plain count: the composition's thin GEMM and its copies
-    run slower than the layers (at 0.85 of the count a training step of the C-FFN was 1.2 x slower, at 0.72
-    it was 0.8 x)."""
+    run slower than the layers, so near the plain count it loses (BENCHMARKS.md, "Speed")."""
     total = positions * composed + (0 if reused else composing)
     return 4 * total < 3 * positions * plain
 

@@ -3,8 +3,8 @@
 Why: the channel-wise attention sums Q K^T over all N points, so its logits span hundreds and
 its softmax is nearly one-hot; most probabilities then land in float32's subnormal range
 (below 1.2e-38), and so do the gradients through them. x86 CPUs handle subnormal operands in
-microcode: the batched matrix products that follow ran 3-4x slower for it (Pointformer lite,
-batch 8: 1.4 s -> 0.4-0.5 s per training step with this flush). Setting the CPU's flush-to-zero
+microcode: the batched matrix products that follow ran several times slower for it (Pointformer lite's
+training step). Setting the CPU's flush-to-zero
 mode (``torch.set_flush_denormal``) would do the same globally; this keeps the fix local.
 
 Values below ``TINY`` = 1e-30 are set to 0: a probability that small changes no sum of float32

@@ -39,7 +39,7 @@ class TokenInstanceNorm(InstanceNorm):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() != 3 or x.shape[2] != self.num_channels:
             raise ValueError(f"TokenInstanceNorm: expected (B, N, {self.num_channels}), got {tuple(x.shape)}")
-        # two passes, centred first (as robust as the kernel's); var_mean over the middle axis is 4-5 x slower
+        # two passes, centred first (as robust as the kernel's); var_mean over the middle axis is slower
         centred = x - x.mean(1, keepdim=True)  # (B, N, C)
         var = (centred * centred).mean(1, keepdim=True)  # (B, 1, C), biased
         return torch.addcmul(self.bias, centred, self.weight * torch.rsqrt(var + self.eps))
