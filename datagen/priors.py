@@ -159,7 +159,7 @@ def scale_aligned_chamfer(prior: np.ndarray, reference: np.ndarray, lo: float = 
 
     Separates shape from size: SPD's means are decoded mean embeddings, smaller than the
     barycentres of unit-diagonal instances (by 4-6 % for most categories and 21 % for the camera,
-    BENCHMARKS.md), so the raw distance mixes the two.
+    BENCHMARKS.md, History), so the raw distance mixes the two.
     The scale is searched on a grid of ``step`` over [lo, hi] (the cost is not convex in it).
     """
     for name, a in (("prior", prior), ("reference", reference)):

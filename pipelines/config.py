@@ -365,7 +365,7 @@ class EvalConfig:
     # the same poses with any number): auto = one a core where there are 16 frames or more; 0 = in this process
     pose_workers: int | Literal["auto"] = "auto"
     # torch's intra-op threads while the networks run here (0: torch's default, one a core). Beside two pose
-    # workers on two cores, 1 is faster end to end (the threads stop contending with the workers; BENCHMARKS.md),
+    # workers on two cores, 1 was faster end to end (the threads stop contending with the workers; BENCHMARKS.md),
     # but the network's float sums then differ from two threads' in the last bits
     threads: int = 0
 

@@ -24,7 +24,7 @@ def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
     """The autocast dtype of a ``precision`` setting (auto / fp32 / bf16) on ``device``; None = fp32.
 
     auto picks bfloat16 where the hardware computes it natively: CUDA GPUs that support it, and CPUs
-    with AMX or AVX512-BF16 (their fp32 / bf16 step times: BENCHMARKS.md, "Speed").
+    with AMX or AVX512-BF16 (their fp32 / bf16 step times: BENCHMARKS.md).
     """
     if precision == "fp32":
         return None

@@ -5,7 +5,7 @@ it on (the CPU configs do, the paper config does not). It runs after the depth s
 (``pipelines.pose.scale_check``) and keeps that scale.
 
 Why. The network learns a camera's and a mug's up axis early and their heading late: the heading
-lies in a small part, the lens or the handle (BENCHMARKS.md, "Where camera and mug fail"). Where it
+lies in a small part, the lens or the handle (docs/experiments.md, on camera and mug). Where it
 does not know the heading, its NOCS estimate of the observed points is averaged over headings, and
 Umeyama's rotation is off by tens of degrees about the up axis and tilted with it. The observed
 points themselves show the handle or the lens: a rigid fit of the reconstructed model (prior +
@@ -49,11 +49,11 @@ laptop 90. An open laptop is nearly symmetric under the half turn that swaps its
 axis that bisects them): from a start turned by 120-210 degrees ICP converges to the swapped laptop, which
 fits the observed points as well as the true one or better, since the reconstruction's lid angle is not
 the instance's. The network learns the laptop's heading from its large parts, but not always to within a
-quarter turn; the starts within one bring those back (BENCHMARKS.md, "The depth refinement").
+quarter turn; the starts within one bring those back (docs/recipes.md, "The depth refinement").
 
 Limits: every observed point is fitted, so a mask that takes in background or a neighbour pulls the
 pose towards those points. On the demo's 5-minute detector's masks the refinement does not help
-(BENCHMARKS.md, "The depth refinement").
+(docs/recipes.md, "The depth refinement").
 
 Conventions: OpenCV camera frame, metres; model in NOCS units; points (N, 3) the observed points the
 network saw (its input subset: what the pose was fitted to).

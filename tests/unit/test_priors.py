@@ -56,7 +56,7 @@ def test_prior_shape_and_order(built_priors):
 
 
 # The priors are judged by the scale-aligned distance (decided; test below): SPD's camera mean is a
-# camera of real proportions at 0.79 of unit size in a halo (BENCHMARKS.md), so the camera has no
+# camera of real proportions at 0.79 of unit size in a halo (BENCHMARKS.md, History), so the camera has no
 # raw-distance test. The other five also meet the raw one.
 @pytest.mark.parametrize("category", [c for c in CATEGORIES if c != "camera"])
 def test_priors_close_to_reference(built_priors, reference_priors_path, category):
