@@ -33,8 +33,8 @@ from pipelines.config import HeadingSpans, load_pipeline_config  # noqa: E402
 from pipelines.data.datasets import EvalDataset  # noqa: E402
 from pipelines.data.size_prior import checkpoint_size_range
 from pipelines.data.sources import resolve_source
-from pipelines.evaluation.predictions import gt_pose
 from pipelines.evaluation.protocol import evaluate, is_symmetric
+from pipelines.evaluation.results import instance_ground_truth
 from pipelines.pose.frame_poses import estimate_poses
 from pipelines.pose.geometry import pose_errors
 from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
@@ -91,7 +91,7 @@ def main() -> None:
         lab, samples, kept = item["label"], item["samples"], item["kept"]
         frame = FrameDepth.from_mm(item["data"].depth, source.K)
         outs = estimate_poses(net, samples, 32, rng, depth=frame, size_range=sizes)
-        gts = [gt_pose(lab, i, source) for i in range(len(lab["instance_ids"]))]
+        gts = [instance_ground_truth(lab, i, source.models) for i in range(len(lab["instance_ids"]))]
         hv = np.asarray(lab.get("handle_visibility", np.ones(len(gts))), np.int64).reshape(-1)
         for v, kw in variants.items():
             RTs, sizes_out = [], []

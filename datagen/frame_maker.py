@@ -34,7 +34,7 @@ def frame_extras(cfg: DatasetConfig) -> tuple[str, ...]:
     return tuple(out)
 
 
-def _no_instances(cfg: DatasetConfig, split: str) -> str:
+def no_instances(cfg: DatasetConfig, split: str) -> str:
     lib_split = cfg.library_split(split)
     return (f"mesh library {cfg.meshes} has no '{lib_split}' instances (make them with: "
             f"datagen meshes --split {lib_split} --out {cfg.meshes} ...)")
@@ -58,7 +58,7 @@ class FrameMaker:
         self.pools = {s: self.library.instances(cfg.library_split(s), categories=cfg.category_set) for s in splits}
         for s, pool in self.pools.items():
             if not pool:
-                raise UserError(_no_instances(cfg, s))
+                raise UserError(no_instances(cfg, s))
         self.metas = {m.model_id: m for pool in self.pools.values() for m in pool}
         self.backgrounds = None
         if cfg.background.mode == "images":

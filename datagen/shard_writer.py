@@ -52,7 +52,7 @@ from common.locks import FolderLock
 from datagen import nocs_io
 from datagen.categories import NOCS, SPLITS
 from datagen.dataset_config import DatasetConfig, load_dataset_config
-from datagen.frame_maker import FrameMaker, _no_instances, bop_scene, frame_extras, frame_summary
+from datagen.frame_maker import FrameMaker, bop_scene, frame_extras, frame_summary, no_instances
 from datagen.library import MeshLibrary
 from datagen.scene import Intrinsics
 from datagen.shard_plan import owned_frames
@@ -331,7 +331,7 @@ def render_shard(config: str | Path | DatasetConfig, shard: int, num_shards: int
     pools = {s: library.instances(cfg.library_split(s), categories=cfg.category_set) for s in cfg.splits}
     for s in splits:
         if not pools[s]:
-            raise UserError(_no_instances(cfg, s))
+            raise UserError(no_instances(cfg, s))
     if cfg.background.mode == "images":
         from datagen.backgrounds import list_backgrounds
 

@@ -14,6 +14,7 @@ import sys
 
 from common.errors import run_cli
 from common.locks import FolderLock
+from model.backbones import POINT_BACKBONES, RGB_BACKBONES
 
 
 def _model_summary(args: argparse.Namespace) -> None:
@@ -191,8 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("model-summary", help="parameter counts and CPU forward latency of a network, as JSON",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--rgb", default="pixelformer", choices=["pixelformer", "psp", "pvt"], help="RGB backbone")
-    p.add_argument("--point", default="pointformer", choices=["pointformer", "mlp", "pt"], help="point backbone")
+    p.add_argument("--rgb", default="pixelformer", choices=list(RGB_BACKBONES), help="RGB backbone")
+    p.add_argument("--point", default="pointformer", choices=list(POINT_BACKBONES), help="point backbone")
     p.add_argument("--variant", default="paper", choices=["paper", "lite"], help="network size")
     p.add_argument("--img-size", type=int, default=None, help="crop size S (default: the variant's)")
     p.add_argument("--repeats", type=int, default=5, help="timed forward passes for the latency")

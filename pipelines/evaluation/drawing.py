@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from datagen.categories import NOCS
-from pipelines.pose.geometry import BOX_EDGES, box_corners
+from pipelines.pose.geometry import SIGN_BIT_EDGES, SIGN_BIT_ORDER, box_corners
 
 GREEN = (0, 200, 0)
 RED = (230, 30, 30)
@@ -29,11 +29,11 @@ def project(points: np.ndarray, K: tuple[float, float, float, float]) -> np.ndar
 def draw_box(rgb: np.ndarray, sRT: np.ndarray, size: np.ndarray, K, color, thickness: int = 2) -> np.ndarray:
     """Draws one 3D box (and its y axis, the object's up) on a copy of ``rgb`` (H, W, 3) uint8 RGB."""
     img = np.ascontiguousarray(rgb.copy())
-    corners = box_corners(size, sRT)
+    corners = box_corners(size, sRT)[SIGN_BIT_ORDER]
     if np.any(corners[:, 2] <= 0):
         return img
     uv = np.round(project(corners, K)).astype(np.int32)
-    for i, j in BOX_EDGES:
+    for i, j in SIGN_BIT_EDGES:
         cv2.line(img, tuple(int(x) for x in uv[i]), tuple(int(x) for x in uv[j]), color, thickness, cv2.LINE_AA)
     centre = np.asarray(sRT, np.float64)[:3, 3]
     up = centre + np.asarray(sRT, np.float64)[:3, 1] * size[1] / 2
@@ -94,7 +94,7 @@ def draw_pose(rgb: np.ndarray, sRT: np.ndarray, size: np.ndarray, K, color, labe
     long) and ``label`` beside the box, on a copy of ``rgb`` (H, W, 3) uint8 RGB."""
     img = draw_box(rgb, sRT, size, K, color, thickness)
     sRT, size = np.asarray(sRT, np.float64), np.asarray(size, np.float64)
-    corners = box_corners(size, sRT)
+    corners = box_corners(size, sRT)[SIGN_BIT_ORDER]
     if np.any(corners[:, 2] <= 0):
         return img
     centre = sRT[:3, 3]

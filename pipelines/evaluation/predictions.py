@@ -26,24 +26,20 @@ from pipelines.data.frames import Frame, FrameSource, detections_path, read_dete
 from pipelines.data.samples import crop_inputs
 from pipelines.device import intra_op_threads
 from pipelines.evaluation.chamfer import chamfer_distance
-from pipelines.evaluation.results import frame_result, instance_ground_truth, label_ground_truth, write_results
+from pipelines.evaluation.results import frame_result, label_ground_truth, write_results
 from pipelines.evaluation.summary import TURNED_DEG, PredictionSummary
 from pipelines.pose.depth_stages import resolve_workers
 from pipelines.pose.frame_poses import FramePoser, PoseContext, PoseOutput
 
 
-def gt_pose(label: dict, i: int, source: FrameSource) -> tuple[np.ndarray, np.ndarray]:
-    """Instance i's ground truth in the prior's frame, as the label stores it: cam_T_obj (4, 4) and model size (3,)."""
-    return instance_ground_truth(label, i, source.models)
-
-
 @torch.inference_mode()
 def predict_dataset(net: torch.nn.Module, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
-            max_frames: int | None = None, batch_size: int = 16, seed: int = 0, results_dir: str | Path | None = None,
-            progress: bool = True, detections: str | Path | None = None, scale_check: bool = False,
-            size_range: np.ndarray | None = None, refine: bool = False,
-            spans: Sequence[float] | None = None, pose_workers: int | str = 0,
-            threads: int = 0) -> PredictionSummary:
+                    max_frames: int | None = None, batch_size: int = 16, seed: int = 0,
+                    results_dir: str | Path | None = None, progress: bool = True,
+                    detections: str | Path | None = None, scale_check: bool = False,
+                    size_range: np.ndarray | None = None, refine: bool = False,
+                    spans: Sequence[float] | None = None, pose_workers: int | str = 0,
+                    threads: int = 0) -> PredictionSummary:
     """Runs the network over the frames of ``source``; writes one results pickle per frame if asked.
 
     Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
@@ -62,8 +58,8 @@ def predict_dataset(net: torch.nn.Module, source: FrameSource, priors: np.ndarra
     rng = np.random.default_rng(seed)
     summary = PredictionSummary(results=[], chamfer={c: [] for c in source.categories.names})
     out_dir = Path(results_dir) if results_dir is not None else None
-    context = PoseContext(net, source.categories, batch_size, scale_check, size_range, refine,
-                          None if spans is None else tuple(spans))
+    context = PoseContext(net, source.categories, batch_size=batch_size, scale_check=scale_check,
+                          size_range=size_range, refine=refine, spans=None if spans is None else tuple(spans))
     workers = resolve_workers(pose_workers, len(ds)) if context.uses_depth else 0
     with intra_op_threads(threads), FramePoser(context, rng, workers) as poser:  # here or in workers, in order
         for f in tqdm(range(len(ds)), desc="predict", unit="frame", disable=not progress, leave=False):

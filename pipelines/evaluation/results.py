@@ -27,7 +27,6 @@ RESULT_KEYS: tuple[str, ...] = ("gt_class_ids", "gt_bboxes", "gt_RTs", "gt_scale
                                 "pred_class_ids", "pred_bboxes", "pred_scores", "pred_RTs", "pred_scales")
 
 
-
 def check_result(result: Mapping) -> dict[str, np.ndarray]:
     """Validates one image's results dict and returns its arrays (shapes below; empty arrays allowed).
 

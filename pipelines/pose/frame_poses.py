@@ -22,7 +22,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -98,9 +98,9 @@ def network_estimates(net: torch.nn.Module, samples: list[dict], batch_size: int
 def _check_stages(depth: FrameDepth | DepthMM | None, refine: bool, spans: Sequence[float] | None,
                   categories: CategorySet) -> None:
     if refine and depth is None:
-        raise ValueError("estimate_poses: refine needs the frame's depth")
+        raise ValueError("pose stages: refine needs the frame's depth")
     if spans is not None and len(spans) != len(categories):
-        raise ValueError(f"estimate_poses: expected spans of the {len(categories)} categories, got {len(spans)}")
+        raise ValueError(f"pose stages: expected spans of the {len(categories)} categories, got {len(spans)}")
 
 
 def depth_job(samples: list[dict], found: NetworkEstimates, depth: FrameDepth | DepthMM | None,
@@ -165,21 +165,18 @@ class PoseContext:
         return self.scale_check or self.refine
 
 
-@dataclass
 class FramePoser:
     """The per-frame path over a run of frames: ``submit`` each frame's samples, ``close`` at the end (or leave
-    the ``with`` block); every frame's ``then`` is called in submission order."""
+    the ``with`` block); every frame's ``then`` is called in submission order. ``workers``: processes of the
+    depth stages (0: here); ``times``: the network's and the pose stages' seconds so far."""
 
-    context: PoseContext
-    rng: np.random.Generator
-    workers: int = 0  # processes of the depth stages (0: here)
-    times: StageTimes = field(default_factory=StageTimes)
-    _stages: DepthStages | None = field(default=None, init=False, repr=False)
-    _then_seconds: float = field(default=0.0, init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        _check_stages(None, False, self.context.spans, self.context.categories)
-        self._stages = DepthStages(self.workers if self.context.uses_depth else 0)
+    def __init__(self, context: PoseContext, rng: np.random.Generator, workers: int = 0) -> None:
+        _check_stages(None, False, context.spans, context.categories)
+        self.context = context
+        self.rng = rng
+        self.times = StageTimes()
+        self._then_seconds = 0.0  # of the callers' ``then``, which runs inside the pose stages' clock
+        self._stages: DepthStages | None = DepthStages(workers)
 
     def submit(self, samples: list[dict], depth_mm: np.ndarray, K: Sequence[float],
                then: Callable[[list[PoseOutput]], None],
@@ -192,23 +189,32 @@ class FramePoser:
         found = network_estimates(ctx.net, samples, ctx.batch_size, self.rng, self.times)
         job = depth_job(samples, found, depth, ctx.size_range, ctx.scale_check, ctx.refine, ctx.spans,
                         ctx.categories)
+
+        def deliver(done: DepthResult) -> None:
+            t = time.perf_counter()
+            try:
+                try:
+                    outputs = pose_outputs(found, done, job.cat_ids, ctx.categories)
+                except Exception as e:  # noqa: BLE001 - the frame's, as a failure of its depth stages would be
+                    if on_error is None:
+                        raise
+                    on_error(e)
+                    return
+                then(outputs)
+            finally:
+                self._then_seconds += time.perf_counter() - t
+
         with self._clock():  # the frame's stages here, or a wait for a worker's
-            self._stages.submit(job, lambda done: self._hand_on(then, pose_outputs(found, done, job.cat_ids,
-                                                                                   ctx.categories)), on_error)
+            self._stages.submit(job, deliver, on_error)
 
     def close(self) -> None:
         """Hands on the last frames' outputs and stops the workers."""
         if self._stages is not None:
-            with self._clock():
-                self._stages.close()
-            self._stages = None
-
-    def _hand_on(self, then: Callable[[list[PoseOutput]], None], outputs: list[PoseOutput]) -> None:
-        t = time.perf_counter()
-        try:
-            then(outputs)
-        finally:
-            self._then_seconds += time.perf_counter() - t
+            try:
+                with self._clock():
+                    self._stages.close()
+            finally:
+                self._stages = None
 
     @contextlib.contextmanager
     def _clock(self):
@@ -227,3 +233,4 @@ class FramePoser:
             self.close()
         elif self._stages is not None:
             self._stages.__exit__(exc_type, exc, tb)  # an error: what is pending is dropped
+            self._stages = None

@@ -3,10 +3,10 @@
 Conventions (as everywhere in pipelines/): ``sRT`` (4, 4) = ``[[s R, t], [0, 0, 0, 1]]`` maps NOCS
 coordinates (NOCS units) to the OpenCV camera frame (metres); a size (3,) is a model's extent in NOCS
 units, so a box is the 8 corners of ``+-size / 2`` transformed by ``sRT``. Corner k has the signs
-``CORNER_SIGNS[k]``, the reference code's order (its published IoU pairs corner k with corner k); the
-box's 12 edges are ``BOX_EDGES``. Rotation errors are in degrees, translation errors in centimetres.
-Symmetry about y is given per pair as folds: 0 continuous, N >= 2 N-fold, 1 none (a bool array reads as
-continuous or none).
+``CORNER_SIGNS[k]``, the reference code's order (its published IoU pairs corner k with corner k); drawings
+and ``pipeline predict``'s files list them in ``SIGN_BIT_ORDER``. Rotation errors are in degrees,
+translation errors in centimetres. Symmetry about y is given per pair as folds: 0 continuous, N >= 2
+N-fold, 1 none (a bool array reads as continuous or none).
 """
 
 from __future__ import annotations
@@ -15,9 +15,11 @@ import numpy as np
 
 CORNER_SIGNS = 0.5 * np.array([[1, 1, 1], [1, 1, -1], [-1, 1, 1], [-1, 1, -1],
                                 [1, -1, 1], [1, -1, -1], [-1, -1, 1], [-1, -1, -1]], dtype=np.float64)
-# the 12 edges: corner pairs whose signs differ on one axis
-BOX_EDGES: tuple[tuple[int, int], ...] = tuple(
-    (i, j) for i in range(8) for j in range(i + 1, 8) if (CORNER_SIGNS[i] != CORNER_SIGNS[j]).sum() == 1)
+# The same corners in sign-bit order, as drawings and pipeline predict's poses.json list them: corner i has the
+# signs of i's bits (x, y, z) = (i >> 2, i >> 1, i) & 1, 0 negative; ``box_corners(...)[SIGN_BIT_ORDER]``.
+SIGN_BIT_ORDER = np.array([7, 6, 3, 2, 5, 4, 1, 0])
+SIGN_BIT_EDGES: tuple[tuple[int, int], ...] = tuple(  # the 12 edges, corners of that order one bit apart
+    (i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1)
 
 
 def check_array(name: str, a: object, tail: tuple[int, ...], expected: str) -> np.ndarray:

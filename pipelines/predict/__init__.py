@@ -1,1 +1,2 @@
-"""`pipeline predict`: user_frames.py (poses and sizes in a user's own RGB-D frames)."""
+"""`pipeline predict`: inputs.py (a user's RGB-D frames and intrinsics), run_folder.py (a run folder's networks,
+config and priors), user_frames.py (their poses and sizes, written per frame)."""

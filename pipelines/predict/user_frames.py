@@ -46,9 +46,11 @@ from pipelines.evaluation.drawing import category_color, draw_pose, project
 from pipelines.evaluation.results import frame_result, label_ground_truth, no_ground_truth, write_results
 from pipelines.pose.depth_stages import resolve_workers
 from pipelines.pose.frame_poses import FramePoser, PoseContext, PoseOutput
-from pipelines.pose.geometry import box_corners
+from pipelines.pose.geometry import SIGN_BIT_ORDER, box_corners
 from pipelines.predict.inputs import FrameInput, Intrinsics, find_frames, load_rgbd, resolve_intrinsics
 from pipelines.predict.run_folder import load_run
+
+POSE_BATCH = 16  # instances a pose-network batch: the frames' instances, not ``batch_size`` frames
 
 
 @dataclass
@@ -106,17 +108,18 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
     if masks is not None and not Path(masks).is_dir():
         raise UserError(f"masks folder not found: {masks}")
     thr = min_score if min_score is not None else (dc.min_score if dc is not None else 0.0)
-    setup = UserFrames(intr, root, ensure_dir(out), _object_models(root), cats, det_net, masks, thr, depth_scale,
-                       mcfg.img_size, mcfg.n_pts, priors)
+    setup = UserFrames(intr=intr, root=root, out=ensure_dir(out), models=_object_models(root), categories=cats,
+                       detector=det_net, masks=masks, min_score=thr, depth_scale=depth_scale, img_size=mcfg.img_size,
+                       n_pts=mcfg.n_pts, priors=priors)
     summary = PredictRun(names=cats.names)
-    context = PoseContext(net, cats, 16, cfg.eval.scale_check, sizes if cfg.eval.size_range else None,
-                          cfg.eval.refine, cfg.eval.refine_span_deg.as_tuple(cats.names))
+    context = PoseContext(net, cats, batch_size=POSE_BATCH, scale_check=cfg.eval.scale_check,
+                          size_range=sizes if cfg.eval.size_range else None, refine=cfg.eval.refine,
+                          spans=cfg.eval.refine_span_deg.as_tuple(cats.names))
     workers = resolve_workers(cfg.eval.pose_workers if pose_workers is None else pose_workers, len(frames)) \
         if context.uses_depth else 0
     with intra_op_threads(cfg.eval.threads if threads is None else threads), \
             FramePoser(context, np.random.default_rng(seed), workers) as poser:
         _predict_loop(frames, setup, poser, summary, batch_size, progress)
-        poser.close()  # the last frames' depth stages, on the pose stages' clock
     summary.seconds["pose stages"] = poser.times.pose_stages
     summary.seconds["network"] = poser.times.network
     return summary
@@ -222,7 +225,7 @@ def _write_outputs(setup: UserFrames, summary: PredictRun, f: FrameInput, rgb: n
     objects, img, cats, intr = [], rgb, setup.categories, setup.intr
     for (c, score, _roi, m), (est, *_) in zip(kept, outputs):
         sRT, size = est.sRT, est.size
-        corners = box_corners(size, sRT)
+        corners = box_corners(size, sRT)[SIGN_BIT_ORDER]  # (8, 3) camera frame
         s = float(np.cbrt(abs(np.linalg.det(sRT[:3, :3]))))
         rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
         objects.append({

@@ -75,6 +75,11 @@ def test_poses_equal_those_of_eval_for_the_same_checkpoint_and_masks(run_folder,
             np.testing.assert_allclose(o["cam_T_obj"], sRT, atol=2e-6)
             np.testing.assert_allclose(o["size_nocs"], size, atol=2e-6)
             assert len(o["corners_cam"]) == 8 and len(o["corners_px"]) == 8 and len(o["mask_box"]) == 4
+            # corner i has the signs of i's bits (x, y, z), 0 negative: the first -size / 2, the last +size / 2
+            for i in (0, 5, 7):
+                signs = np.array([(i >> 2) & 1, (i >> 1) & 1, i & 1]) * 2.0 - 1.0
+                np.testing.assert_allclose(o["corners_cam"][i], sRT[:3, :3] @ (signs * size / 2) + sRT[:3, 3],
+                                           atol=2e-6)
         total += len(doc["objects"])
         assert (tmp_path / "out" / f"{prefix}_poses.png").is_file()
         res = pickle.loads((tmp_path / "out" / "results" / f"{prefix.replace('/', '_')}.pkl").read_bytes())

@@ -249,15 +249,15 @@ def test_detections_replace_ground_truth_masks(tiny_world, tmp_path):
 
 def test_ground_truth_nocs_round_trip_scores_perfectly(tiny_world):
     """render -> decode coord and depth -> back-project -> Umeyama pose -> NOCS metrics: AP 1 everywhere."""
-    from pipelines.evaluation.predictions import gt_pose
     from pipelines.evaluation.protocol import evaluate
+    from pipelines.evaluation.results import instance_ground_truth
     from pipelines.pose.umeyama_ransac import recover_pose
 
     results = []
     rng = np.random.default_rng(0)
     for source, item in ground_truth_items(tiny_world):
         lab, kept = item["label"], item["kept"]
-        gts = [gt_pose(lab, i, source) for i in range(len(lab["instance_ids"]))]
+        gts = [instance_ground_truth(lab, i, source.models) for i in range(len(lab["instance_ids"]))]
         est = [recover_pose(s["nocs"], s["points"], s["raw_choose"], s["model"], rng) for s in item["samples"]]
         keep = [i for i in range(len(gts)) if i in kept]  # GTs under 64 pixels have no prediction
         results.append({

@@ -1,0 +1,106 @@
+"""Where a category's heading is lost: the rotation error of each pose stage, per category (ground-truth masks).
+
+    .venv/bin/python bench/heading_stages.py --run runs/default                # its eval split
+    .venv/bin/python bench/heading_stages.py --run runs/default --frames 40
+
+For every ground-truth instance of the frames (the eval recipe's crops), the protocol's rotation error
+(``pipelines.pose.geometry.pose_errors``: the y axes' angle for the symmetric cases, the full angle otherwise)
+after each stage:
+- oracle: Umeyama + RANSAC on the ground-truth NOCS of the same pixels (the labels and the fit; ~0 when both
+  are right);
+- NOCS alone: the rotation that best maps the network's NOCS estimate onto the ground-truth NOCS of the same
+  points (Kabsch, centred): how far the network's NOCS map is turned, before any depth;
+- Umeyama: Umeyama + RANSAC of the network's NOCS to the observed points (the paper's pipeline);
+- scale check: after the depth scale check (within the checkpoint's training sizes);
+- refined: after the depth refinement (``eval.refine``).
+Prints per category and stage the median rotation error and the share within 5 and 10 degrees (and 5 cm where
+the stage has a translation); one markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from pipelines.checkpoints import load_model
+from pipelines.config import load_pipeline_config
+from pipelines.data.datasets import EvalDataset
+from pipelines.data.frames import open_source
+from pipelines.data.size_prior import checkpoint_size_range
+from pipelines.evaluation.protocol import symmetry_folds
+from pipelines.pose.depth_stages import DepthMM, run_depth_stages
+from pipelines.pose.frame_poses import depth_job, network_estimates
+from pipelines.pose.geometry import pose_errors
+from pipelines.pose.refine import kabsch_batched
+from pipelines.pose.umeyama_ransac import recover_pose, similarity_matrix
+
+STAGES = ("oracle", "NOCS alone", "Umeyama", "scale check", "refined")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", required=True, help="run folder (config.yaml, priors.npy, checkpoints/last.pt)")
+    ap.add_argument("--split", default=None, help="frames of this split (default: the config's eval split)")
+    ap.add_argument("--frames", type=int, default=0, help="at most this many frames, spread over the split (0: all)")
+    args = ap.parse_args()
+    run = Path(args.run)
+    cfg = load_pipeline_config(run / "config.yaml")
+    net, mcfg, state = load_model(run / "checkpoints" / "last.pt")
+    priors = np.load(run / "priors.npy")
+    source = open_source(cfg.dataset_root, args.split or cfg.eval.split)
+    cats = source.categories
+    sizes = checkpoint_size_range(state, "checkpoint", len(cats)) if cfg.eval.size_range else None
+    spans = cfg.eval.refine_span_deg.as_tuple(cats.names)
+    ds = EvalDataset(source, priors, mcfg.img_size, mcfg.n_pts, args.frames or None)
+    rng = np.random.default_rng(cfg.eval.seed)
+    errors: dict[str, dict[str, list[tuple[float, float]]]] = defaultdict(lambda: defaultdict(list))
+    for k in range(len(ds)):
+        item = ds[k]
+        if item is None or not item["samples"]:
+            continue
+        samples, lab = item["samples"], item["label"]
+        kept = item["kept"]
+        folds = symmetry_folds(np.asarray(lab["class_ids"])[kept],
+                               np.asarray(lab.get("handle_visibility", np.ones(len(lab["class_ids"]))))[kept], cats)
+        truth = np.stack([similarity_matrix(float(s["scale"]), s["rotation"], s["translation"]) for s in samples])
+        found = network_estimates(net, samples, cfg.eval.batch_size, rng)
+        depth = DepthMM(item["data"].depth, tuple(source.K))
+        checked = run_depth_stages(depth_job(samples, found, depth, sizes, True, False, spans, cats)).final
+        refined = run_depth_stages(depth_job(samples, found, depth, sizes, cfg.eval.scale_check, True, spans,
+                                             cats)).final
+        oracle = [recover_pose(s["nocs"], s["points"], s["raw_choose"], found.models[j], np.random.default_rng(0))
+                  for j, s in enumerate(samples)]
+        # NOCS alone: the network's NOCS turned onto the truth's, same points; its rotation error as a pose's
+        R, _ = kabsch_batched(found.nocs.astype(np.float64), np.stack([s["nocs"] for s in samples]).astype(np.float64))
+        alone = np.stack([similarity_matrix(1.0, t[:3, :3] / np.cbrt(np.linalg.det(t[:3, :3])) @ r, t[:3, 3])
+                          for t, r in zip(truth, R)])
+        poses = {"oracle": np.stack([e.sRT for e in oracle]), "NOCS alone": alone,
+                 "Umeyama": np.stack([e.sRT for e in found.estimates]),
+                 "scale check": np.stack([e.sRT for e in checked]), "refined": np.stack([e.sRT for e in refined])}
+        for stage, sRT in poses.items():
+            err = pose_errors(sRT, truth, folds)  # (I, 2): degrees, cm
+            for s, e in zip(samples, err):
+                errors[cats.names[int(s["cat_id"])]][stage].append((float(e[0]), float(e[1])))
+    print(f"{run}, {source.name} {args.split or cfg.eval.split}, {len(ds)} frames, ground-truth masks; per stage: "
+          f"median rotation error (degrees), % within 5° / 10° (with 5 cm where the stage has a translation)\n")
+    print("| category | instances | " + " | ".join(STAGES) + " |")
+    print("|---|---|" + "---|" * len(STAGES))
+    for c in cats.names:
+        if c not in errors:
+            continue
+        cells = []
+        for stage in STAGES:
+            e = np.asarray(errors[c][stage])
+            ok_t = np.ones(len(e), bool) if stage == "NOCS alone" else e[:, 1] < 5
+            cells.append(f"{np.median(e[:, 0]):.1f}° ({100 * np.mean((e[:, 0] < 5) & ok_t):.0f} / "
+                         f"{100 * np.mean((e[:, 0] < 10) & ok_t):.0f})")
+        print(f"| {c} | {len(errors[c]['oracle'])} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
