@@ -12,9 +12,13 @@ after each stage:
   points (Kabsch, centred): how far the network's NOCS map is turned, before any depth;
 - Umeyama: Umeyama + RANSAC of the network's NOCS to the observed points (the paper's pipeline);
 - scale check: after the depth scale check (within the checkpoint's training sizes);
-- refined: after the depth refinement (``eval.refine``).
-Prints per category and stage the median rotation error and the share within 5 and 10 degrees (and 5 cm where
-the stage has a translation); one markdown table.
+- refined: after the depth refinement (``eval.refine``, with ``eval.refine_support`` as the run's config or
+  ``--set`` says).
+With ``--probes``, four more columns ask the refinement where it fails: from Umeyama's pose (after the scale
+check) with the ground-truth model in place of the reconstruction ("refined, GT model"); from the true pose
+turned about its up axis by 90 and by 180 degrees, with the ground-truth model; and from the true pose with
+the reconstruction. Prints per category and stage the median rotation error and the share within 5 and 10
+degrees (and 5 cm where the stage has a translation); one markdown table.
 """
 
 from __future__ import annotations
@@ -36,10 +40,32 @@ from pipelines.evaluation.protocol import symmetry_folds
 from pipelines.pose.depth_stages import DepthMM, run_depth_stages
 from pipelines.pose.frame_poses import depth_job, network_estimates
 from pipelines.pose.geometry import pose_errors
-from pipelines.pose.refine import kabsch_batched
-from pipelines.pose.umeyama_ransac import recover_pose, similarity_matrix
+from pipelines.pose.refine import kabsch_batched, refine_poses, y_rotations
+from pipelines.pose.scale_check import FrameDepth
+from pipelines.pose.umeyama_ransac import PoseEstimate, recover_pose, similarity_matrix
 
 STAGES = ("oracle", "NOCS alone", "Umeyama", "scale check", "refined")
+PROBES = ("refined, GT model", "truth + 90°, GT model", "truth + 180°, GT model", "truth, reconstruction")
+
+
+def _probes(samples: list[dict], found, checked: list[PoseEstimate], truth: np.ndarray, frame: FrameDepth,
+            spans: tuple[float, ...], cats) -> dict[str, np.ndarray]:
+    """The refinement from other starts or with the ground-truth model (``--probes``): {column: sRTs (I, 4, 4)}."""
+    points = [s["points"].astype(np.float64) for s in samples]
+    gt_models = np.stack([s["model"] for s in samples]).astype(np.float64)
+    span = [float(spans[int(s["cat_id"])]) for s in samples]
+
+    def turned(deg: float) -> list[PoseEstimate]:
+        turn = y_rotations(360 // int(deg))[1] if deg else np.eye(3)
+        return [PoseEstimate(similarity_matrix(float(s["scale"]), s["rotation"] @ turn, s["translation"]),
+                             float(s["scale"]), e.size, True) for s, e in zip(samples, checked)]
+
+    def run(starts: list[PoseEstimate], models: np.ndarray) -> np.ndarray:
+        return np.stack([e.sRT for e in refine_poses(starts, points, models, frame, span)])
+
+    return {"refined, GT model": run(checked, gt_models), "truth + 90°, GT model": run(turned(90), gt_models),
+            "truth + 180°, GT model": run(turned(180), gt_models),
+            "truth, reconstruction": run(turned(0), found.models.astype(np.float64))}
 
 
 def main() -> None:
@@ -47,9 +73,13 @@ def main() -> None:
     ap.add_argument("--run", required=True, help="run folder (config.yaml, priors.npy, checkpoints/last.pt)")
     ap.add_argument("--split", default=None, help="frames of this split (default: the config's eval split)")
     ap.add_argument("--frames", type=int, default=0, help="at most this many frames, spread over the split (0: all)")
+    ap.add_argument("--probes", action="store_true", help="also the refinement's probes (module doc)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a key of the run's config, e.g. --set eval.refine_support=true")
     args = ap.parse_args()
+    columns = STAGES + (PROBES if args.probes else ())
     run = Path(args.run)
-    cfg = load_pipeline_config(run / "config.yaml")
+    cfg = load_pipeline_config(run / "config.yaml", args.set)
     net, mcfg, state = load_model(run / "checkpoints" / "last.pt")
     priors = np.load(run / "priors.npy")
     source = open_source(cfg.dataset_root, args.split or cfg.eval.split)
@@ -72,7 +102,7 @@ def main() -> None:
         depth = DepthMM(item["data"].depth, tuple(source.K))
         checked = run_depth_stages(depth_job(samples, found, depth, sizes, True, False, spans, cats)).final
         refined = run_depth_stages(depth_job(samples, found, depth, sizes, cfg.eval.scale_check, True, spans,
-                                             cats)).final
+                                             cats, cfg.eval.refine_support)).final
         oracle = [recover_pose(s["nocs"], s["points"], s["raw_choose"], found.models[j], np.random.default_rng(0))
                   for j, s in enumerate(samples)]
         # NOCS alone: the network's NOCS turned onto the truth's, same points; its rotation error as a pose's
@@ -82,19 +112,22 @@ def main() -> None:
         poses = {"oracle": np.stack([e.sRT for e in oracle]), "NOCS alone": alone,
                  "Umeyama": np.stack([e.sRT for e in found.estimates]),
                  "scale check": np.stack([e.sRT for e in checked]), "refined": np.stack([e.sRT for e in refined])}
+        if args.probes:
+            poses.update(_probes(samples, found, checked, truth, FrameDepth.from_mm(item["data"].depth,
+                                                                                 tuple(source.K)), spans, cats))
         for stage, sRT in poses.items():
             err = pose_errors(sRT, truth, folds)  # (I, 2): degrees, cm
             for s, e in zip(samples, err):
                 errors[cats.names[int(s["cat_id"])]][stage].append((float(e[0]), float(e[1])))
     print(f"{run}, {source.name} {args.split or cfg.eval.split}, {len(ds)} frames, ground-truth masks; per stage: "
           f"median rotation error (degrees), % within 5° / 10° (with 5 cm where the stage has a translation)\n")
-    print("| category | instances | " + " | ".join(STAGES) + " |")
-    print("|---|---|" + "---|" * len(STAGES))
+    print("| category | instances | " + " | ".join(columns) + " |")
+    print("|---|---|" + "---|" * len(columns))
     for c in cats.names:
         if c not in errors:
             continue
         cells = []
-        for stage in STAGES:
+        for stage in columns:
             e = np.asarray(errors[c][stage])
             ok_t = np.ones(len(e), bool) if stage == "NOCS alone" else e[:, 1] < 5
             cells.append(f"{np.median(e[:, 0]):.1f}° ({100 * np.mean((e[:, 0] < 5) & ok_t):.0f} / "

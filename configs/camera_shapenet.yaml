@@ -39,7 +39,8 @@ detector:
   workers: 2                  # processes that cut the training frames into samples
   min_score: 0.5              # detections below it do not reach the pose network
 # scale_check: Umeyama's scale checked against the depth, within the training sizes; refine: a heading search
-# and ICP against the observed points; the laptop's search within a quarter turn (docs/recipes.md)
+# and ICP against the observed points, about the support plane's normal for the upright categories
+# (eval.refine_support, on by default); the laptop's search within a quarter turn (docs/recipes.md)
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
        refine: true, refine_span_deg: {laptop: 90}}
 data:

@@ -361,6 +361,10 @@ class EvalConfig:
     refine: bool = False
     # how far from the network's heading, in degrees, each category's heading search reaches (pipelines/pose/refine.py)
     refine_span_deg: HeadingSpans = field(default_factory=HeadingSpans)
+    # the refinement turns each pose onto the frame's support plane before its heading search, for the categories
+    # that stand upright (pipelines/pose/support.py): the network's up axis is often tilted where its heading is not
+    # learnt; without a support in view the search keeps the network's axis
+    refine_support: bool = True
     # processes for the scale check and the refinement, which take the frames in turn (pipelines/pose/depth_stages.py;
     # the same poses with any number): auto = one a core where there are 16 frames or more; 0 = in this process
     pose_workers: int | Literal["auto"] = "auto"

@@ -59,7 +59,8 @@ def make_validator(cfg: PipelineConfig, priors: np.ndarray):
         s = predict_dataset(net, source, priors, cfg.model.img_size, cfg.model.n_pts,
                             max_frames=cfg.train.val_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed,
                             progress=False, scale_check=cfg.eval.scale_check, size_range=sizes,
-                            refine=cfg.eval.refine, spans=cfg.eval.refine_span_deg.as_tuple(cfg.categories.names))
+                            refine=cfg.eval.refine, spans=cfg.eval.refine_span_deg.as_tuple(cfg.categories.names),
+                            support=cfg.eval.refine_support)
         net.train()
         if not s.results:
             return {}
@@ -256,9 +257,10 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
                   max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress,
                   scale_check=cfg.eval.scale_check, size_range=size_range, refine=cfg.eval.refine,
                   spans=cfg.eval.refine_span_deg.as_tuple(cfg.categories.names), pose_workers=cfg.eval.pose_workers,
-                  threads=cfg.eval.threads)
+                  threads=cfg.eval.threads, support=cfg.eval.refine_support)
     check = f", scales checked against depth ({sizes_from})" if cfg.eval.scale_check else ""
     check += ", poses refined against depth" if cfg.eval.refine else ""
+    check += " and its support" if cfg.eval.refine and cfg.eval.refine_support else ""
     stage(f"eval: {n_frames} frames of {source.name}, ground-truth masks{check}")
     s, gt_tmp = _predict_partial(run_dir / "results", **common)
     if not s.results:
@@ -286,6 +288,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         "scale_check": cfg.eval.scale_check, "size_range": sizes_from,
         "scales_corrected": s.scales_corrected, "refine": cfg.eval.refine,
         "refine_span_deg": cfg.eval.refine_span_deg.as_dict() if cfg.eval.refine else {},
+        "refine_support": cfg.eval.refine and cfg.eval.refine_support,
         "poses_turned": s.poses_turned,
         "skipped_frames": s.skipped_frames, "priors": priors_how, "config": str(run_dir / "config.yaml"),
     }

@@ -39,7 +39,7 @@ def predict_dataset(net: torch.nn.Module, source: FrameSource, priors: np.ndarra
                     detections: str | Path | None = None, scale_check: bool = False,
                     size_range: np.ndarray | None = None, refine: bool = False,
                     spans: Sequence[float] | None = None, pose_workers: int | str = 0,
-                    threads: int = 0) -> PredictionSummary:
+                    threads: int = 0, support: bool = True) -> PredictionSummary:
     """Runs the network over the frames of ``source``; writes one results pickle per frame if asked.
 
     Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
@@ -48,7 +48,8 @@ def predict_dataset(net: torch.nn.Module, source: FrameSource, priors: np.ndarra
     Umeyama scale against the frame's depth (``pipelines.pose.scale_check``; not in the paper), within
     the category sizes of ``size_range`` (K, 2) where given (``pipelines.data.size_prior``). ``refine``
     then refines each pose against the frame's depth (``pipelines.pose.refine``; not in the paper), the heading
-    search of each category reaching its ``spans`` degrees. Categories are the source's.
+    search of each category reaching its ``spans`` degrees, and with ``support`` also from the frame's support
+    plane (``pipelines.pose.support``). Categories are the source's.
     ``pose_workers``: processes for the scale check and refinement (``depth_stages.resolve_workers``; the same
     results with any number). ``threads``: torch's intra-op threads meanwhile (0: as they are).
     """
@@ -59,7 +60,8 @@ def predict_dataset(net: torch.nn.Module, source: FrameSource, priors: np.ndarra
     summary = PredictionSummary(results=[], chamfer={c: [] for c in source.categories.names})
     out_dir = Path(results_dir) if results_dir is not None else None
     context = PoseContext(net, source.categories, batch_size=batch_size, scale_check=scale_check,
-                          size_range=size_range, refine=refine, spans=None if spans is None else tuple(spans))
+                          size_range=size_range, refine=refine, spans=None if spans is None else tuple(spans),
+                          support=support)
     workers = resolve_workers(pose_workers, len(ds)) if context.uses_depth else 0
     with intra_op_threads(threads), FramePoser(context, rng, workers) as poser:  # here or in workers, in order
         for f in tqdm(range(len(ds)), desc="predict", unit="frame", disable=not progress, leave=False):

@@ -138,8 +138,10 @@ def _pose_recovery(run: dict[str, Any], wd: dict[str, Any] | None) -> str:
         turned = f"{run.get('poses_turned', 0)} of {run['eval_instances']} turned by more than {TURNED_DEG:.0f}°"
         spans = {c: v for c, v in (run.get("refine_span_deg") or {}).items() if v < 180}
         spans = "".join(f"; {c}'s search within {v:g}° of the network's heading" for c, v in spans.items())
+        about = (", upright categories about the support plane's normal (pipelines/pose/support.py)"
+                 if run.get("refine_support") else "")
         text += (f"; then each pose refined against the depth, a heading search and ICP (pipelines/pose/refine.py, "
-                 f"not in the paper{spans}): {turned} with ground-truth masks")
+                 f"not in the paper{about}{spans}): {turned} with ground-truth masks")
         if wd is not None:
             text += f", {wd.get('poses_turned', 0)} of {wd['instances']} on detections"
     return text

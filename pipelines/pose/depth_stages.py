@@ -33,6 +33,7 @@ import numpy as np
 from pipelines.data.size_prior import admissible
 from pipelines.pose.refine import refine_poses
 from pipelines.pose.scale_check import FrameDepth, check_scale
+from pipelines.pose.support import standing_up, support_plane
 from pipelines.pose.umeyama_ransac import PoseEstimate
 
 MAX_AUTO_WORKERS = 8
@@ -52,7 +53,8 @@ class DepthJob(NamedTuple):
     """The depth stages' inputs of one frame's I instances: Umeyama's estimates (I,), the NOCS estimates
     (I, N, 3), the observed points (I, N, 3) and their pixel indices (I, N) (``raw_choose``: repeats count once),
     category indices (I,), reconstructed models (I, Nc, 3), the frame's depth, the
-    categories' size range (K, 2) or None, which stages run, and each instance's heading span in degrees (I,).
+    categories' size range (K, 2) or None, which stages run, each instance's heading span in degrees (I,), and
+    whether the refinement may turn it onto the frame's support plane (I,) (``pipelines.pose.support``; None: no).
     The depth: a ``FrameDepth``, or the ``DepthMM`` it is made from (None: neither stage runs)."""
 
     estimates: list[PoseEstimate]
@@ -66,6 +68,7 @@ class DepthJob(NamedTuple):
     scale_check: bool = True
     refine: bool = False
     spans: Sequence[float] | None = None
+    upright: Sequence[bool] | None = None  # per instance: its category stands upright (the refinement's support)
 
 
 class DepthResult(NamedTuple):
@@ -92,7 +95,11 @@ def run_depth_stages(job: DepthJob) -> DepthResult:
     final = checked
     if job.refine and n:  # the frame's instances in one batch
         spans = [180.0] * n if job.spans is None else [float(x) for x in job.spans]
-        final = refine_poses(checked, list(job.points), np.asarray(job.models), job.depth, spans)
+        ups = None
+        if job.upright is not None and any(job.upright):  # the frame's support, once for its instances
+            plane = support_plane(job.depth)
+            ups = [standing_up(plane, p) if u else None for u, p in zip(job.upright, job.points)]
+        final = refine_poses(checked, list(job.points), np.asarray(job.models), job.depth, spans, ups=ups)
     return DepthResult(checked, final)
 
 

@@ -105,14 +105,17 @@ def _check_stages(depth: FrameDepth | DepthMM | None, refine: bool, spans: Seque
 
 def depth_job(samples: list[dict], found: NetworkEstimates, depth: FrameDepth | DepthMM | None,
               size_range: np.ndarray | None = None, scale_check: bool = True, refine: bool = False,
-              spans: Sequence[float] | None = None, categories: CategorySet = NOCS) -> DepthJob:
+              spans: Sequence[float] | None = None, categories: CategorySet = NOCS,
+              support: bool = False) -> DepthJob:
     """The depth stages' job of a frame's samples (the module doc says which stages run); ``spans``: one per
-    category of ``categories``, in its order (None: all headings)."""
+    category of ``categories``, in its order (None: all headings); ``support``: the refinement also starts from
+    the frame's support plane for the categories that stand upright (``pipelines.pose.support``)."""
     _check_stages(depth, refine, spans, categories)
     cats = [int(smp["cat_id"]) for smp in samples]
+    upright = [not categories[categories.names[c]].can_lie for c in cats] if support else None
     return DepthJob(found.estimates, found.nocs, [smp["points"] for smp in samples],
                     [smp["raw_choose"] for smp in samples], cats, found.models, depth, size_range, scale_check,
-                    refine, None if spans is None else [float(spans[c]) for c in cats])
+                    refine, None if spans is None else [float(spans[c]) for c in cats], upright)
 
 
 def pose_outputs(found: NetworkEstimates, done: DepthResult, cat_ids: Sequence[int],
@@ -159,6 +162,7 @@ class PoseContext:
     size_range: np.ndarray | None = None
     refine: bool = False
     spans: tuple[float, ...] | None = None
+    support: bool = True  # the refinement searches about the support plane's normal (``eval.refine_support``)
 
     @property
     def uses_depth(self) -> bool:
@@ -188,7 +192,7 @@ class FramePoser:
         depth = DepthMM(depth_mm, tuple(K)) if ctx.uses_depth else None
         found = network_estimates(ctx.net, samples, ctx.batch_size, self.rng, self.times)
         job = depth_job(samples, found, depth, ctx.size_range, ctx.scale_check, ctx.refine, ctx.spans,
-                        ctx.categories)
+                        ctx.categories, ctx.support)
 
         def deliver(done: DepthResult) -> None:
             t = time.perf_counter()

@@ -68,6 +68,7 @@ from scipy.spatial import cKDTree
 
 from pipelines.pose.geometry import pose_errors
 from pipelines.pose.scale_check import FrameDepth, seen_through
+from pipelines.pose.support import turned_onto
 from pipelines.pose.umeyama_ransac import PoseEstimate, rotation_from_covariance, similarity_matrix, umeyama_batched
 
 HEADINGS = 12  # start headings, 30 degrees apart
@@ -248,11 +249,13 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
                  spans: list[float] | None = None, headings: int = HEADINGS, iterations: int = ITERATIONS,
                  free_weight: float = FREE_WEIGHT, margin: float = MARGIN_M, cap: float = CAP,
                  coarse_points: int = COARSE_POINTS, coarse_iterations: int = COARSE_ITERATIONS,
-                 keep: int = KEEP) -> list[PoseEstimate]:
+                 keep: int = KEEP, ups: list[np.ndarray | None] | None = None) -> list[PoseEstimate]:
     """The refined poses of the instances of one frame, fitted as one batch (module docstring): estimates (I,),
     their observed points (I of (N_i, 3)), reconstructed models (I, Nc, 3), each instance's search span in
     degrees (``spans``; None: 180). Failed estimates and those with fewer than MIN_POINTS distinct finite points
-    come back as they are; scale and size are kept.
+    come back as they are; scale and size are kept. ``ups``: per instance None or an up axis (3,) in the camera
+    frame (its support's normal, ``pipelines.pose.support``): the instance's starts then turn about that axis,
+    from the estimate turned onto it, in place of the estimate's own.
 
     Coarse to fine: an instance with more than ``keep`` starts fits every start to ``coarse_points`` of its
     observed points (evenly strided through them) for ``coarse_iterations`` steps; the ``keep`` of least cost
@@ -270,6 +273,8 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
                          f"coarse_points >= 3 and 0 <= coarse_iterations <= iterations; got {headings}, {iterations}, "
                          f"{keep}, {coarse_points} and {coarse_iterations}")
     spans = [180.0] * len(ests) if spans is None else [float(x) for x in spans]
+    if ups is not None and len(ups) != len(ests):
+        raise ValueError(f"refine: expected an up axis or None for each of the {len(ests)} instances, got {len(ups)}")
     if len(spans) != len(ests) or not all(0 <= x <= 180 for x in spans):
         raise ValueError(f"refine: expected a span in [0, 180] degrees for each of the {len(ests)} instances, "
                          f"got {spans}")
@@ -285,7 +290,12 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
         first = np.sort(np.unique(pts, axis=0, return_index=True)[1]) if len(pts) else np.zeros(0, np.int64)
         if len(first) < MIN_POINTS:
             continue
-        rows.append((i, est, y_rotations(headings)[np.abs(turn) <= spans[i] + 1e-9]))
+        R0 = est.sRT[:3, :3] / est.scale
+        turns = y_rotations(headings)[np.abs(turn) <= spans[i] + 1e-9]  # (h, 3, 3) about the model's own y
+        starts = R0[None] @ turns
+        if ups is not None and ups[i] is not None:  # the support's up axis in place of the network's
+            starts = turned_onto(R0, ups[i])[None] @ turns
+        rows.append((i, est, starts))
         sets.append(pts[first])
     if not rows:
         return list(ests)
@@ -294,7 +304,7 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
     owner = np.repeat(np.arange(len(rows)), n_h)  # hypothesis -> row
     inst = np.array([i for i, _, _ in rows])[owner]
     s = np.array([est.scale for _, est, _ in rows])[owner]
-    R = np.concatenate([(est.sRT[:3, :3] / est.scale)[None] @ st for _, est, st in rows])
+    R = np.concatenate([st for _, _, st in rows])
     t = np.concatenate([np.repeat(est.sRT[None, :3, 3], len(st), 0) for _, est, st in rows])
 
     def padded(owner: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -114,7 +114,7 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
     summary = PredictRun(names=cats.names)
     context = PoseContext(net, cats, batch_size=POSE_BATCH, scale_check=cfg.eval.scale_check,
                           size_range=sizes if cfg.eval.size_range else None, refine=cfg.eval.refine,
-                          spans=cfg.eval.refine_span_deg.as_tuple(cats.names))
+                          spans=cfg.eval.refine_span_deg.as_tuple(cats.names), support=cfg.eval.refine_support)
     workers = resolve_workers(cfg.eval.pose_workers if pose_workers is None else pose_workers, len(frames)) \
         if context.uses_depth else 0
     with intra_op_threads(cfg.eval.threads if threads is None else threads), \

@@ -1,0 +1,98 @@
+"""The support plane and the up axis it gives the refinement: the plane of a rendered-like depth, who stands on it,
+the turn onto it, and the heading search about it finding a pose whose up axis the network tilted."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipelines.pose.refine import refine_poses, rotation_change, y_rotations
+from pipelines.pose.scale_check import FrameDepth
+from pipelines.pose.support import standing_up, support_plane, turned_onto
+from pipelines.pose.umeyama_ransac import PoseEstimate, similarity_matrix
+from tests.helpers import SCENE_K, mug_scene
+
+K = (300.0, 300.0, 79.5, 59.5)  # 160 x 120
+
+
+def _table_depth(normal: np.ndarray, offset: float, size=(120, 160)) -> np.ndarray:
+    """Depth (H, W) metres of the plane n . p + d = 0 seen through K, 0 where the ray misses it."""
+    H, W = size
+    fx, fy, cx, cy = K
+    rays = np.stack(np.meshgrid((np.arange(W) - cx) / fx, (np.arange(H) - cy) / fy), -1)  # (H, W, 2)
+    rays = np.concatenate([rays, np.ones((H, W, 1))], -1)
+    z = -offset / (rays @ normal)
+    return np.where(z > 0, z, 0.0)
+
+
+def _rotation_x(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+
+def test_the_support_plane_of_a_table_seen_from_above() -> None:
+    n = _rotation_x(35.0) @ np.array([0.0, -1.0, 0.0])  # the table's up, the camera looking down on it at 35°
+    depth = _table_depth(n, 0.6)
+    depth[40:70, 60:100] -= 0.08  # an object standing on it
+    plane = support_plane(FrameDepth(depth.astype(np.float32), K))
+    assert plane is not None
+    np.testing.assert_allclose(plane.normal, n, atol=1e-3)  # the camera on its positive side: the table's up
+    assert plane.offset == pytest.approx(0.6, abs=2e-3)
+    blob = np.zeros((120, 160), np.float32)
+    blob[50:70, 70:90] = 0.5  # a composite's object over a background without depth: no support
+    assert support_plane(FrameDepth(blob, K)) is None
+
+
+def test_who_stands_on_the_support() -> None:
+    n = _rotation_x(35.0) @ np.array([0.0, -1.0, 0.0])
+    plane = support_plane(FrameDepth(_table_depth(n, 0.6).astype(np.float32), K))
+    foot = -0.6 * n  # the point of the plane nearest the camera
+    rng = np.random.default_rng(0)
+    standing = foot + rng.uniform(0.0, 0.1, (200, 1)) * n + rng.normal(0, 0.02, (200, 3)) * [1, 0, 1]
+    np.testing.assert_allclose(standing_up(plane, standing), n, atol=1e-9)
+    assert standing_up(plane, standing + 0.3 * n) is None  # floating above it
+    assert standing_up(plane, standing - 0.1 * n) is None  # below it
+    assert standing_up(None, standing) is None
+    assert standing_up(plane, np.zeros((0, 3))) is None
+
+
+def test_turned_onto_takes_the_y_axis_onto_up_and_keeps_the_heading() -> None:
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+        R = q * np.sign(np.diag(r))
+        R = R if np.linalg.det(R) > 0 else -R
+        up = rng.normal(size=3)
+        up /= np.linalg.norm(up)
+        T = turned_onto(R, up)
+        np.testing.assert_allclose(T @ T.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(T) == pytest.approx(1.0)
+        np.testing.assert_allclose(T[:, 1], up, atol=1e-12)
+        # the least turn: T R^T turns about an axis orthogonal to both y axes
+        axis = np.cross(R[:, 1], up)
+        np.testing.assert_allclose((T @ R.T) @ axis, axis, atol=1e-9)
+    R = y_rotations(5)[2]
+    np.testing.assert_allclose(turned_onto(R, R[:, 1]), R, atol=1e-12)
+    flipped = turned_onto(R, -R[:, 1])
+    np.testing.assert_allclose(flipped[:, 1], -R[:, 1], atol=1e-12)
+    np.testing.assert_allclose(flipped @ flipped.T, np.eye(3), atol=1e-12)
+
+
+def test_the_heading_search_about_the_support_finds_a_tilted_pose() -> None:
+    """The network's pose turned by 120° and tilted by 70°: about its own up axis the search ends elsewhere (on
+    this mug: the truth from tilts up to 40°, not from 55° on), about the support's it finds the truth."""
+    rng = np.random.default_rng(2)
+    model, s, R, t, seen = mug_scene(rng)
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), SCENE_K)  # no depth: the points alone decide
+    points = seen[rng.choice(len(seen), 256, replace=False)]
+    start = R @ y_rotations(12)[4] @ _rotation_x(70.0)
+    est = PoseEstimate(similarity_matrix(s, start, t), s, np.ones(3), True)
+    true = PoseEstimate(similarity_matrix(s, R, t), s, np.ones(3), True)
+    got = refine_poses([est], [points], model[None], frame, ups=[R[:, 1]])[0]
+    assert rotation_change(got, true) < 3.0
+    assert got.scale == s and got.ok
+    plain = refine_poses([est], [points], model[None], frame, ups=[None])[0]  # None: as without ``ups``
+    assert rotation_change(plain, true) > 10.0
+    np.testing.assert_array_equal(plain.sRT, refine_poses([est], [points], model[None], frame)[0].sRT)
+    with pytest.raises(ValueError, match="an up axis or None for each of the 1 instances"):
+        refine_poses([est], [points], model[None], frame, ups=[None, None])
