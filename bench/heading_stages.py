@@ -18,7 +18,9 @@ With ``--probes``, four more columns ask the refinement where it fails: from Ume
 check) with the ground-truth model in place of the reconstruction ("refined, GT model"); from the true pose
 turned about its up axis by 90 and by 180 degrees, with the ground-truth model; and from the true pose with
 the reconstruction. Prints per category and stage the median rotation error and the share within 5 and 10
-degrees (and 5 cm where the stage has a translation); one markdown table.
+degrees (and 5 cm where the stage has a translation), and for the upright categories how many instances stand
+on a support plane the depth shows (``pipelines.pose.support``) with the median angle between its normal and
+their true up axis; one markdown table.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from pipelines.pose.frame_poses import depth_job, network_estimates
 from pipelines.pose.geometry import pose_errors
 from pipelines.pose.refine import kabsch_batched, refine_poses, y_rotations
 from pipelines.pose.scale_check import FrameDepth
+from pipelines.pose.support import standing_up, support_plane
 from pipelines.pose.umeyama_ransac import PoseEstimate, recover_pose, similarity_matrix
 
 STAGES = ("oracle", "NOCS alone", "Umeyama", "scale check", "refined")
@@ -89,6 +92,7 @@ def main() -> None:
     ds = EvalDataset(source, priors, mcfg.img_size, mcfg.n_pts, args.frames or None)
     rng = np.random.default_rng(cfg.eval.seed)
     errors: dict[str, dict[str, list[tuple[float, float]]]] = defaultdict(lambda: defaultdict(list))
+    support: dict[str, list[float]] = defaultdict(list)  # per instance: its support's angle to its up axis, or nan
     for k in range(len(ds)):
         item = ds[k]
         if item is None or not item["samples"]:
@@ -115,14 +119,20 @@ def main() -> None:
         if args.probes:
             poses.update(_probes(samples, found, checked, truth, FrameDepth.from_mm(item["data"].depth,
                                                                                  tuple(source.K)), spans, cats))
+        plane = support_plane(FrameDepth.from_mm(item["data"].depth, tuple(source.K)))
+        for smp in samples:
+            name = cats.names[int(smp["cat_id"])]
+            up = standing_up(plane, smp["points"]) if not cats[name].can_lie else None
+            support[name].append(np.nan if up is None else
+                                 float(np.degrees(np.arccos(np.clip(up @ smp["rotation"][:, 1], -1.0, 1.0)))))
         for stage, sRT in poses.items():
             err = pose_errors(sRT, truth, folds)  # (I, 2): degrees, cm
             for s, e in zip(samples, err):
                 errors[cats.names[int(s["cat_id"])]][stage].append((float(e[0]), float(e[1])))
     print(f"{run}, {source.name} {args.split or cfg.eval.split}, {len(ds)} frames, ground-truth masks; per stage: "
           f"median rotation error (degrees), % within 5° / 10° (with 5 cm where the stage has a translation)\n")
-    print("| category | instances | " + " | ".join(columns) + " |")
-    print("|---|---|" + "---|" * len(columns))
+    print("| category | instances | " + " | ".join(columns) + " | on a support: instances, up-axis angle |")
+    print("|---|---|" + "---|" * len(columns) + "---|")
     for c in cats.names:
         if c not in errors:
             continue
@@ -132,6 +142,9 @@ def main() -> None:
             ok_t = np.ones(len(e), bool) if stage == "NOCS alone" else e[:, 1] < 5
             cells.append(f"{np.median(e[:, 0]):.1f}° ({100 * np.mean((e[:, 0] < 5) & ok_t):.0f} / "
                          f"{100 * np.mean((e[:, 0] < 10) & ok_t):.0f})")
+        a = np.asarray(support[c])
+        on = a[np.isfinite(a)]
+        cells.append(f"{len(on)}, {np.median(on):.2f}°" if len(on) else ("-" if cats[c].can_lie else "0"))
         print(f"| {c} | {len(errors[c]['oracle'])} | " + " | ".join(cells) + " |")
 
 

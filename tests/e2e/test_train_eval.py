@@ -82,8 +82,10 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world, tmp_path):
     assert facts["size_range"] == "no size range: eval.size_range is false"
     assert facts["refine"] is True and 0 <= facts["poses_turned"] <= facts["eval_instances"]
     assert facts["refine_span_deg"] == {"bottle": 180, "bowl": 180, "camera": 180, "can": 180, "laptop": 90, "mug": 180}
+    assert facts["refine_support"] is True  # on by default with the refinement
     assert (f"; then each pose refined against the depth, a heading search and ICP (pipelines/pose/refine.py, not in "
-            f"the paper; laptop's search within 90° of the network's heading): {facts['poses_turned']} of "
+            f"the paper, upright categories about the support plane's normal (pipelines/pose/support.py); laptop's "
+            f"search within 90° of the network's heading): {facts['poses_turned']} of "
             f"{facts['eval_instances']} turned by more than 15° with ground-truth masks, {wd['poses_turned']} of "
             f"{wd['instances']} on detections.") in \
         (run / "report.md").read_text()
