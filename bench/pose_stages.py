@@ -6,7 +6,9 @@ The run's network runs once per frame (ground-truth masks, the eval recipe); the
 outputs, each stage is timed over the frames: Umeyama + RANSAC (``recover_pose``), the depth scale check
 (``check_scale`` within the checkpoint's training sizes), and the refinement twice: the frame's instances
 in one batch, coarse to fine (``refine_poses``, what ``pipeline predict`` and the evaluation run), and the
-per-instance search of every start on every point (``full_search_pose``, the refinement before the batch).
+per-instance search of every start on every point (``full_search_pose``, the refinement before the batch); with
+the run's ``eval.refine_support`` (the default) the upright categories' starts turn about the support plane's
+normal in both, its fit counted in the refinement's time.
 Prints seconds and frames/s of each, the pose stages' frames/s with either refinement, and how far the two
 refinements' poses lie apart; appends a row to BENCHMARKS.md.
 """
@@ -33,7 +35,8 @@ from pipelines.pose.frame_poses import NetworkEstimates, depth_job
 from pipelines.pose.geometry import pose_errors
 from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402
-from pipelines.pose.umeyama_ransac import recover_pose  # noqa: E402
+from pipelines.pose.support import standing_up, support_plane, turned_onto
+from pipelines.pose.umeyama_ransac import PoseEstimate, recover_pose, similarity_matrix  # noqa: E402
 
 
 @torch.inference_mode()
@@ -46,7 +49,8 @@ def network_outputs(net, samples: list[dict], device: torch.device) -> tuple[np.
     return (torch.softmax(out.assign, dim=-1) @ recon).cpu().numpy(), recon.cpu().numpy()
 
 
-def frame_job(frame: tuple, source, sizes, spans, rng: np.random.Generator, raw_depth: bool = True) -> DepthJob:
+def frame_job(frame: tuple, source, sizes, spans, rng: np.random.Generator, raw_depth: bool = True,
+              support: bool = True) -> DepthJob:
     """Umeyama + RANSAC of a frame's network outputs, here, and its depth stages' job (``depth_job``; its depth as
     read for a worker, or made into the scale check's ``FrameDepth`` here)."""
     item, nocs, model = frame
@@ -54,7 +58,7 @@ def frame_job(frame: tuple, source, sizes, spans, rng: np.random.Generator, raw_
     ests = [recover_pose(nocs[j], s["points"], s["raw_choose"], model[j], rng) for j, s in enumerate(samples)]
     depth = DepthMM(item["data"].depth, tuple(source.K))
     return depth_job(samples, NetworkEstimates(ests, nocs, model), depth if raw_depth else FrameDepth.from_mm(*depth),
-                     sizes, True, True, spans, source.categories)
+                     sizes, True, True, spans, source.categories, support)
 
 
 def main() -> None:
@@ -73,6 +77,7 @@ def main() -> None:
     sizes = checkpoint_size_range(state, "checkpoint")
     source = resolve_source(cfg.eval.source, cfg)
     spans = cfg.eval.refine_span_deg.as_tuple(cfg.categories.names)
+    support = cfg.eval.refine_support
     ds = EvalDataset(source, np.load(run / "priors.npy"), mcfg.img_size, mcfg.n_pts, args.frames)
     frames = []
     t0 = time.perf_counter()
@@ -89,15 +94,22 @@ def main() -> None:
         samples = item["samples"]
         n_inst += len(samples)
         t = time.perf_counter()
-        job = frame_job((item, nocs, model), source, sizes, spans, rng, raw_depth=False)
+        job = frame_job((item, nocs, model), source, sizes, spans, rng, raw_depth=False, support=support)
         depth, span = job.depth, job.spans
         t1 = time.perf_counter()
         checked = check_scales(job)
         t2 = time.perf_counter()
-        batch = refine_poses(checked, list(job.points), model, depth, span)
+        ups = [None] * len(samples)
+        if job.upright is not None and any(job.upright):  # the support plane, as the depth stages fit it
+            plane = support_plane(depth)
+            ups = [standing_up(plane, pts) if u else None for u, pts in zip(job.upright, job.points)]
+        batch = refine_poses(checked, list(job.points), model, depth, span, ups=ups)
         t3 = time.perf_counter()
         loop = []
-        for e, s, m, sp in zip(checked, samples, model, span):
+        for e, s, m, sp, up in zip(checked, samples, model, span, ups):
+            if up is not None and e.ok:  # the same starts: the pose turned onto the support's normal
+                e = PoseEstimate(similarity_matrix(e.scale, turned_onto(e.sRT[:3, :3] / e.scale, up), e.sRT[:3, 3]),
+                                 e.scale, e.size, True)
             loop.append(full_search_pose(e, s["points"], m, depth, span_deg=sp))
         t4 = time.perf_counter()
         for k, dt in zip(secs, (t1 - t, t2 - t1, t3 - t2, t4 - t3)):
@@ -110,12 +122,13 @@ def main() -> None:
     workers = resolve_workers(args.workers, MIN_POOL_FRAMES) if args.workers == "auto" else int(args.workers)
     pooled = []
     with DepthStages(workers) as stages:
-        stages.submit(frame_job(frames[0], source, sizes, spans, np.random.default_rng(0)), lambda r: None)
+        stages.submit(frame_job(frames[0], source, sizes, spans, np.random.default_rng(0), support=support),
+                      lambda r: None)
         stages.drain()
         rng = np.random.default_rng(cfg.eval.seed)
         t = time.perf_counter()
         for fr in frames:
-            stages.submit(frame_job(fr, source, sizes, spans, rng), lambda r: pooled.extend(r.final))
+            stages.submit(frame_job(fr, source, sizes, spans, rng, support=support), lambda r: pooled.extend(r.final))
         stages.drain()
         t_pool = time.perf_counter() - t
     same = all(np.array_equal(a, e.sRT) for a, e in zip(a_all, pooled)) and len(pooled) == len(a_all)
