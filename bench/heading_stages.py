@@ -44,7 +44,7 @@ from pipelines.pose.frame_poses import depth_job, network_estimates
 from pipelines.pose.geometry import pose_errors
 from pipelines.pose.refine import kabsch_batched, refine_poses, y_rotations
 from pipelines.pose.scale_check import FrameDepth
-from pipelines.pose.support import standing_up, support_plane
+from pipelines.pose.support import up_axes
 from pipelines.pose.umeyama_ransac import PoseEstimate, recover_pose, similarity_matrix
 
 STAGES = ("oracle", "NOCS alone", "Umeyama", "scale check", "refined")
@@ -119,10 +119,10 @@ def main() -> None:
         if args.probes:
             poses.update(_probes(samples, found, checked, truth, FrameDepth.from_mm(item["data"].depth,
                                                                                  tuple(source.K)), spans, cats))
-        plane = support_plane(FrameDepth.from_mm(item["data"].depth, tuple(source.K)))
-        for smp in samples:
-            name = cats.names[int(smp["cat_id"])]
-            up = standing_up(plane, smp["points"]) if not cats[name].can_lie else None
+        names = [cats.names[int(smp["cat_id"])] for smp in samples]
+        ups = up_axes(FrameDepth.from_mm(item["data"].depth, tuple(source.K)), [smp["points"] for smp in samples],
+                      [not cats[name].can_lie for name in names]) or [None] * len(samples)
+        for smp, name, up in zip(samples, names, ups):
             support[name].append(np.nan if up is None else
                                  float(np.degrees(np.arccos(np.clip(up @ smp["rotation"][:, 1], -1.0, 1.0)))))
         for stage, sRT in poses.items():

@@ -35,7 +35,7 @@ from pipelines.pose.frame_poses import NetworkEstimates, depth_job
 from pipelines.pose.geometry import pose_errors
 from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402
-from pipelines.pose.support import standing_up, support_plane, turned_onto
+from pipelines.pose.support import turned_onto, up_axes
 from pipelines.pose.umeyama_ransac import PoseEstimate, recover_pose, similarity_matrix  # noqa: E402
 
 
@@ -99,10 +99,7 @@ def main() -> None:
         t1 = time.perf_counter()
         checked = check_scales(job)
         t2 = time.perf_counter()
-        ups = [None] * len(samples)
-        if job.upright is not None and any(job.upright):  # the support plane, as the depth stages fit it
-            plane = support_plane(depth)
-            ups = [standing_up(plane, pts) if u else None for u, pts in zip(job.upright, job.points)]
+        ups = up_axes(depth, job.points, job.upright) or [None] * len(samples)  # as the depth stages fit it
         batch = refine_poses(checked, list(job.points), model, depth, span, ups=ups)
         t3 = time.perf_counter()
         loop = []

@@ -33,7 +33,7 @@ import numpy as np
 from pipelines.data.size_prior import admissible
 from pipelines.pose.refine import refine_poses
 from pipelines.pose.scale_check import FrameDepth, check_scale
-from pipelines.pose.support import standing_up, support_plane
+from pipelines.pose.support import up_axes
 from pipelines.pose.umeyama_ransac import PoseEstimate
 
 MAX_AUTO_WORKERS = 8
@@ -95,10 +95,7 @@ def run_depth_stages(job: DepthJob) -> DepthResult:
     final = checked
     if job.refine and n:  # the frame's instances in one batch
         spans = [180.0] * n if job.spans is None else [float(x) for x in job.spans]
-        ups = None
-        if job.upright is not None and any(job.upright):  # the frame's support, once for its instances
-            plane = support_plane(job.depth)
-            ups = [standing_up(plane, p) if u else None for u, p in zip(job.upright, job.points)]
+        ups = up_axes(job.depth, job.points, job.upright)  # the frame's support, once for its instances
         final = refine_poses(checked, list(job.points), np.asarray(job.models), job.depth, spans, ups=ups)
     return DepthResult(checked, final)
 

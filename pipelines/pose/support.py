@@ -24,6 +24,8 @@ valid depth within two pixels: on a table the plane's own depth to within millim
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from pipelines.config import SegmentConfig
@@ -73,6 +75,16 @@ def standing_up(plane: Plane | None, points: np.ndarray) -> np.ndarray | None:
     if np.median(h) > ABOVE_M and h.min() < REACH_M and h.min() > -BELOW_M:
         return plane.normal.copy()
     return None
+
+
+def up_axes(frame: FrameDepth, points: Sequence[np.ndarray], upright: Sequence[bool] | None
+            ) -> list[np.ndarray | None] | None:
+    """Per instance of a frame the up axis its support gives (``standing_up``) where its category stands upright,
+    else None; None for the frame when no instance is upright (the plane is then not fitted)."""
+    if upright is None or not any(upright):
+        return None
+    plane = support_plane(frame)
+    return [standing_up(plane, p) if u else None for u, p in zip(upright, points)]
 
 
 def turned_onto(R: np.ndarray, up: np.ndarray) -> np.ndarray:
