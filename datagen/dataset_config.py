@@ -173,6 +173,13 @@ class NoiseConfig:
     edge_dropout: float = 0.6  # probability that a pixel on a discontinuity has no reading
     missing: float = 0.005  # probability of a random missing reading
     depth_range: tuple[float, float] = (0.2, 6.0)  # metres: readings outside are missing
+    shadow: bool = True  # the projector's shadow beside depth edges (the projector baseline m to the right)
+    dark_level: float = 0.1  # luminance below which readings start to fail
+    dark_dropout: float = 0.8  # probability of no reading at black
+    specular_level: float = 0.97  # luminance of a highlight
+    specular_dropout: float = 0.5  # probability of no reading on one
+    thin_width: int = 5  # px: parts thinner than this (an opening of the mask) ...
+    thin_dropout: float = 0.7  # ... lose their reading with this probability
     keep_clean_depth: bool = False  # also write the exact depth as _depth_clean.png
 
     def __post_init__(self) -> None:
@@ -185,6 +192,9 @@ class NoiseConfig:
         _check(p + "edge_dropout", 0 <= self.edge_dropout <= 1, "in [0, 1]", self.edge_dropout)
         _check(p + "missing", 0 <= self.missing <= 1, "in [0, 1]", self.missing)
         _range(p + "depth_range", self.depth_range, lo=0.0, strict_lo=True)
+        for name in ("dark_level", "dark_dropout", "specular_level", "specular_dropout", "thin_dropout"):
+            _check(p + name, 0 <= getattr(self, name) <= 1, "in [0, 1]", getattr(self, name))
+        _check(p + "thin_width", 0 <= self.thin_width <= 64, "in [0, 64]", self.thin_width)
 
 
 @dataclass(frozen=True)

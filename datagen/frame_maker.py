@@ -134,7 +134,8 @@ class FrameMaker:
         depth_written = depth_exact
         if cfg.noise.enabled:
             depth_written = apply_depth_noise(depth_exact, intr.fx, cfg.noise,
-                                              frame_rng(cfg.seed, split, index, STREAM_NOISE))
+                                              frame_rng(cfg.seed, split, index, STREAM_NOISE), rgb=color,
+                                              inst=np.where(objects, inst, 0))
         depth_mm = nocs_io.depth_to_mm(depth_written)
         mask = np.full(inst.shape, nocs_io.BACKGROUND_ID, dtype=np.uint8)
         mask[objects] = inst[objects]

@@ -172,6 +172,25 @@ class HeadingSpans(_PerCategory):
 
 
 @dataclass(frozen=True)
+class SensorAugment:
+    """The looks of a real camera, given to training samples of rendered frames (pipelines/data/sensor.py).
+
+    depth: the probability that a sample takes its frame's depth through the sensor model (the run's
+    ``data.noise`` parameters, whatever its ``enabled``; one draw per frame, kept in the instance cache);
+    colour: the probability of a real camera's colour effects on its crop (noise, blur, exposure and white
+    balance, JPEG). Frames of ``real`` sources are a sensor's already and are left as they are."""
+
+    depth: float = 0.0
+    colour: float = 0.0
+
+    def __post_init__(self) -> None:
+        for key in ("depth", "colour"):
+            v = getattr(self, key)
+            if not 0 <= v <= 1:
+                raise ValueError(f"train.sensor.{key} must be in [0, 1], got {v!r}")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     epochs: int = 100
     batch_size: int = 32
@@ -190,6 +209,7 @@ class TrainConfig:
     # a mug whose label says its handle is hidden gets the symmetric classes' canonical rotation about y
     # (the NOCS protocol scores it as symmetric; SPD and the paper train it as seen)
     hidden_mugs_symmetric: bool = False
+    sensor: SensorAugment = field(default_factory=SensorAugment)
     workers: int = 2
     threads: int = 0  # torch intra-op threads in the main process (0: torch's default)
     device: Literal["auto", "cpu", "cuda"] = "auto"  # auto: CUDA when available

@@ -19,7 +19,8 @@ import torch
 from common.errors import UserError
 from pipelines.data.frames import FrameSource, frames_of, read_frame, spread_subset
 from pipelines.data.instance_choice import instance_order, weights_or_none
-from pipelines.data.samples import build_sample, instance_sample
+from pipelines.data.samples import build_sample, decode_instance, instance_sample
+from pipelines.data.sensor import sensor_frame, takes_sensor
 
 # ---------------------------------------------------------------------------------------------
 # torch datasets
@@ -36,11 +37,16 @@ class TrainDataset(torch.utils.data.Dataset):
 
     hidden_mugs_symmetric: a mug whose handle is hidden gets the canonical rotation about y, as the
     symmetric classes do (its NOCS target is otherwise ambiguous up to that rotation).
+
+    sensor: a ``config.SensorAugment`` (None: none), and noise the datagen NoiseConfig its depth draws use: a
+    sample of a rendered frame takes the frame's sensor depth with probability ``sensor.depth`` (the cache's
+    copy, or ``sensor.sensor_frame`` made here, the same), a real camera's colour with ``sensor.colour``.
     """
 
     def __init__(self, sources: list[FrameSource], priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
                  augment: bool = True, seed: int = 0, length: int | None = None, cache=None,
-                 category_weights: tuple[float, ...] | None = None, hidden_mugs_symmetric: bool = False):
+                 category_weights: tuple[float, ...] | None = None, hidden_mugs_symmetric: bool = False,
+                 sensor=None, noise=None):
         if not sources:
             raise UserError("no training sources")
         cats = sources[0].categories
@@ -58,6 +64,13 @@ class TrainDataset(torch.utils.data.Dataset):
         self.priors, self.img_size, self.n_pts, self.augment = priors, img_size, n_pts, augment
         self.seed, self.epoch = seed, 0
         self.hidden_mugs_symmetric = hidden_mugs_symmetric
+        self.p_depth = sensor.depth if sensor is not None else 0.0
+        self.p_colour = sensor.colour if sensor is not None else 0.0
+        if self.p_depth > 0 and noise is None:
+            raise ValueError("sensor.depth > 0 needs the noise parameters (a NoiseConfig)")
+        if self.p_depth > 0 and cache is not None and not cache.info.get("sensor"):
+            raise ValueError("the instance cache holds no sensor depth (build it with the noise parameters)")
+        self.noise = noise
         self.length = length or len(self.items)
         self.cache = cache
         if cache is not None:
@@ -75,6 +88,10 @@ class TrainDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return self.length
 
+    def _sensor(self, source: FrameSource, rng: np.random.Generator) -> bool:
+        """Whether this sample takes its frame's sensor depth (a draw only where it may)."""
+        return self.p_depth > 0 and takes_sensor(source) and rng.random() < self.p_depth
+
     def __getitem__(self, index: int) -> dict | None:
         rng = np.random.default_rng((self.seed, self.epoch, index))
         item = index % len(self.items) if self.length == len(self.items) else int(rng.integers(len(self.items)))
@@ -89,19 +106,23 @@ class TrainDataset(torch.utils.data.Dataset):
                     {i: int(self.cache.arrays["category"][r]) for i, r in stored.items()}
                 for idx in instance_order(rng, cats, n, self.category_weights):  # the first valid one, as below
                     if int(idx) in stored:
-                        inst = self.cache.instance(stored[int(idx)])
+                        inst = self.cache.instance(stored[int(idx)], sensor=self._sensor(source, rng))
                         return instance_sample(inst, source, self.priors, self.n_pts, rng, self.augment,
-                                               self.hidden_mugs_symmetric)
+                                               self.hidden_mugs_symmetric, self.p_colour)
                 return None
             frame = read_frame(str(source.root / prefix), self.n_classes)
             cats = {} if self.category_weights is None else \
                 {i: int(c) - 1 for i, c in enumerate(np.asarray(frame.label["class_ids"]).reshape(-1))}
             for idx in instance_order(rng, cats, len(frame.label["instance_ids"]), self.category_weights):
                 # the first instance with enough valid pixels
-                sample = build_sample(frame, int(idx), source, self.priors, self.img_size, self.n_pts, rng,
-                                      self.augment, self.hidden_mugs_symmetric)
-                if sample is not None:
-                    return sample
+                inst = decode_instance(frame, int(idx), self.img_size, frame.coord_bgr)
+                if inst is None:
+                    continue
+                if self._sensor(source, rng):  # its sensor copy, where that keeps enough pixels
+                    noisy = sensor_frame(frame, source.K[0], self.noise, self.seed, prefix)
+                    inst = decode_instance(noisy, int(idx), self.img_size, frame.coord_bgr) or inst
+                return instance_sample(inst, source, self.priors, self.n_pts, rng, self.augment,
+                                       self.hidden_mugs_symmetric, self.p_colour)
         except (UserError, OSError, ValueError, KeyError, pickle.UnpicklingError, EOFError):
             return None
         return None

@@ -8,8 +8,13 @@ raw coord values, and the label (category, model, s, R, t). A sample then costs 
 colour jitter of a small crop and a few vector operations (``samples.instance_sample``); it is the
 same sample, bit for bit, as the one built from the files with the same seed.
 
-Key. ``<cache_dir>/instances-<key>/`` with key = SHA-256 of RECIPE_VERSION, img_size and, per
-source, its kind, resolved root and, per frame, the prefix and the size and mtime of each file the
+Sensor depth (``train.sensor.depth``). Built with the sensor's noise parameters and seed, the cache holds
+beside each instance its pixels, depths and coord values in the frame's sensor copy
+(``sensor.sensor_frame``; rendered sources only), in arrays of their own (``sensor_*``); an instance that
+keeps fewer than 64 valid pixels there has an empty range and is drawn clean.
+
+Key. ``<cache_dir>/instances-<key>/`` with key = SHA-256 of RECIPE_VERSION, img_size, the sensor's parameters
+and seed (when given) and, per source, its kind, resolved root and, per frame, the prefix and the size and mtime of each file the
 recipe reads: a re-rendered or edited frame, another crop size or another recipe builds a new cache.
 
 Writes. Built in a temporary folder beside it and renamed when complete, so an interrupted build
@@ -20,7 +25,7 @@ Layout (.npy): frames (F, 3) int64 = first instance, instances kept, instances i
 the frame failed to load); label_index, category (M,) int64; window (M, 4) int64; scale (M,),
 rotation (M, 3, 3), translation (M, 3) float64; handle (M,) bool (handle visible); model (M,) str;
 rgb (M, S, S, 3) uint8; pix_start (M + 1,) int64; pixels (P,) int32; depth (P,) uint16; coord (P, 3) uint8
-(BGR, as stored).
+(BGR, as stored); with the sensor: sensor_pix_start (M + 1,), sensor_pixels, sensor_depth, sensor_coord likewise.
 """
 
 from __future__ import annotations
@@ -30,23 +35,37 @@ import json
 import os
 import pickle
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from common.configtools import to_dict
 from common.errors import UserError
 from common.locks import pid_alive
 from pipelines.data.datasets import worker_init
 from pipelines.data.frames import FrameSource, frames_of, read_frame
 from pipelines.data.samples import Crop, Instance, decode_instance
+from pipelines.data.sensor import sensor_frame, takes_sensor
 
 RECIPE_VERSION = 2  # bump when what an Instance holds, or how it is decoded, changes
 _FILES = ("color.png", "depth.png", "mask.png", "coord.png", "label.pkl")
 
 
-def cache_key(sources: list[FrameSource], img_size: int) -> str:
-    h = hashlib.sha256(json.dumps([RECIPE_VERSION, img_size]).encode())
+@dataclass(frozen=True)
+class SensorDraw:
+    """What a cache's sensor copies are drawn with: a datagen NoiseConfig and the run's seed."""
+
+    noise: object
+    seed: int
+
+
+def cache_key(sources: list[FrameSource], img_size: int, sensor: SensorDraw | None = None) -> str:
+    head = [RECIPE_VERSION, img_size]
+    if sensor is not None:
+        head += [sensor.seed, to_dict(sensor.noise)]
+    h = hashlib.sha256(json.dumps(head, sort_keys=True).encode())
     for src, prefix in frames_of(sources):
         h.update(f"{src.name}\0{Path(src.root).resolve()}\0{prefix}".encode())
         for f in _FILES:
@@ -59,10 +78,11 @@ def cache_key(sources: list[FrameSource], img_size: int) -> str:
 
 
 class _Decode(torch.utils.data.Dataset):
-    """Frame k -> (instances, label index of each, instances in the label) or None (frame failed)."""
+    """Frame k -> (instances, label index of each, instances in the label, sensor copies or None) or None
+    (frame failed)."""
 
-    def __init__(self, frames: list[tuple[FrameSource, str]], img_size: int):
-        self.frames, self.img_size = frames, img_size
+    def __init__(self, frames: list[tuple[FrameSource, str]], img_size: int, sensor: SensorDraw | None = None):
+        self.frames, self.img_size, self.sensor = frames, img_size, sensor
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -75,26 +95,46 @@ class _Decode(torch.utils.data.Dataset):
             return None
         n = len(frame.label["instance_ids"])
         kept = [(i, inst) for i in range(n) if (inst := decode_instance(frame, i, self.img_size, frame.coord_bgr))]
-        return kept, n
+        noisy = None
+        if self.sensor is not None:
+            nf = sensor_frame(frame, src.K[0], self.sensor.noise, self.sensor.seed, prefix) if takes_sensor(src) \
+                else None
+            noisy = [decode_instance(nf, i, self.img_size, frame.coord_bgr) if nf is not None else None
+                     for i, _ in kept]
+        return kept, n, noisy
 
 
-def build(sources: list[FrameSource], img_size: int, folder: Path, workers: int = 0, progress: bool = True) -> None:
+def _pixel_arrays(insts: list, prefix: str = "") -> dict[str, np.ndarray]:
+    """The pixel tables of instances (None: an empty range): pix_start, pixels, depth, coord, names prefixed."""
+    counts = [0 if i is None else len(i.crop.pixels) for i in insts]
+    got = [i for i in insts if i is not None]
+    return {
+        prefix + "pix_start": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+        prefix + "pixels": np.concatenate([i.crop.pixels for i in got] or [np.zeros(0)]).astype(np.int32),
+        prefix + "depth": np.concatenate([i.crop.depth for i in got] or [np.zeros(0)]).astype(np.uint16),
+        prefix + "coord": np.concatenate([i.coord for i in got] or [np.zeros((0, 3))]).astype(np.uint8),
+    }
+
+
+def build(sources: list[FrameSource], img_size: int, folder: Path, workers: int = 0, progress: bool = True,
+          sensor: SensorDraw | None = None) -> None:
     """Decodes every instance of the sources' frames into ``folder`` (atomically: a temporary folder renamed)."""
     from tqdm import tqdm
 
     frames = frames_of(sources)
-    loader = torch.utils.data.DataLoader(_Decode(frames, img_size), batch_size=None, num_workers=workers,
+    loader = torch.utils.data.DataLoader(_Decode(frames, img_size, sensor), batch_size=None, num_workers=workers,
                                          worker_init_fn=worker_init)
-    rows, insts, label_index = [], [], []
+    rows, insts, label_index, noisy = [], [], [], []
     for got in tqdm(loader, total=len(frames), desc="instance cache", unit="frame", disable=not progress,
                     leave=False):
         if got is None:
             rows.append((len(insts), 0, -1))
             continue
-        kept, n = got
+        kept, n, sensor_copies = got
         rows.append((len(insts), len(kept), n))
         label_index += [i for i, _ in kept]
         insts += [inst for _, inst in kept]
+        noisy += sensor_copies or []
     counts = [len(i.crop.pixels) for i in insts]
     arrays = {
         "frames": np.array(rows, dtype=np.int64).reshape(-1, 3),
@@ -107,11 +147,10 @@ def build(sources: list[FrameSource], img_size: int, folder: Path, workers: int 
         "handle": np.array([i.handle_visible for i in insts], dtype=bool),
         "model": np.array([i.model for i in insts], dtype=str),
         "rgb": np.array([i.crop.rgb for i in insts], dtype=np.uint8).reshape(-1, img_size, img_size, 3),
-        "pix_start": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-        "pixels": np.concatenate([i.crop.pixels for i in insts] or [np.zeros(0)]).astype(np.int32),
-        "depth": np.concatenate([i.crop.depth for i in insts] or [np.zeros(0)]).astype(np.uint16),
-        "coord": np.concatenate([i.coord for i in insts] or [np.zeros((0, 3))]).astype(np.uint8),
+        **_pixel_arrays(insts),
     }
+    if sensor is not None:
+        arrays.update(_pixel_arrays(noisy, "sensor_"))
     tmp = folder.parent / f".{folder.name}.{os.getpid()}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -119,7 +158,8 @@ def build(sources: list[FrameSource], img_size: int, folder: Path, workers: int 
         np.save(tmp / f"{name}.npy", a)
     (tmp / "info.json").write_text(json.dumps({"version": RECIPE_VERSION, "img_size": img_size,
                                                "frames": len(frames), "instances": len(insts),
-                                               "pixels": int(sum(counts))}, indent=1) + "\n")
+                                               "pixels": int(sum(counts)), "sensor": sensor is not None},
+                                              indent=1) + "\n")
     try:
         os.replace(tmp, folder)
     except OSError:  # another process finished the same cache first: theirs is as good
@@ -143,20 +183,23 @@ class InstanceCache:
         rows = range(first, first + kept)
         return {int(self.arrays["label_index"][r]): r for r in rows}, n
 
-    def instance(self, r: int) -> Instance:
+    def instance(self, r: int, sensor: bool = False) -> Instance:
+        """Instance row r; with ``sensor`` its sensor copy's pixels where it has one (else the clean ones)."""
         a = self.arrays
-        lo, hi = int(a["pix_start"][r]), int(a["pix_start"][r + 1])
-        crop = Crop(np.array(a["window"][r]), np.array(a["rgb"][r]), a["pixels"][lo:hi].astype(np.int64),
-                    np.array(a["depth"][lo:hi]))
-        return Instance(crop, np.array(a["coord"][lo:hi]), int(a["category"][r]), str(a["model"][r]),
+        p = "sensor_" if sensor and int(a["sensor_pix_start"][r + 1]) > int(a["sensor_pix_start"][r]) else ""
+        lo, hi = int(a[p + "pix_start"][r]), int(a[p + "pix_start"][r + 1])
+        crop = Crop(np.array(a["window"][r]), np.array(a["rgb"][r]), a[p + "pixels"][lo:hi].astype(np.int64),
+                    np.array(a[p + "depth"][lo:hi]))
+        return Instance(crop, np.array(a[p + "coord"][lo:hi]), int(a["category"][r]), str(a["model"][r]),
                         float(a["scale"][r]), np.array(a["rotation"][r]), np.array(a["translation"][r]),
                         bool(a["handle"][r]))
 
 
 def ensure_cache(sources: list[FrameSource], img_size: int, cache_dir: str | Path, workers: int = 0,
-                 progress: bool = True, build_it: bool = True) -> InstanceCache:
-    """The cache of these sources and crop size, built first when missing (``build_it`` False: only open it)."""
-    folder = Path(cache_dir) / f"instances-{cache_key(sources, img_size)}"
+                 progress: bool = True, build_it: bool = True, sensor: SensorDraw | None = None) -> InstanceCache:
+    """The cache of these sources and crop size (and sensor copies), built first when missing (``build_it``
+    False: only open it)."""
+    folder = Path(cache_dir) / f"instances-{cache_key(sources, img_size, sensor)}"
     if not (folder / "info.json").is_file():
         if not build_it:
             raise UserError(f"instance cache {folder} is missing (rank 0 builds it)")
@@ -167,5 +210,5 @@ def ensure_cache(sources: list[FrameSource], img_size: int, cache_dir: str | Pat
                 shutil.rmtree(old, ignore_errors=True)
         if progress:
             print(f"instance cache: decoding {len(frames_of(sources))} frames once into {folder}", flush=True)
-        build(sources, img_size, folder, workers, progress)
+        build(sources, img_size, folder, workers, progress, sensor)
     return InstanceCache(folder)

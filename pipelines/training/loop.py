@@ -115,16 +115,17 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
     length = tc.iters_per_epoch * tc.batch_size if tc.iters_per_epoch else n_items
     cache = None
     if tc.instance_cache:  # rank 0 builds it, the others open it
-        from pipelines.data.instance_cache import ensure_cache
+        from pipelines.data.instance_cache import SensorDraw, ensure_cache
 
+        draw = SensorDraw(cfg.data.noise, tc.seed) if tc.sensor.depth > 0 else None
         if main:
-            cache = ensure_cache(sources, cfg.model.img_size, tc.cache_dir, tc.workers, progress)
+            cache = ensure_cache(sources, cfg.model.img_size, tc.cache_dir, tc.workers, progress, sensor=draw)
         ddp.barrier(d)
         if not main:
-            cache = ensure_cache(sources, cfg.model.img_size, tc.cache_dir, build_it=False)
+            cache = ensure_cache(sources, cfg.model.img_size, tc.cache_dir, build_it=False, sensor=draw)
     ds = TrainDataset(sources, priors, cfg.model.img_size, cfg.model.n_pts, augment=True, seed=tc.seed,
                       length=length, cache=cache, category_weights=tc.category_weights.as_tuple(cfg.categories.names),
-                      hidden_mugs_symmetric=tc.hidden_mugs_symmetric)
+                      hidden_mugs_symmetric=tc.hidden_mugs_symmetric, sensor=tc.sensor, noise=cfg.data.noise)
     # The budget covers earlier invocations too (their epochs' step time, from the checkpoint), so
     # a resumed run stops where an uninterrupted one would, give or take their validation time.
     spent_min = history_minutes(history)

@@ -6,12 +6,15 @@ from __future__ import annotations
 import os
 
 import numpy as np
+import pytest
 import torch
 
 from pipelines.checkpoints import read_checkpoint
 from pipelines.config import load_pipeline_config
 from pipelines.data.datasets import TrainDataset
-from pipelines.data.instance_cache import cache_key, ensure_cache
+from datagen.dataset_config import NoiseConfig
+from pipelines.config import SensorAugment
+from pipelines.data.instance_cache import SensorDraw, cache_key, ensure_cache
 from pipelines.data.prepare import ensure_priors
 from pipelines.data.sources import train_sources
 from pipelines.training.loop import train
@@ -52,6 +55,30 @@ def test_cached_samples_equal_the_samples_from_the_files(tiny_world, tmp_path):
                         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     # the weights reach the draw: the same seeds take other instances (the last 80 samples of each setting)
     assert taken[weighted] != taken[None][-len(taken[weighted]):]
+
+
+def test_sensor_samples_from_the_cache_equal_the_ones_made_from_the_files(tiny_world, tmp_path):
+    cfg, priors = _setup(tiny_world)
+    sources = train_sources(cfg)
+    draw = SensorDraw(NoiseConfig(), seed=3)
+    cache = ensure_cache(sources, 32, tmp_path / "cache", progress=False, sensor=draw)
+    assert cache.info["sensor"] and cache.folder.name != f"instances-{cache_key(sources, 32)}"
+    sensor = SensorAugment(depth=0.5, colour=0.5)
+    plain = TrainDataset(sources, priors, 32, 64, seed=3, length=40, sensor=sensor, noise=draw.noise)
+    cached = TrainDataset(sources, priors, 32, 64, seed=3, length=40, cache=cache, sensor=sensor, noise=draw.noise)
+    clean = TrainDataset(sources, priors, 32, 64, seed=3, length=40, cache=cache)
+    differ = 0
+    for i in range(40):
+        a, b, c = plain[i], cached[i], clean[i]
+        assert (a is None) == (b is None)
+        if a is not None:
+            for k in a:
+                np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+            differ += not np.array_equal(a["points"], c["points"])
+    assert 5 <= differ <= 40, "about half the samples take the sensor's depth or colour"
+    with pytest.raises(ValueError, match="no sensor depth"):
+        TrainDataset(sources, priors, 32, 64, cache=ensure_cache(sources, 32, tmp_path / "cache", progress=False),
+                     sensor=sensor, noise=draw.noise)
 
 
 def test_the_key_follows_the_frames_and_the_crop_size(tiny_world, tmp_path):

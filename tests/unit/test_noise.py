@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from datagen.dataset_config import NoiseConfig
-from datagen.noise import apply_depth_noise
+from datagen.noise import apply_depth_noise, projector_shadow, thin_parts
 
 FX = 577.5
 OFF = NoiseConfig(enabled=True, disparity_step=0.0, disparity_sigma=0.0, shift_sigma=0.0, edge_dropout=0.0,
-                  missing=0.0)
+                  missing=0.0, shadow=False, dark_dropout=0.0, specular_dropout=0.0, thin_dropout=0.0)
 
 
 def _rng(seed=0):
@@ -89,7 +89,72 @@ def test_the_full_model_is_deterministic_given_the_generator():
     assert np.array_equal(a, apply_depth_noise(d, FX, cfg, _rng(7)))
     assert not np.array_equal(a, apply_depth_noise(d, FX, cfg, _rng(8)))
     valid = a > 0
-    assert valid.mean() > 0.9 and np.abs(a[valid] - d[valid]).max() < 1.0
+    lit = ~projector_shadow(d, cfg.baseline * FX)
+    assert valid[lit].mean() > 0.9 and np.abs(a[valid] - d[valid]).max() < 1.0
+
+
+def _shadow_loop(depth, bf):
+    """The projector's shadow by its definition: pixel x is dark when some pixel x2 > x on its row meets the
+    projector's image further left (x2 - bf / z2 < x - bf / z)."""
+    h, w = depth.shape
+    out = np.zeros((h, w), dtype=bool)
+    for r in range(h):
+        for x in range(w):
+            if depth[r, x] <= 0:
+                continue
+            u = x - bf / depth[r, x]
+            for x2 in range(x + 1, w):
+                u2 = x2 - (bf / depth[r, x2] if depth[r, x2] > 0 else 0.0)
+                if u2 < u:
+                    out[r, x] = True
+                    break
+    return out
+
+
+def test_projector_shadow_matches_its_definition_and_falls_left_of_a_nearer_surface():
+    rng = _rng(3)
+    d = np.full((6, 90), 1.2, np.float32)
+    d[:, 50:70] = 0.6  # a nearer box
+    d[2, 10:20] = 0.0  # no surface
+    d += rng.uniform(0, 0.001, d.shape).astype(np.float32) * (d > 0)  # rough, not steep
+    bf = 0.075 * FX
+    got = projector_shadow(d, bf)
+    assert np.array_equal(got, _shadow_loop(d, bf))
+    width = bf * (1 / 0.6 - 1 / 1.2)  # about 36 px of background left of the box
+    cols = np.flatnonzero(got[0])
+    assert cols.max() == 49 and abs(len(cols) - width) <= 2, (cols, width)
+    assert not got[:, 50:].any(), "the box and what lies right of it are lit"
+    out = apply_depth_noise(d, FX, dataclasses.replace(OFF, shadow=True), _rng())
+    assert np.all(out[got] == 0) and np.allclose(out[~got & (d > 0)], d[~got & (d > 0)], rtol=1e-6)
+
+
+def test_dark_and_specular_pixels_lose_readings_at_their_rates():
+    d = np.full((200, 300), 1.0, np.float32)
+    rgb = np.zeros((200, 300, 3), np.uint8)
+    rgb[:, 100:200] = 128  # mid grey: always read
+    rgb[:, 200:] = 255  # a highlight
+    cfg = dataclasses.replace(OFF, dark_dropout=0.8, specular_dropout=0.5)
+    out = apply_depth_noise(d, FX, cfg, _rng(), rgb=rgb)
+    assert 0.76 < (out[:, :100] == 0).mean() < 0.84
+    assert np.all(out[:, 100:200] > 0)
+    assert 0.46 < (out[:, 200:] == 0).mean() < 0.54
+    assert np.array_equal(apply_depth_noise(d, FX, cfg, _rng()), d), "no colour: no dark surfaces"
+
+
+def test_thin_parts_lose_readings_and_thick_ones_keep_them():
+    inst = np.zeros((60, 80), np.uint8)
+    inst[10:50, 10:40] = 1  # a body
+    inst[20:40, 46:49] = 1  # a 3 px handle, on two 3 px bridges
+    inst[20:23, 40:49] = 1
+    inst[37:40, 40:49] = 1
+    inst[5:55, 60:62] = 2  # a 2 px edge
+    inst[0, :] = 255  # background id
+    thin = thin_parts(inst, 5)
+    assert thin[20:40, 46:49].all() and thin[5:55, 60:62].all() and thin[20:23, 43:46].all()
+    assert not thin[12:48, 12:38].any() and not thin[inst == 0].any() and not thin[0].any()
+    d = np.full(inst.shape, 1.0, np.float32)
+    out = apply_depth_noise(d, FX, dataclasses.replace(OFF, thin_dropout=1.0, thin_width=5), _rng(), inst=inst)
+    assert np.array_equal(out == 0, thin)
 
 
 def test_bad_inputs_raise_value_errors():
@@ -99,3 +164,7 @@ def test_bad_inputs_raise_value_errors():
         apply_depth_noise(np.zeros((2, 2), np.uint16), FX, OFF, _rng())
     with pytest.raises(ValueError, match="fx"):
         apply_depth_noise(np.zeros((2, 2), np.float32), 0.0, OFF, _rng())
+    with pytest.raises(ValueError, match="rgb"):
+        apply_depth_noise(np.zeros((2, 2), np.float32), FX, NoiseConfig(), _rng(), rgb=np.zeros((3, 2, 3)))
+    with pytest.raises(ValueError, match="inst"):
+        apply_depth_noise(np.zeros((2, 2), np.float32), FX, NoiseConfig(), _rng(), inst=np.zeros((2, 3)))
