@@ -14,8 +14,9 @@ beside each instance its pixels, depths and coord values in the frame's sensor c
 keeps fewer than 64 valid pixels there has an empty range and is drawn clean.
 
 Key. ``<cache_dir>/instances-<key>/`` with key = SHA-256 of RECIPE_VERSION, img_size, the sensor's parameters
-and seed (when given) and, per source, its kind, resolved root and, per frame, the prefix and the size and mtime of each file the
-recipe reads: a re-rendered or edited frame, another crop size or another recipe builds a new cache.
+and seed (when given) and, per source, its kind, resolved root and, per frame, the prefix and the size and
+mtime of each file the recipe reads: a re-rendered or edited frame, another crop size or another recipe
+builds a new cache.
 
 Writes. Built in a temporary folder beside it and renamed when complete, so an interrupted build
 leaves no cache that looks whole (its temporary folder is removed by the next build); readers

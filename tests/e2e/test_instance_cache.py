@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from pipelines.checkpoints import read_checkpoint
-from pipelines.config import load_pipeline_config
-from pipelines.data.datasets import TrainDataset
 from datagen.dataset_config import NoiseConfig
-from pipelines.config import SensorAugment
+from pipelines.checkpoints import read_checkpoint
+from pipelines.config import SensorAugment, load_pipeline_config
+from pipelines.data.datasets import TrainDataset
 from pipelines.data.instance_cache import SensorDraw, cache_key, ensure_cache
 from pipelines.data.prepare import ensure_priors
 from pipelines.data.sources import train_sources
