@@ -385,6 +385,9 @@ class EvalConfig:
     # that stand upright (pipelines/pose/support.py): the network's up axis is often tilted where its heading is not
     # learnt; without a support in view the search keeps the network's axis
     refine_support: bool = True
+    # the pose network's points leave out each mask's frayed edge: boundary pixels whose depth the sensor took from
+    # behind the object (pipelines/data/frayed.py); not in SPD or 6D-ViT
+    reject_frayed: bool = False
     # processes for the scale check and the refinement, which take the frames in turn (pipelines/pose/depth_stages.py;
     # the same poses with any number): auto = one a core where there are 16 frames or more; 0 = in this process
     pose_workers: int | Literal["auto"] = "auto"

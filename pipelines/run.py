@@ -60,7 +60,7 @@ def make_validator(cfg: PipelineConfig, priors: np.ndarray):
                             max_frames=cfg.train.val_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed,
                             progress=False, scale_check=cfg.eval.scale_check, size_range=sizes,
                             refine=cfg.eval.refine, spans=cfg.eval.refine_span_deg.as_tuple(cfg.categories.names),
-                            support=cfg.eval.refine_support)
+                            support=cfg.eval.refine_support, reject_frayed=cfg.eval.reject_frayed)
         net.train()
         if not s.results:
             return {}
@@ -257,10 +257,11 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
                   max_frames=n_frames, batch_size=cfg.eval.batch_size, seed=cfg.eval.seed, progress=progress,
                   scale_check=cfg.eval.scale_check, size_range=size_range, refine=cfg.eval.refine,
                   spans=cfg.eval.refine_span_deg.as_tuple(cfg.categories.names), pose_workers=cfg.eval.pose_workers,
-                  threads=cfg.eval.threads, support=cfg.eval.refine_support)
+                  threads=cfg.eval.threads, support=cfg.eval.refine_support, reject_frayed=cfg.eval.reject_frayed)
     check = f", scales checked against depth ({sizes_from})" if cfg.eval.scale_check else ""
     check += ", poses refined against depth" if cfg.eval.refine else ""
     check += " and its support" if cfg.eval.refine and cfg.eval.refine_support else ""
+    check += ", frayed mask edges left out" if cfg.eval.reject_frayed else ""
     stage(f"eval: {n_frames} frames of {source.name}, ground-truth masks{check}")
     s, gt_tmp = _predict_partial(run_dir / "results", **common)
     if not s.results:
@@ -268,6 +269,8 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
     results = load_results(gt_tmp)
     metrics = evaluate(results, formulas=("published", "corrected"), categories=cfg.categories)
     summary = metrics_json(metrics) | {"errors": as_json(error_split(results, cfg.categories))}
+    if s.unrefined:
+        summary["unrefined"] = _unrefined_json(s.unrefined, cfg)
     hist = state.get("history", [])
     run = {
         "name": cfg.name, "model": f"{mcfg.rgb} + {mcfg.point} ({mcfg.variant})",
@@ -288,7 +291,7 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
         "scale_check": cfg.eval.scale_check, "size_range": sizes_from,
         "scales_corrected": s.scales_corrected, "refine": cfg.eval.refine,
         "refine_span_deg": cfg.eval.refine_span_deg.as_dict() if cfg.eval.refine else {},
-        "refine_support": cfg.eval.refine and cfg.eval.refine_support,
+        "refine_support": cfg.eval.refine and cfg.eval.refine_support, "reject_frayed": cfg.eval.reject_frayed,
         "poses_turned": s.poses_turned,
         "skipped_frames": s.skipped_frames, "priors": priors_how, "config": str(run_dir / "config.yaml"),
     }
@@ -304,6 +307,8 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
                                                       "scales_corrected": sd.scales_corrected,
                                                       "poses_turned": sd.poses_turned,
                                                       "errors": as_json(error_split(det_results, cfg.categories))}
+        if sd.unrefined:
+            extra["with_detections"]["unrefined"] = _unrefined_json(sd.unrefined, cfg)
         coco = det_dir / "coco_metrics.json"
         if coco.is_file():
             extra["detection"] = json.loads(coco.read_text())
@@ -331,6 +336,15 @@ def evaluate_run(cfg: PipelineConfig, run_dir: Path, priors: np.ndarray, priors_
                                                     names=cfg.categories.names)))
     write_report_md(run_dir, data, images, masks)
     return data
+
+
+def _unrefined_json(results: list[dict], cfg: PipelineConfig) -> dict:
+    """The published-IoU metrics of the poses before the refinement: what the network carries alone (with Umeyama
+    and the scale check), as the paper's pipeline has no refinement."""
+    from pipelines.evaluation.protocol import evaluate
+
+    pub = evaluate(results, formulas=("published",), categories=cfg.categories)["published"]
+    return {"published": pub.summary(), "per_class": {c: pub.summary(c) for c in pub.classes}}
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> str:

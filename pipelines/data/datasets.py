@@ -137,12 +137,14 @@ class EvalItem:
 class EvalDataset(torch.utils.data.Dataset):
     """Deterministic samples of every ground-truth instance of every frame (ground-truth masks).
 
-    With ``gt_samples`` False only the decoded frame and its label are returned (detection input).
+    With ``gt_samples`` False only the decoded frame and its label are returned (detection input);
+    ``reject_frayed``: the masks' frayed edges left out (``pipelines.data.frayed``).
     """
 
     def __init__(self, source: FrameSource, priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
-                 max_frames: int | None = None, gt_samples: bool = True):
+                 max_frames: int | None = None, gt_samples: bool = True, reject_frayed: bool = False):
         self.source, self.priors, self.img_size, self.n_pts = source, priors, img_size, n_pts
+        self.reject_frayed = reject_frayed
         self.gt_samples = gt_samples
         self.frames = spread_subset(len(source.prefixes), max_frames)
 
@@ -160,7 +162,8 @@ class EvalDataset(torch.utils.data.Dataset):
         lab = frame.label
         samples, kept = [], []
         for i in range(len(lab["instance_ids"]) if self.gt_samples else 0):
-            smp = build_sample(frame, i, self.source, self.priors, self.img_size, self.n_pts, None, False)
+            smp = build_sample(frame, i, self.source, self.priors, self.img_size, self.n_pts, None, False,
+                               reject_frayed=self.reject_frayed)
             if smp is not None:
                 samples.append(smp)
                 kept.append(i)

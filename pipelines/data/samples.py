@@ -29,6 +29,7 @@ from common.errors import UserError
 from datagen.labels import to_mug_frame
 from datagen.nocs_io import decode_coord
 from pipelines.data.frames import Frame, FrameSource
+from pipelines.data.frayed import frayed_edge
 from pipelines.data.sensor import camera_colour
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
@@ -145,14 +146,17 @@ class Crop:
 
 
 def crop_instance(rgb: np.ndarray, depth: np.ndarray, inst_mask: np.ndarray, bbox: np.ndarray,
-                  img_size: int) -> Crop | None:
-    """SPD's crop of an instance given its mask (H, W) bool and box; None below 64 valid pixels."""
+                  img_size: int, reject_frayed: bool = False) -> Crop | None:
+    """SPD's crop of an instance given its mask (H, W) bool and box; None below 64 valid pixels. With
+    ``reject_frayed`` the mask's frayed edge (``frayed.frayed_edge``) is not among its valid pixels."""
     H, W = depth.shape
     if inst_mask.shape != (H, W):
         raise ValueError(f"mask must be {(H, W)}, got {inst_mask.shape}")
     rmin, rmax, cmin, cmax = square_crop(np.asarray(bbox), H, W)
     crop_depth = depth[rmin:rmax, cmin:cmax]
     valid = inst_mask[rmin:rmax, cmin:cmax] & (crop_depth > 0)
+    if reject_frayed:
+        valid &= ~frayed_edge(crop_depth, valid)
     pixels = np.flatnonzero(valid)
     if len(pixels) < MIN_PIXELS:
         return None
@@ -190,13 +194,13 @@ def crop_sample(crop: Crop, K: tuple[float, float, float, float], n_pts: int, rn
 
 def crop_inputs(rgb: np.ndarray, depth: np.ndarray, inst_mask: np.ndarray, bbox: np.ndarray,
                 K: tuple[float, float, float, float], img_size: int, n_pts: int, rng: np.random.Generator | None,
-                augment: bool) -> dict[str, np.ndarray] | None:
+                augment: bool, reject_frayed: bool = False) -> dict[str, np.ndarray] | None:
     """The network inputs of one instance given its mask (H, W) bool and box; None below 64 pixels.
 
     Returns rgb (3, S, S) normalised, points (N, 3) metres, choose (N,) into the resized crop,
     raw_choose (N,) into the crop, and the crop window (``crop_instance`` then ``crop_sample``).
     """
-    crop = crop_instance(rgb, depth, inst_mask, bbox, img_size)
+    crop = crop_instance(rgb, depth, inst_mask, bbox, img_size, reject_frayed)
     if crop is None:
         return None
     smp = crop_sample(crop, K, n_pts, rng, augment)
@@ -225,14 +229,16 @@ def handle_visible(label: dict, idx: int) -> bool:
     return True if vis is None else bool(np.asarray(vis).reshape(-1)[idx])
 
 
-def decode_instance(frame: Frame, idx: int, img_size: int, coord_bgr: np.ndarray | None = None) -> Instance | None:
+def decode_instance(frame: Frame, idx: int, img_size: int, coord_bgr: np.ndarray | None = None,
+                    reject_frayed: bool = False) -> Instance | None:
     """Instance ``idx`` of ``frame`` (label order), or None when it has fewer than 64 valid pixels.
 
     coord_bgr: the raw coord image (H, W, 3) uint8 BGR when the caller has it; else frame.coord is kept.
+    reject_frayed: the mask's frayed edge left out (``crop_instance``).
     """
     lab = frame.label
     inst_id = int(lab["instance_ids"][idx])
-    crop = crop_instance(frame.rgb, frame.depth, frame.mask == inst_id, lab["bboxes"][idx], img_size)
+    crop = crop_instance(frame.rgb, frame.depth, frame.mask == inst_id, lab["bboxes"][idx], img_size, reject_frayed)
     if crop is None:
         return None
     rmin, rmax, cmin, cmax = (int(v) for v in crop.window)
@@ -289,10 +295,10 @@ def instance_sample(inst: Instance, source: FrameSource, priors: np.ndarray, n_p
 
 def build_sample(frame: Frame, idx: int, source: FrameSource, priors: np.ndarray, img_size: int, n_pts: int,
                  rng: np.random.Generator | None, augment: bool,
-                 hidden_mugs_symmetric: bool = False) -> dict[str, np.ndarray] | None:
+                 hidden_mugs_symmetric: bool = False, reject_frayed: bool = False) -> dict[str, np.ndarray] | None:
     """The SPD sample of instance ``idx`` of ``frame``; None when it has < 64 valid pixels.
 
     With ``augment`` False and ``rng`` None the sample is deterministic (evaluation).
     """
-    inst = decode_instance(frame, idx, img_size, frame.coord_bgr)
+    inst = decode_instance(frame, idx, img_size, frame.coord_bgr, reject_frayed)
     return None if inst is None else instance_sample(inst, source, priors, n_pts, rng, augment, hidden_mugs_symmetric)

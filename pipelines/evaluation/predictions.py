@@ -39,7 +39,7 @@ def predict_dataset(net: torch.nn.Module, source: FrameSource, priors: np.ndarra
                     detections: str | Path | None = None, scale_check: bool = False,
                     size_range: np.ndarray | None = None, refine: bool = False,
                     spans: Sequence[float] | None = None, pose_workers: int | str = 0,
-                    threads: int = 0, support: bool = True) -> PredictionSummary:
+                    threads: int = 0, support: bool = True, reject_frayed: bool = False) -> PredictionSummary:
     """Runs the network over the frames of ``source``; writes one results pickle per frame if asked.
 
     Instances come from the ground-truth masks, or, with ``detections`` (a folder of Mask R-CNN
@@ -49,13 +49,15 @@ def predict_dataset(net: torch.nn.Module, source: FrameSource, priors: np.ndarra
     the category sizes of ``size_range`` (K, 2) where given (``pipelines.data.size_prior``). ``refine``
     then refines each pose against the frame's depth (``pipelines.pose.refine``; not in the paper), the heading
     search of each category reaching its ``spans`` degrees, and with ``support`` also from the frame's support
-    plane (``pipelines.pose.support``). Categories are the source's.
+    plane (``pipelines.pose.support``). ``reject_frayed``: each mask's frayed edge is left out of the network's
+    points (``pipelines.data.frayed``). Categories are the source's.
     ``pose_workers``: processes for the scale check and refinement (``depth_stages.resolve_workers``; the same
     results with any number). ``threads``: torch's intra-op threads meanwhile (0: as they are).
     """
     t0 = time.perf_counter()
     net.eval()
-    ds = EvalDataset(source, priors, img_size, n_pts, max_frames, gt_samples=detections is None)
+    ds = EvalDataset(source, priors, img_size, n_pts, max_frames, gt_samples=detections is None,
+                     reject_frayed=reject_frayed)
     rng = np.random.default_rng(seed)
     summary = PredictionSummary(results=[], chamfer={c: [] for c in source.categories.names})
     out_dir = Path(results_dir) if results_dir is not None else None
@@ -75,27 +77,33 @@ def predict_dataset(net: torch.nn.Module, source: FrameSource, priors: np.ndarra
             scores = np.ones(len(kept))
             if detections is not None:
                 samples, pred_cls, pred_boxes, scores = _detection_samples(
-                    item["data"], source.prefixes[item["frame"]], source, priors, img_size, n_pts, detections)
+                    item["data"], source.prefixes[item["frame"]], source, priors, img_size, n_pts, detections,
+                    reject_frayed)
             poser.submit(samples, item["data"].depth, source.K,
-                         partial(_count_frame, summary, item, source, samples, pred_cls, pred_boxes, scores, out_dir))
+                         partial(_count_frame, summary, item, source, samples, pred_cls, pred_boxes, scores, out_dir,
+                                 refine))
     summary.seconds = time.perf_counter() - t0
     return summary
 
 
 def _count_frame(summary: PredictionSummary, item: dict, source: FrameSource, samples: list[dict],
                  pred_cls: np.ndarray, pred_boxes: np.ndarray, scores: np.ndarray, out_dir: Path | None,
-                 outputs: list[PoseOutput]) -> None:
-    """A frame's results dict from its final poses, into the summary (and its pickle into ``out_dir``)."""
-    for smp, (est, model, corrected, turned) in zip(samples, outputs):
+                 refine: bool, outputs: list[PoseOutput]) -> None:
+    """A frame's results dict from its final poses, into the summary (and its pickle into ``out_dir``); with
+    ``refine`` also the one of its poses before the refinement (``summary.unrefined``)."""
+    for smp, (est, model, corrected, turned, _) in zip(samples, outputs):
         summary.pose_failures += int(not est.ok)
         summary.scales_corrected += int(corrected)
         summary.poses_turned += int(turned > TURNED_DEG)
         if "model" in smp:
             name = source.categories.names[int(smp["cat_id"])]
             summary.chamfer.setdefault(name, []).append(chamfer_distance(model, smp["model"]))
-    result = frame_result(item["prefix"], label_ground_truth(item["label"], source.models), pred_cls, pred_boxes,
-                          scores, [o.estimate for o in outputs])
+    truth = label_ground_truth(item["label"], source.models)
+    result = frame_result(item["prefix"], truth, pred_cls, pred_boxes, scores, [o.estimate for o in outputs])
     summary.results.append(result)
+    if refine:
+        summary.unrefined.append(frame_result(item["prefix"], truth, pred_cls, pred_boxes, scores,
+                                              [o.unrefined for o in outputs]))
     summary.frames += 1
     summary.instances += len(pred_cls)
     if out_dir is not None:
@@ -104,7 +112,8 @@ def _count_frame(summary: PredictionSummary, item: dict, source: FrameSource, sa
 
 
 def _detection_samples(frame: Frame, prefix: str, source: FrameSource, priors: np.ndarray, img_size: int,
-                       n_pts: int, folder: str | Path) -> tuple[list[dict], np.ndarray, np.ndarray, np.ndarray]:
+                       n_pts: int, folder: str | Path,
+                       reject_frayed: bool = False) -> tuple[list[dict], np.ndarray, np.ndarray, np.ndarray]:
     """Network inputs of every usable detection of a decoded frame, with their classes, boxes and scores."""
     det = read_detections(detections_path(folder, prefix))
     samples, cls, boxes, scores = [], [], [], []
@@ -113,7 +122,7 @@ def _detection_samples(frame: Frame, prefix: str, source: FrameSource, priors: n
         if not 1 <= int(class_id) <= len(source.categories):
             continue
         smp = crop_inputs(frame.rgb, frame.depth, masks[:, :, k].astype(bool), np.asarray(det["rois"][k]),
-                          source.K, img_size, n_pts, None, False)
+                          source.K, img_size, n_pts, None, False, reject_frayed)
         if smp is None:
             continue
         cat = int(class_id) - 1

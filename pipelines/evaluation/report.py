@@ -144,7 +144,20 @@ def _pose_recovery(run: dict[str, Any], wd: dict[str, Any] | None) -> str:
                  f"not in the paper{about}{spans}): {turned} with ground-truth masks")
         if wd is not None:
             text += f", {wd.get('poses_turned', 0)} of {wd['instances']} on detections"
+    if run.get("reject_frayed"):
+        text += "; each mask's frayed edge left out of the network's points (pipelines/data/frayed.py)"
     return text
+
+
+def _category_rows(data: dict[str, Any], cats: list[str]) -> list[str]:
+    """A row per category, each followed by its row before the refinement where the run has those."""
+    before = (data.get("unrefined") or {}).get("per_class")
+    lines = []
+    for c in cats:
+        lines.append(_row(c, data["per_class"][c]))
+        if before is not None and c in before:
+            lines.append(_row(f"{c}, before the refinement", before[c]))
+    return lines
 
 
 def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_images: list[str] = ()) -> Path:
@@ -183,10 +196,15 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_ima
     if wd is not None:
         lines += [_row("ours, detections (the paper's protocol), published IoU", wd["published"]),
                   _row("ours, detections, corrected IoU", wd["corrected"])]
+        if wd.get("unrefined"):
+            lines.append(_row("ours, detections, before the refinement, published IoU", wd["unrefined"]["published"]))
     lines += [
         _row("ours, ground-truth masks, published IoU formula", data["published"]),
         _row("ours, ground-truth masks, corrected IoU formula", data["corrected"]),
     ]
+    if data.get("unrefined"):
+        lines.append(_row("ours, ground-truth masks, before the refinement, published IoU",
+                          data["unrefined"]["published"]))
     nocs = set(data["per_class"]) == set(PAPER_CHAMFER)  # the paper's rows mean the six NOCS categories
     for name, vals in PAPER_ROWS.items() if nocs else ():
         lines.append(f"| {name} | " + " | ".join("-" if v is None else f"{v:.1f}" for v in vals) + " |")
@@ -207,11 +225,14 @@ def write_report_md(out: Path, data: dict[str, Any], images: list[str], mask_ima
         "|---" * (len(HEADERS) + 1) + "|",
     ]
     cats = list(data["per_class"])  # the run's categories, in class-id order
-    lines += [_row(c, data["per_class"][c]) for c in cats]
+    lines += _category_rows(data, cats)
     if wd is not None:
         lines += ["", "## Per category on detections (mAP %, published IoU formula)", "",
                   "| category | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
-        lines += [_row(c, wd["per_class"][c]) for c in cats]
+        lines += _category_rows(wd, cats)
+    if data.get("unrefined"):
+        lines += ["", "'before the refinement': the network's poses through Umeyama + RANSAC and the scale check "
+                  "alone, as the paper's pipeline has them."]
     if det is not None:
         seen = "unseen instances" if run["eval_data"].startswith("synthetic") else "the eval split"
         lines += ["", f"## Detection (COCO AP %, pycocotools, {det['frames']} frames of {seen})", ""]

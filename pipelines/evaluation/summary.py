@@ -20,6 +20,7 @@ class PredictionSummary:
     pose_failures: int = 0
     scales_corrected: int = 0  # poses whose Umeyama scale the depth check changed
     poses_turned: int = 0  # poses the depth refinement turned by more than TURNED_DEG (the y axis: bottle, bowl, can)
+    unrefined: list[dict] = field(default_factory=list)  # with the refinement: the frames' results before it
     seconds: float = 0.0
 
     def chamfer_table(self) -> dict[str, float | None]:

@@ -37,12 +37,14 @@ from pipelines.pose.umeyama_ransac import PoseEstimate, recover_pose
 
 class PoseOutput(NamedTuple):
     """One instance's pose, its reconstructed model (Nc, 3), whether the depth check changed its scale,
-    and by how many degrees the depth refinement turned it (0 without refinement)."""
+    by how many degrees the depth refinement turned it (0 without refinement), and its pose before the
+    refinement (the network's, through Umeyama and the scale check; the pose itself without refinement)."""
 
     estimate: PoseEstimate
     model: np.ndarray
     scale_corrected: bool
     turned_deg: float = 0.0
+    unrefined: PoseEstimate | None = None
 
 
 @dataclass
@@ -123,7 +125,8 @@ def pose_outputs(found: NetworkEstimates, done: DepthResult, cat_ids: Sequence[i
     """Each sample's ``PoseOutput``: its final pose, model, whether the scale check changed the scale, and how far
     the refinement turned it."""
     folds = categories.folds()
-    return [PoseOutput(final, m, checked.scale != est.scale, rotation_change(checked, final, folds=folds[int(c)]))
+    return [PoseOutput(final, m, checked.scale != est.scale, rotation_change(checked, final, folds=folds[int(c)]),
+                       checked)
             for c, est, checked, final, m in zip(cat_ids, found.estimates, done.checked, done.final, found.models)]
 
 

@@ -110,7 +110,7 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
     thr = min_score if min_score is not None else (dc.min_score if dc is not None else 0.0)
     setup = UserFrames(intr=intr, root=root, out=ensure_dir(out), models=_object_models(root), categories=cats,
                        detector=det_net, masks=masks, min_score=thr, depth_scale=depth_scale, img_size=mcfg.img_size,
-                       n_pts=mcfg.n_pts, priors=priors)
+                       n_pts=mcfg.n_pts, priors=priors, reject_frayed=cfg.eval.reject_frayed)
     summary = PredictRun(names=cats.names)
     context = PoseContext(net, cats, batch_size=POSE_BATCH, scale_check=cfg.eval.scale_check,
                           size_range=sizes if cfg.eval.size_range else None, refine=cfg.eval.refine,
@@ -143,6 +143,7 @@ class UserFrames:
     img_size: int
     n_pts: int
     priors: np.ndarray  # (K, nv_prior, 3)
+    reject_frayed: bool = False  # the masks' frayed edges left out (eval.reject_frayed)
 
 
 def _predict_loop(frames: list[FrameInput], setup: UserFrames, poser: FramePoser, summary: PredictRun,
@@ -199,7 +200,8 @@ def _one_frame(setup: UserFrames, poser: FramePoser, summary: PredictRun, f: Fra
         raise UserError(f"{f.name}: its masks are not {dep.shape[1]} x {dep.shape[0]}")
     samples, kept = [], []
     for c, score, roi, m in insts:
-        smp = crop_inputs(rgb, dep, m, roi, setup.intr.K, setup.img_size, setup.n_pts, None, False)
+        smp = crop_inputs(rgb, dep, m, roi, setup.intr.K, setup.img_size, setup.n_pts, None, False,
+                          setup.reject_frayed)
         if smp is None:  # fewer than 64 pixels with depth: no pose, as in SPD
             continue
         smp.update({"cat_id": np.int64(c - 1), "prior": setup.priors[c - 1].astype(np.float32)})

@@ -40,6 +40,7 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world, tmp_path):
     report = (run / "report.md").read_text()
     assert "CAMERA25 (paper)" in report and "corrected" in report
     assert "- Pose recovery: Umeyama + RANSAC (the paper's)." in report and metrics["run"]["scale_check"] is False
+    assert "unrefined" not in metrics and "before the refinement" not in report
     # the detection stage (the tiny config has a detector): detections of every eval frame, poses on them,
     # COCO AP, both pose tables and pictures of the detected masks
     n_val = TINY["data"]["splits"]["val"]["frames"]
@@ -74,7 +75,8 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world, tmp_path):
     # eval.size_range false: the depth alone decides; eval.refine: then each pose is refined against the depth
     proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "eval", "--config", str(cfg_path), "--out", str(run),
                            "--set", "eval.scale_check=true", "--set", "eval.size_range=false",
-                           "--set", "eval.refine=true", "--set", "eval.refine_span_deg.laptop=90"],
+                           "--set", "eval.refine=true", "--set", "eval.refine_span_deg.laptop=90",
+                           "--set", "eval.reject_frayed=true"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     metrics = json.loads((run / "metrics.json").read_text())
@@ -87,8 +89,21 @@ def test_train_eval_writes_every_report_file_and_resumes(tiny_world, tmp_path):
             f"the paper, upright categories about the support plane's normal (pipelines/pose/support.py); laptop's "
             f"search within 90° of the network's heading): {facts['poses_turned']} of "
             f"{facts['eval_instances']} turned by more than 15° with ground-truth masks, {wd['poses_turned']} of "
-            f"{wd['instances']} on detections.") in \
-        (run / "report.md").read_text()
+            f"{wd['instances']} on detections; each mask's frayed edge left out of the network's points "
+            f"(pipelines/data/frayed.py).") in (run / "report.md").read_text()
+    assert facts["reject_frayed"] is True
+    # the poses before the refinement are scored beside: they are the poses of the same run without it
+    report = (run / "report.md").read_text()
+    assert "| camera, before the refinement |" in report and "ground-truth masks, before the refinement" in report
+    assert set(metrics["unrefined"]["per_class"]) == set(metrics["per_class"]) and wd["unrefined"]["published"]
+    proc = subprocess.run([sys.executable, "-m", "pipelines.cli", "eval", "--config", str(cfg_path), "--out", str(run),
+                           "--set", "eval.scale_check=true", "--set", "eval.size_range=false",
+                           "--set", "eval.refine=false", "--set", "eval.reject_frayed=true"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    plain = json.loads((run / "metrics.json").read_text())
+    assert plain["published"] == metrics["unrefined"]["published"]
+    assert plain["with_detections"]["per_class"] == wd["unrefined"]["per_class"]
 
 
 def quick_config(folder, **train):

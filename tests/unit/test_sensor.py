@@ -53,3 +53,46 @@ def test_real_sources_keep_their_own_sensor():
         return FrameSource(name, None, (), {}, {}, (1.0, 1.0, 0.0, 0.0))
     assert takes_sensor(src("synthetic:train")) and takes_sensor(src("camera:train"))
     assert not takes_sensor(src("real:train"))
+
+
+def _frayed_loop(depth_m, mask):
+    """The frayed-edge rule pixel by pixel (pipelines/data/frayed.py's docstring)."""
+    from pipelines.data.frayed import ABS_M, BAND, RADIUS, REL
+
+    h, w = mask.shape
+    valid = mask & (depth_m > 0)
+    out = np.zeros_like(mask)
+    for y, x in zip(*np.nonzero(valid)):
+        ys, xs = slice(max(y - BAND, 0), y + BAND + 1), slice(max(x - BAND, 0), x + BAND + 1)
+        edge = y < BAND or x < BAND or y >= h - BAND or x >= w - BAND or not valid[ys, xs].all()
+        if edge:
+            ys, xs = slice(max(y - RADIUS, 0), y + RADIUS + 1), slice(max(x - RADIUS, 0), x + RADIUS + 1)
+            ref = np.median(depth_m[ys, xs][valid[ys, xs]])
+            out[y, x] = abs(depth_m[y, x] - ref) > max(ABS_M, REL * depth_m[y, x])
+    return out
+
+
+def test_the_frayed_edge_is_the_boundary_whose_depth_lies_off_the_object():
+    from datagen.dataset_config import NoiseConfig as NC
+    from datagen.noise import apply_depth_noise
+    from pipelines.data.frayed import BAND, frayed_edge
+
+    rng = np.random.default_rng(4)
+    depth = np.full((60, 80), 1.2, np.float32)
+    depth[15:45, 20:60] = 0.7 + 0.002 * rng.random((30, 40)).astype(np.float32)  # a box in front of a wall
+    mask = np.zeros((60, 80), bool)
+    mask[15:45, 20:60] = True
+    noisy = apply_depth_noise(depth, 577.5, NC(shadow=False, dark_dropout=0, specular_dropout=0, thin_dropout=0,
+                                               shift_sigma=1.0, edge_dropout=0.0), rng)
+    got = frayed_edge(noisy, mask)
+    np.testing.assert_array_equal(got, _frayed_loop(noisy, mask))
+    band = mask.copy()
+    band[15 + BAND:45 - BAND, 20 + BAND:60 - BAND] = False
+    behind = band & (noisy > 1.0)  # the edge pixels that read the wall
+    assert behind.sum() > 10 and got[behind].all(), "every wall reading near the mask's edge is rejected"
+    assert not got[mask & (noisy > 0) & (noisy < 0.8)].any(), "no reading of the box is"
+    mm = np.round(noisy * 1000).astype(np.uint16)
+    np.testing.assert_array_equal(frayed_edge(mm, mask), _frayed_loop(mm.astype(np.float32) / 1000, mask))
+    assert not frayed_edge(depth, mask).any(), "exact depth: nothing frayed"
+    with pytest.raises(ValueError, match="same"):
+        frayed_edge(depth, mask[:10])
