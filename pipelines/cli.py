@@ -167,7 +167,8 @@ def _predict(args: argparse.Namespace) -> None:
     flags = (args.fx, args.fy, args.cx, args.cy)
     s = predict_frames(args.run, args.input, args.out, intrinsics=args.intrinsics, flags=flags, depth=args.depth,
                        depth_scale=args.depth_scale, masks=args.masks, min_score=args.min_score, device=args.device,
-                       batch_size=args.batch_size, pose_workers=args.pose_workers, threads=args.threads)
+                       batch_size=args.batch_size, pose_workers=args.pose_workers, threads=args.threads,
+                       overrides=args.set)
     for name, why in s.failed:
         print(f"failed: {name}: {why}")
     print(s.table())
@@ -260,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="processes for the scale check and refinement (default: the run's eval.pose_workers)")
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="torch's intra-op threads of the networks (default: the run's eval.threads; 0: torch's)")
+    p.add_argument("--set", action="append", default=[], metavar="eval.KEY=VALUE",
+                   help="override how the run recovers poses, e.g. eval.refine=false")
     p.set_defaults(func=_predict)
 
     p = sub.add_parser("eval", help="poses, NOCS metrics and report of a checkpoint on the config's eval split",

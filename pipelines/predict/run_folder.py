@@ -8,6 +8,7 @@ run folder older than that file) and must be those the checkpoint was trained wi
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -28,15 +29,19 @@ class RunModels(NamedTuple):
     categories: Any  # the datagen.categories.CategorySet the checkpoint was trained for
 
 
-def run_config(path: Path, cats: CategorySet, what: str):
+def run_config(path: Path, cats: CategorySet, what: str, overrides: Sequence[str] = ()):
     """A run's config with its categories as ``what`` (its checkpoint) records them: name, symmetry, size range,
     synset, class id by order. Predicting needs no category's source, so a run folder copied alone (without its
-    mesh folders, ShapeNetCore or generator modules) predicts as it did where it was trained."""
-    from common.configtools import read_yaml_mapping
+    mesh folders, ShapeNetCore or generator modules) predicts as it did where it was trained. ``overrides``:
+    ``eval.KEY=VALUE`` strings (how the poses are recovered; the networks are the checkpoints')."""
+    from common.configtools import apply_overrides, read_yaml_mapping
     from datagen.categories import described_entries
     from pipelines.config import pipeline_config_from_dict
 
-    raw = read_yaml_mapping(path)
+    for item in overrides:
+        if not item.startswith("eval."):
+            raise UserError(f"--set {item}: pipeline predict takes eval.* keys only (the run's networks are fixed)")
+    raw = apply_overrides(read_yaml_mapping(path), overrides, f"{path} --set")
     data = raw.get("data")
     if isinstance(data, dict):
         entries = list(data.get("categories") or ())
@@ -51,8 +56,8 @@ def run_config(path: Path, cats: CategorySet, what: str):
     return pipeline_config_from_dict(raw, str(path))
 
 
-def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
-    """The networks, configs and priors of a train-eval run folder."""
+def load_run(run: str | Path, device: str, detector: bool, overrides: Sequence[str] = ()) -> RunModels:
+    """The networks, configs and priors of a train-eval run folder; ``overrides``: its config's eval.* keys."""
     from pipelines.checkpoints import checkpoint_categories, load_model
     from pipelines.detection.train import checkpoint_path, open_detector
     from pipelines.device import resolve_device
@@ -65,7 +70,7 @@ def load_run(run: str | Path, device: str, detector: bool) -> RunModels:
         raise UserError(f"run folder {run} has no pose checkpoint ({ckpt})")
     net, mcfg, state = load_model(ckpt)
     cats = checkpoint_categories(state, ckpt)
-    cfg = run_config(run / "config.yaml", cats, f"checkpoint {ckpt}")
+    cfg = run_config(run / "config.yaml", cats, f"checkpoint {ckpt}", overrides)
     if mcfg.n_cat != len(cats):
         raise UserError(f"{ckpt} has {mcfg.n_cat} category heads for its {len(cats)} categories")
     dev = resolve_device(device)

@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -92,7 +93,8 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
                    flags: tuple | None = None, depth: str | None = None, depth_scale: float = 1.0,
                    masks: str | None = None, min_score: float | None = None, device: str = "auto",
                    batch_size: int = 4, seed: int = 0, progress: bool = True,
-                   pose_workers: int | str | None = None, threads: int | None = None) -> PredictRun:
+                   pose_workers: int | str | None = None, threads: int | None = None,
+                   overrides: Sequence[str] = ()) -> PredictRun:
     """Runs detection (or given masks), the pose network and Umeyama on every input frame; see the module doc.
     ``pose_workers``: processes for the depth stages, ``threads``: torch's intra-op threads of the networks (None:
     the run's ``eval.pose_workers`` and ``eval.threads``)."""
@@ -104,7 +106,8 @@ def predict_frames(run: str | Path, input: str | Path, out: str | Path, intrinsi
         raise UserError(f"--threads must be >= 0, got {threads}")
     root, frames = find_frames(input, depth)
     intr = resolve_intrinsics(root, intrinsics, flags)
-    cfg, net, mcfg, priors, det_net, dc, sizes, cats = load_run(run, device, detector=masks is None)
+    cfg, net, mcfg, priors, det_net, dc, sizes, cats = load_run(run, device, detector=masks is None,
+                                                                overrides=overrides)
     if masks is not None and not Path(masks).is_dir():
         raise UserError(f"masks folder not found: {masks}")
     thr = min_score if min_score is not None else (dc.min_score if dc is not None else 0.0)

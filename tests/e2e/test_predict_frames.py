@@ -128,6 +128,19 @@ def test_a_run_with_the_scale_check_predicts_as_eval_does(run_folder, plain_inpu
         np.testing.assert_array_equal(a["pred_RTs"], b["pred_RTs"])
     s2 = predict_frames(checked, inp, tmp_path / "out2", masks=str(masks), progress=False, pose_workers=2)
     assert s2.frames == s.frames and not s2.failed
+    # --set eval.*: the run's pose recovery changed for this call alone, as eval would run it
+    s3 = predict_frames(checked, inp, tmp_path / "out3", masks=str(masks), progress=False,
+                        overrides=["eval.refine=false", "eval.reject_frayed=true"])
+    assert s3.frames == s.frames and not s3.failed
+    ref3 = predict_dataset(net, source, priors, mcfg.img_size, mcfg.n_pts, detections=masks, progress=False,
+                           scale_check=True, size_range=sizes, reject_frayed=True)
+    for prefix, r in zip(source.prefixes, ref3.results):
+        doc = json.loads((tmp_path / "out3" / f"{prefix}_poses.json").read_text())
+        for o, sRT in zip(doc["objects"], r["pred_RTs"]):
+            np.testing.assert_allclose(o["cam_T_obj"], sRT, atol=2e-6)
+    with pytest.raises(UserError, match="eval.. keys only"):
+        predict_frames(checked, inp, tmp_path / "out4", masks=str(masks), progress=False,
+                       overrides=["model.img_size=32"])
     for f in sorted((tmp_path / "out").rglob("*_poses.json")) + sorted((tmp_path / "out").rglob("*.pkl")):
         assert (tmp_path / "out2" / f.relative_to(tmp_path / "out")).read_bytes() == f.read_bytes(), f
 
