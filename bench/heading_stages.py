@@ -17,7 +17,9 @@ after each stage:
 With ``--probes``, four more columns ask the refinement where it fails: from Umeyama's pose (after the scale
 check) with the ground-truth model in place of the reconstruction ("refined, GT model"); from the true pose
 turned about its up axis by 90 and by 180 degrees, with the ground-truth model; and from the true pose with
-the reconstruction. Prints per category and stage the median rotation error and the share within 5 and 10
+the reconstruction; and from Umeyama's pose about the support's normal as the run refines, with the
+ground-truth model and with the category's prior (the mean shape) in place of the reconstruction. Prints per
+category and stage the median rotation error and the share within 5 and 10
 degrees (and 5 cm where the stage has a translation), and for the upright categories how many instances stand
 on a support plane the depth shows (``pipelines.pose.support``) with the median angle between its normal and
 their true up axis; one markdown table.
@@ -48,13 +50,15 @@ from pipelines.pose.support import up_axes
 from pipelines.pose.umeyama_ransac import PoseEstimate, recover_pose, similarity_matrix
 
 STAGES = ("oracle", "NOCS alone", "Umeyama", "scale check", "refined")
-PROBES = ("refined, GT model", "truth + 90°, GT model", "truth + 180°, GT model", "truth, reconstruction")
+PROBES = ("refined, GT model", "truth + 90°, GT model", "truth + 180°, GT model", "truth, reconstruction",
+          "refined about the support, GT model", "refined about the support, prior")
 
 
 def _probes(samples: list[dict], found, checked: list[PoseEstimate], truth: np.ndarray, frame: FrameDepth,
-            spans: tuple[float, ...], cats) -> dict[str, np.ndarray]:
+            spans: tuple[float, ...], cats, ups: list | None) -> dict[str, np.ndarray]:
     """The refinement from other starts or with the ground-truth model (``--probes``): {column: sRTs (I, 4, 4)}."""
     points = [s["points"].astype(np.float64) for s in samples]
+    priors = np.stack([s["prior"] for s in samples]).astype(np.float64)
     gt_models = np.stack([s["model"] for s in samples]).astype(np.float64)
     span = [float(spans[int(s["cat_id"])]) for s in samples]
 
@@ -63,12 +67,14 @@ def _probes(samples: list[dict], found, checked: list[PoseEstimate], truth: np.n
         return [PoseEstimate(similarity_matrix(float(s["scale"]), s["rotation"] @ turn, s["translation"]),
                              float(s["scale"]), e.size, True) for s, e in zip(samples, checked)]
 
-    def run(starts: list[PoseEstimate], models: np.ndarray) -> np.ndarray:
-        return np.stack([e.sRT for e in refine_poses(starts, points, models, frame, span)])
+    def run(starts: list[PoseEstimate], models: np.ndarray, about=None) -> np.ndarray:
+        return np.stack([e.sRT for e in refine_poses(starts, points, models, frame, span, ups=about)])
 
     return {"refined, GT model": run(checked, gt_models), "truth + 90°, GT model": run(turned(90), gt_models),
             "truth + 180°, GT model": run(turned(180), gt_models),
-            "truth, reconstruction": run(turned(0), found.models.astype(np.float64))}
+            "truth, reconstruction": run(turned(0), found.models.astype(np.float64)),
+            "refined about the support, GT model": run(checked, gt_models, ups),
+            "refined about the support, prior": run(checked, priors, ups)}
 
 
 def main() -> None:
@@ -116,12 +122,13 @@ def main() -> None:
         poses = {"oracle": np.stack([e.sRT for e in oracle]), "NOCS alone": alone,
                  "Umeyama": np.stack([e.sRT for e in found.estimates]),
                  "scale check": np.stack([e.sRT for e in checked]), "refined": np.stack([e.sRT for e in refined])}
-        if args.probes:
-            poses.update(_probes(samples, found, checked, truth, FrameDepth.from_mm(item["data"].depth,
-                                                                                 tuple(source.K)), spans, cats))
         names = [cats.names[int(smp["cat_id"])] for smp in samples]
-        ups = up_axes(FrameDepth.from_mm(item["data"].depth, tuple(source.K)), [smp["points"] for smp in samples],
-                      [not cats[name].can_lie for name in names]) or [None] * len(samples)
+        frame = FrameDepth.from_mm(item["data"].depth, tuple(source.K))
+        found_ups = up_axes(frame, [smp["points"] for smp in samples], [not cats[name].can_lie for name in names])
+        if args.probes:
+            poses.update(_probes(samples, found, checked, truth, frame, spans, cats,
+                                 found_ups if cfg.eval.refine_support else None))
+        ups = found_ups or [None] * len(samples)
         for smp, name, up in zip(samples, names, ups):
             support[name].append(np.nan if up is None else
                                  float(np.degrees(np.arccos(np.clip(up @ smp["rotation"][:, 1], -1.0, 1.0)))))

@@ -1,19 +1,24 @@
-"""A run folder's detector and poses on unseen frames of other looks: new layouts of the unseen instances with
-depth-sensor noise, over the room and over photographs.
+"""A run folder's detector and poses on unseen frames of other looks than its own val split: new layouts, other
+cameras, light, depth and photographs, and another draw of unseen instances.
 
-    .venv/bin/python bench/other_look.py --run runs/default [--frames 100] [--backgrounds DIR]
+    .venv/bin/python bench/other_look.py --run runs/default [--frames 100] [--looks a,b] [--set eval.KEY=VALUE]
 
-Looks (each a val split of the run's own config with another data seed, ``data.noise.enabled``):
-- ``noisy-room``: the synthetic room, depth noise on;
+Looks (each a val split of the run's own config with another data seed; none tuned to):
+- ``noisy-room``: the synthetic room, depth noise on (``data.noise``: the sensor model of datagen/noise.py);
 - ``noisy-photo``: CAMERA-style compositing over photographs (``background: images``; the colour
-  photographs that scikit-image ships, ``pip install scikit-image``, or ``--backgrounds DIR`` of your
-  own), depth noise on. The photographs have no depth, so the written depth is the objects' alone.
+  photographs that scikit-image ships, ``pip install scikit-image``), depth noise on. The photographs have no
+  depth, so the written depth is the objects' alone;
+- ``real275``: REAL275's intrinsics, the camera 0.45-0.8 m from the objects, 4-10 objects, dim light (point
+  lights at a third to half the power, a third of the ambient light), depth noise on, the room;
+- ``other-photos``: as noisy-photo over photographs of other sources: matplotlib's sample photographs and,
+  where scikit-learn is installed, its two (``--backgrounds DIR`` replaces both photo sets);
+- ``unseen-draw``: another draw of unseen instances (a mesh library of another seed), the room, exact depth.
 
 For each look: ``datagen render``; ``pipeline detect`` with the run's detector checkpoint (COCO AP);
 ``pipeline predict --run`` with the run's detector and again with the ground-truth masks
-(``--masks``, bench/gt_detections.py); ``pipeline evaluate-results`` on both. Prints the share of
-objects found (detections matched to an instance at mask IoU >= 0.5, over the instances), mask AP50 and
-the pose mAP of both, and appends a row per look to BENCHMARKS.md.
+(``--masks``, bench/gt_detections.py), each with ``--set``; ``pipeline evaluate-results`` on both. Prints
+the share of objects found (detections matched to an instance at mask IoU >= 0.5, over the instances), mask
+AP50 and the pose mAP of both, and appends a row per look to BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -51,6 +56,20 @@ def _call(args: list[str], log: Path) -> None:
         sys.exit(f"bench/other_look.py: `{' '.join(args[:2])}` failed (exit {code}); see {log}")
 
 
+LOOKS = ("noisy-room", "noisy-photo", "real275", "other-photos", "unseen-draw")
+REAL275_K = {"fx": 591.0125, "fy": 590.16775, "cx": 322.525, "cy": 244.11084}
+OTHER_SEED = 1  # the mesh library of the unseen-draw look (the run's own: seed 0)
+
+
+def _write_rgb(path: Path, img: np.ndarray) -> None:
+    import cv2
+
+    img = np.repeat(img[:, :, None], 3, 2) if img.ndim == 2 else img[:, :, :3]
+    if img.dtype != np.uint8:
+        img = (np.clip(img, 0, 1) * 255).astype(np.uint8)
+    cv2.imwrite(str(path), np.ascontiguousarray(img[:, :, ::-1]))
+
+
 def photo_folder(out: Path) -> Path:
     """The colour photographs of scikit-image's data folder, copied into ``out``."""
     try:
@@ -58,24 +77,51 @@ def photo_folder(out: Path) -> Path:
     except ImportError:
         sys.exit("bench/other_look.py: the photographs come from scikit-image (pip install scikit-image), "
                  "or give --backgrounds DIR")
-    import cv2
-
     out.mkdir(parents=True, exist_ok=True)
     for name in PHOTOS:
         img = getattr(skimage.data, name)()
-        img = img[0] if isinstance(img, tuple) else img  # a stereo pair: its left image
-        img = np.repeat(img[:, :, None], 3, 2) if img.ndim == 2 else img[:, :, :3]
-        cv2.imwrite(str(out / f"{name}.png"), np.ascontiguousarray(img[:, :, ::-1]))
+        _write_rgb(out / f"{name}.png", img[0] if isinstance(img, tuple) else img)  # a stereo pair: its left image
     return out
 
 
-def look_config(run: Path, look: str, frames: int, backgrounds: Path | None, out: Path) -> Path:
+def other_photo_folder(out: Path) -> Path:
+    """Photographs of other sources than scikit-image: matplotlib's sample photographs, scikit-learn's if there."""
+    import matplotlib
+    import matplotlib.image
+
+    out.mkdir(parents=True, exist_ok=True)
+    sample = Path(matplotlib.get_data_path()) / "sample_data"
+    for name in ("grace_hopper.jpg", "Minduka_Present_Blue_Pack.png"):
+        if (sample / name).is_file():
+            _write_rgb(out / f"mpl_{Path(name).stem}.png", matplotlib.image.imread(sample / name))
+    try:
+        from sklearn.datasets import load_sample_images
+
+        for k, img in enumerate(load_sample_images().images):
+            _write_rgb(out / f"sklearn_{k}.png", img)
+    except ImportError:
+        pass
+    if not any(out.glob("*.png")):
+        sys.exit("bench/other_look.py: no photographs of other sources found (matplotlib's sample data)")
+    return out
+
+
+def look_config(run: Path, look: str, frames: int, photos: Path | None, out: Path, workdir: Path = REPO) -> Path:
+    """The look's config: the run's with its data changed (its relative mesh path resolved from ``workdir``)."""
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     data = cfg["data"]
+    data["meshes"] = str(workdir / data.get("meshes", "data/meshes"))
     data["seed"] = SEED
     data["splits"] = {"val": {"frames": frames, "instances": "val"}}
-    data["noise"] = dict(data.get("noise") or {}, enabled=True)
-    data["background"] = {"mode": "images", "images": str(backgrounds)} if look == "noisy-photo" else {"mode": "room"}
+    data["noise"] = dict(data.get("noise") or {}, enabled=look != "unseen-draw")
+    data["background"] = {"mode": "images", "images": str(photos)} if photos is not None else {"mode": "room"}
+    if look == "real275":
+        data["camera"] = dict(data.get("camera") or {}, **REAL275_K, distance=[0.45, 0.8])
+        data["scene"] = dict(data.get("scene") or {}, min_objects=4, max_objects=10)
+        data["lights"] = dict(data.get("lights") or {}, intensity=[2.0, 12.0], directional_intensity=[0.5, 2.0],
+                              ambient=[0.07, 0.17])
+    if look == "unseen-draw":
+        data["meshes"] = str(out / "meshes")
     cfg["dataset"] = str(out / "frames")
     cfg["name"] = f"{cfg['name']}-{look}"
     path = out / "config.yaml"
@@ -109,20 +155,37 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--backgrounds", help="a folder of background images (default: scikit-image's photographs)")
     ap.add_argument("--out", default="runs/other-look")
-    ap.add_argument("--looks", default="noisy-room,noisy-photo")
+    ap.add_argument("--workdir", default=str(REPO), help="where the run's relative paths lie (its working directory)")
+    ap.add_argument("--looks", default=",".join(LOOKS), help=f"of {', '.join(LOOKS)}")
+    ap.add_argument("--set", action="append", default=[], metavar="eval.KEY=VALUE",
+                    help="how pipeline predict recovers the poses (its --set)")
     ap.add_argument("--detector-only", action="store_true",
                     help="COCO AP and objects found only (a run folder of pipeline train-detector: no pose network)")
     ap.add_argument("--no-record", action="store_true")
     args = ap.parse_args()
     run, root = REPO / args.run, REPO / args.out
     bin_ = REPO / ".venv" / "bin"
-    bgs = Path(args.backgrounds) if args.backgrounds else photo_folder(root / "photos")
+    looks = args.looks.split(",")
+    unknown = sorted(set(looks) - set(LOOKS))
+    if unknown:
+        sys.exit(f"bench/other_look.py: unknown looks {unknown} (expected some of {', '.join(LOOKS)})")
+    photos = {}
+    if "noisy-photo" in looks:
+        photos["noisy-photo"] = Path(args.backgrounds) if args.backgrounds else photo_folder(root / "photos")
+    if "other-photos" in looks:
+        photos["other-photos"] = Path(args.backgrounds) if args.backgrounds else \
+            other_photo_folder(root / "photos-other")
+    sets = [x for item in args.set for x in ("--set", item)]
     rows = []
-    for look in args.looks.split(","):
+    for look in looks:
         out = root / look
         log = out / "bench.log"
-        cfg = look_config(run, look, args.frames, bgs, out)
+        cfg = look_config(run, look, args.frames, photos.get(look), out, Path(args.workdir).resolve())
         frames = out / "frames"
+        if look == "unseen-draw":
+            _call([str(bin_ / "datagen"), "meshes", "--config", str(cfg), "--split", "val", "--count",
+                   str(yaml.safe_load(cfg.read_text())["meshes"]["val"]), "--seed", str(OTHER_SEED), "--out",
+                   str(out / "meshes")], log)
         _call([str(bin_ / "datagen"), "render", "--config", str(cfg), "--out", str(frames)], log)
         _call([str(bin_ / "pipeline"), "detect", "--config", str(cfg), "--checkpoint",
                str(run / "checkpoints" / "detector_last.pt"), "--split", "val", "--out", str(out / "detections")], log)
@@ -137,11 +200,12 @@ def main() -> None:
             shutil.rmtree(pred, ignore_errors=True)
             # the dataset root as input: frames are named val/<scene>/<frame>, as the detections files are
             _call([str(bin_ / "pipeline"), "predict", "--run", str(run), "--input", str(frames), "--out", str(pred),
-                   *extra], log)
+                   *extra, *sets], log)
             _call([str(bin_ / "pipeline"), "evaluate-results", "--results", str(pred / "results"), "--out",
                    str(pred / "metrics.json")], log)
             pose[how] = json.loads((pred / "metrics.json").read_text())["published"]
-        row = [look, args.run, f"{hit} / {total} ({100 * hit / max(total, 1):.1f} %)", _pct(coco["segm"]["AP50"]),
+        row = [look, " ".join([args.run, *args.set]), f"{hit} / {total} ({100 * hit / max(total, 1):.1f} %)",
+               _pct(coco["segm"]["AP50"]),
                ", ".join(f"{c} {_pct(v['AP50'])}" for c, v in coco["segm"]["per_class"].items()),
                " / ".join(_pct(pose["detector"].get(k)) for k in ("3D50", "10deg5cm", "5deg5cm")),
                " / ".join(_pct(pose["gt masks"].get(k)) for k in ("3D50", "10deg5cm", "5deg5cm"))]

@@ -38,7 +38,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Literal
 
-from common.configtools import from_dict, read_yaml_mapping
+from common.configtools import from_dict, read_yaml_mapping, to_dict
 from common.errors import UserError
 from datagen.categories import SPLITS, CategoryEntry, CategorySet, resolve_categories
 
@@ -309,3 +309,18 @@ def load_dataset_config(path: str | Path) -> DatasetConfig:
     if "data" not in raw:
         raise UserError(f"{path}: no top-level 'data:' mapping (the dataset config lives under 'data:')")
     return dataset_config_from_dict(raw["data"], str(path))
+
+
+# the sensor artifacts' settings: they change a frame only where the noise is on
+_ARTIFACT_KEYS = ("shadow", "dark_level", "dark_dropout", "specular_level", "specular_dropout", "thin_width",
+                  "thin_dropout")
+
+
+def content_dict(cfg: DatasetConfig) -> dict:
+    """``to_dict(cfg)`` less the settings that change none of its frames: the sensor artifacts' where the noise is
+    off (so a noise-free dataset keeps the hash it had before they existed)."""
+    data = to_dict(cfg)
+    if not cfg.noise.enabled:
+        for key in _ARTIFACT_KEYS:
+            data["noise"].pop(key)
+    return data

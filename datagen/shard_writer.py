@@ -51,7 +51,7 @@ from common.fileio import atomic_pickle, atomic_write_text, ensure_dir
 from common.locks import FolderLock
 from datagen import nocs_io
 from datagen.categories import NOCS, SPLITS
-from datagen.dataset_config import DatasetConfig, load_dataset_config
+from datagen.dataset_config import DatasetConfig, content_dict, load_dataset_config
 from datagen.frame_maker import FrameMaker, bop_scene, frame_extras, frame_summary, no_instances
 from datagen.library import MeshLibrary
 from datagen.scene import Intrinsics
@@ -211,7 +211,7 @@ def _versions() -> dict[str, str]:
 def content_hash(cfg: DatasetConfig, pools: dict[str, list]) -> str:
     """Hash of what decides frame content: the config without frame counts or paths, and the
     metadata of the library's instances."""
-    data = to_dict(cfg)
+    data = content_dict(cfg)
     data["splits"] = {k: {"instances": cfg.library_split(k)} for k in sorted(cfg.splits)}
     data.pop("meshes")
     if data["background"]["images"] is not None:

@@ -36,6 +36,7 @@ from common.configtools import config_hash, save_config, to_dict
 from common.errors import UserError
 from common.fileio import atomic_write, atomic_write_text, ensure_dir
 from common.locks import FolderLock
+from datagen.dataset_config import content_dict
 from pipelines.config import PipelineConfig, load_pipeline_config
 from pipelines.console import stage
 from pipelines.data.prepare import ensure_dataset, ensure_meshes, ensure_priors
@@ -92,7 +93,7 @@ def _train_eval(cfg: PipelineConfig, run_dir: Path, workers: int, progress: bool
         ensure_dataset(cfg, workers)
 
     done_path = run_dir / "train_done.json"
-    chash = config_hash(to_dict(cfg.model) | {"train": to_dict(cfg.train), "data": to_dict(cfg.data)})
+    chash = config_hash(to_dict(cfg.model) | {"train": _train_dict(cfg), "data": content_dict(cfg.data)})
     done = json.loads(done_path.read_text()) if done_path.is_file() else {}
     if done.get("config_hash") == chash and (run_dir / "checkpoints" / "last.pt").is_file():
         stage("train: complete, skipped")
@@ -123,6 +124,15 @@ def _train_eval(cfg: PipelineConfig, run_dir: Path, workers: int, progress: bool
     return run_dir
 
 
+def _train_dict(cfg: PipelineConfig) -> dict:
+    """The train section as its hash sees it: without the sensor's looks where they are off (the hash a run
+    made before they existed has)."""
+    out = to_dict(cfg.train)
+    if cfg.train.sensor.depth == 0 and cfg.train.sensor.colour == 0:
+        out.pop("sensor")
+    return out
+
+
 def ensure_detector(cfg: PipelineConfig, run_dir: Path, progress: bool = True) -> dict:
     """Trains the detector unless ``detector_done.json`` matches the config; returns its facts."""
     from pipelines.detection.train import checkpoint_path, train_detector
@@ -130,7 +140,7 @@ def ensure_detector(cfg: PipelineConfig, run_dir: Path, progress: bool = True) -
     done_path = run_dir / "detector_done.json"
     # what training depends on: not the keys that only filter its detections
     trained = {k: v for k, v in to_dict(cfg.detector).items() if k not in ("min_score", "max_detections")}
-    chash = config_hash({"detector": trained, "data": to_dict(cfg.data),
+    chash = config_hash({"detector": trained, "data": content_dict(cfg.data),
                          "sources": [to_dict(s) for s in cfg.train.sources]})
     done = json.loads(done_path.read_text()) if done_path.is_file() else {}
     if done.get("config_hash") == chash and checkpoint_path(run_dir).is_file():

@@ -30,6 +30,14 @@ and the lens's, the very points that tell the heading. Each refined hypothesis c
 
 The hypothesis of least cost wins, ties to the smaller h (the network's own heading is h = 0).
 
+Starts. Every heading starts twice: from the estimate's translation, and from it centred on the observed
+points (``centred_starts``: moved so that the half of the placed model nearer the camera, along the line of
+sight, has the points' centroid; the points are the visible surface). Where the network's NOCS of a box-like
+body are collapsed towards its middle, Umeyama's translation lies too near the camera, and ICP from there
+finds the wrong heading: for the demo's cameras, from the support's axis with the ground-truth model, 48 %
+within 10 degrees against 98 % from the true translation; the centred starts bring the demo's cameras from
+17 % to 41 % (docs/experiments.md, "The refinement starts from a centred translation too").
+
 Coarse to fine, in one batch (``refine_poses``). The starts of every instance of a frame are fitted at
 once, and a hypothesis stops at its ICP fixed point (its pairs repeat: more steps would give the same fit).
 Each start is first fitted to COARSE_POINTS of the observed points, evenly strided through them, for
@@ -80,6 +88,7 @@ MIN_POINTS = 32
 COARSE_POINTS = 64  # observed points every start is first fitted to ...
 COARSE_ITERATIONS = 8  # ... for this many ICP steps, ...
 KEEP = 3  # ... before the best few of an instance go on with every point
+CENTRE = True  # each start's translation centred on the observed points (``centred_starts``)
 PAIR_GUARD = 1e-9  # NOCS units: a pair stands only where it wins by more than rounding
 
 
@@ -103,6 +112,19 @@ def kabsch_batched(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.nda
     return R, dst.mean(1) - np.einsum("hij,hj->hi", R, src.mean(1))
 
 
+def centred_starts(R: np.ndarray, t: np.ndarray, s: np.ndarray, models: np.ndarray, centroid: np.ndarray) -> np.ndarray:
+    """Start translations (H, 3) of H hypotheses: rotations R (H, 3, 3), translations t (H, 3), scales s (H,),
+    models (H, Nc, 3) and their observed points' centroids (H, 3). Each t moves so that the half of its placed
+    model nearer the camera (along the line of sight to t) has the observed points' centroid: the points
+    are the visible surface, not the whole object (module docstring, "Starts")."""
+    X = s[:, None, None] * np.einsum("hij,hnj->hni", R, models) + t[:, None]  # (H, Nc, 3) placed models
+    view = t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)  # (H, 3)
+    along = np.einsum("hni,hi->hn", X, view)  # (H, Nc) depth along the line of sight
+    front = along <= np.median(along, axis=1, keepdims=True)  # (H, Nc)
+    mu = (X * front[..., None]).sum(1) / front.sum(1)[:, None]  # (H, 3)
+    return t + centroid - mu
+
+
 class Hypotheses(NamedTuple):
     """The refined start headings of one pose: rotations R (H, 3, 3), translations t (H, 3), costs (H,).
     Row 0 started from the network's own heading."""
@@ -119,7 +141,7 @@ class Hypotheses(NamedTuple):
 def heading_hypotheses(est: PoseEstimate, points: np.ndarray, model: np.ndarray, frame: FrameDepth,
                        headings: int = HEADINGS, iterations: int = ITERATIONS, free_weight: float = FREE_WEIGHT,
                        margin: float = MARGIN_M, cap: float = CAP, trim: float = 1.0,
-                       span_deg: float = 180.0) -> Hypotheses | None:
+                       span_deg: float = 180.0, centre: bool = CENTRE) -> Hypotheses | None:
     """The start rotations of ``est`` (module docstring: ``headings`` about its up axis, those within
     ``span_deg`` of its own), each refined by ICP against the observed ``points`` (N, 3) with the scale kept,
     and their costs. ``model`` (Nc, 3): the reconstructed model. ``trim`` < 1: each ICP step fits only that
@@ -145,6 +167,10 @@ def heading_hypotheses(est: PoseEstimate, points: np.ndarray, model: np.ndarray,
     starts = y_rotations(headings)[np.abs(turn) <= span_deg + 1e-9]  # row 0 is the network's heading
     R = R0[None] @ starts  # (H, 3, 3)
     t = np.repeat(t0[None], len(R), 0)  # (H, 3)
+    if centre:  # every heading from both translations
+        t = np.concatenate([t, centred_starts(R, t, np.full(len(R), s), np.broadcast_to(model, (len(R), *model.shape)),
+                                              np.broadcast_to(P.mean(0), t.shape))])
+        R = np.concatenate([R, R])
     tree = cKDTree(model)
     for step in range(iterations + 1):
         q = np.einsum("hnj,hji->hni", P[None] - t[:, None], R) / s  # (H, N, 3) model frame: R^T (p - t) / s
@@ -249,7 +275,8 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
                  spans: list[float] | None = None, headings: int = HEADINGS, iterations: int = ITERATIONS,
                  free_weight: float = FREE_WEIGHT, margin: float = MARGIN_M, cap: float = CAP,
                  coarse_points: int = COARSE_POINTS, coarse_iterations: int = COARSE_ITERATIONS,
-                 keep: int = KEEP, ups: list[np.ndarray | None] | None = None) -> list[PoseEstimate]:
+                 keep: int = KEEP, ups: list[np.ndarray | None] | None = None,
+                 centre: bool = CENTRE) -> list[PoseEstimate]:
     """The refined poses of the instances of one frame, fitted as one batch (module docstring): estimates (I,),
     their observed points (I of (N_i, 3)), reconstructed models (I, Nc, 3), each instance's search span in
     degrees (``spans``; None: 180). Failed estimates and those with fewer than MIN_POINTS distinct finite points
@@ -300,12 +327,18 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
     if not rows:
         return list(ests)
     trees = {i: cKDTree(models[i]) for i, _, _ in rows}
+    if centre:  # every heading from both translations: the estimate's, then centred (``centred_starts``)
+        rows = [(i, est, np.concatenate([st, st])) for i, est, st in rows]
     n_h = np.array([len(st) for _, _, st in rows])
     owner = np.repeat(np.arange(len(rows)), n_h)  # hypothesis -> row
     inst = np.array([i for i, _, _ in rows])[owner]
     s = np.array([est.scale for _, est, _ in rows])[owner]
     R = np.concatenate([st for _, _, st in rows])
     t = np.concatenate([np.repeat(est.sRT[None, :3, 3], len(st), 0) for _, est, st in rows])
+    if centre:
+        half = np.concatenate([np.arange(len(st)) >= len(st) // 2 for _, _, st in rows])  # (H,) the second copy
+        t[half] = centred_starts(R[half], t[half], s[half], models[inst[half]],
+                                 np.stack([p.mean(0) for p in sets])[owner[half]])
 
     def padded(owner: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each hypothesis's ``counts[row]`` observed points, evenly strided (the input subset lies in raster

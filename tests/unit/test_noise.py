@@ -168,3 +168,14 @@ def test_bad_inputs_raise_value_errors():
         apply_depth_noise(np.zeros((2, 2), np.float32), FX, NoiseConfig(), _rng(), rgb=np.zeros((3, 2, 3)))
     with pytest.raises(ValueError, match="inst"):
         apply_depth_noise(np.zeros((2, 2), np.float32), FX, NoiseConfig(), _rng(), inst=np.zeros((2, 3)))
+
+
+def test_the_artifacts_count_in_a_datasets_content_only_where_the_noise_is_on():
+    from datagen.dataset_config import DatasetConfig, SplitConfig, content_dict
+
+    base = DatasetConfig(meshes="m", splits={"train": SplitConfig(frames=1)})
+    other = dataclasses.replace(base.noise, shadow=False, thin_width=9)
+    assert content_dict(base) == content_dict(dataclasses.replace(base, noise=other))
+    assert "shadow" not in content_dict(base)["noise"] and "baseline" in content_dict(base)["noise"]
+    on = dataclasses.replace(base, noise=dataclasses.replace(base.noise, enabled=True))
+    assert content_dict(on) != content_dict(dataclasses.replace(on, noise=dataclasses.replace(on.noise, shadow=False)))

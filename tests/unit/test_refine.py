@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from pipelines.pose.refine import (
+    centred_starts,
     MIN_POINTS,
     full_search_pose,
     heading_hypotheses,
@@ -109,8 +110,10 @@ def test_the_span_keeps_the_start_headings_near_the_network_heading() -> None:
     est = PoseEstimate(similarity_matrix(s, R @ y_rotations(12)[6], t), s, np.ones(3), True)  # turned 180 degrees
     true = PoseEstimate(similarity_matrix(s, R, t), s, np.ones(3), True)
     for span, n in ((180, 12), (179, 11), (90, 7), (30, 3), (0, 1)):
-        hyp = heading_hypotheses(est, points, model, frame, span_deg=span)
+        hyp = heading_hypotheses(est, points, model, frame, span_deg=span, centre=False)
         assert hyp.R.shape == (n, 3, 3) and hyp.t.shape == (n, 3) and hyp.cost.shape == (n,), span
+        both = heading_hypotheses(est, points, model, frame, span_deg=span)  # each heading from both translations
+        assert both.R.shape == (2 * n, 3, 3) and both.cost.shape == (2 * n,), span
     assert rotation_change(refine_pose(est, points, model, frame), true) < 3.0  # the half turn found ...
     near = refine_pose(est, points, model, frame, span_deg=90)  # ... and out of reach within a quarter turn
     assert rotation_change(near, true) > 60.0
@@ -246,3 +249,21 @@ def test_icp_keeps_a_pair_only_where_it_must_stand() -> None:
     np.testing.assert_allclose(got.R, R, atol=1e-12)
     np.testing.assert_allclose(got.t, t, atol=1e-12)
     np.testing.assert_allclose(d, d_ref, atol=1e-12)
+
+
+def test_centred_starts_put_the_camera_facing_half_on_the_points_centroid() -> None:
+    rng = np.random.default_rng(5)
+    model, s, R, t, seen = mug_scene(rng)
+    H = 4
+    Rs = np.stack([R @ y_rotations(H)[h] for h in range(H)])
+    ts = t + rng.normal(0, 0.02, (H, 3))
+    got = centred_starts(Rs, ts, np.full(H, s), np.repeat(model[None], H, 0), np.repeat(seen.mean(0)[None], H, 0))
+    for h in range(H):  # the formula, one hypothesis at a time
+        X = s * model @ Rs[h].T + ts[h]
+        along = X @ (ts[h] / np.linalg.norm(ts[h]))
+        front = X[along <= np.median(along)]
+        np.testing.assert_allclose(got[h], ts[h] + seen.mean(0) - front.mean(0), atol=1e-12)
+    # a start 3 cm too near the camera, along its line of sight, comes back to within a centimetre
+    near = t - 0.03 * t / np.linalg.norm(t)
+    back = centred_starts(R[None], near[None], np.array([s]), model[None], seen.mean(0)[None])[0]
+    assert np.linalg.norm(back - t) < 0.01 < np.linalg.norm(near - t)
