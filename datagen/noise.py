@@ -11,7 +11,9 @@ exact. The model, in order:
      lit when no pixel to its right meets it further left.
    - dark and specular surfaces: pixels darker than ``dark_level`` (luminance of the colour image, in
      [0, 1]) lose their reading with a probability rising linearly to ``dark_dropout`` at black;
-     pixels brighter than ``specular_level`` (a highlight) with ``specular_dropout``. Needs ``rgb``.
+     highlights with ``specular_dropout``: pixels brighter than ``specular_level`` and by more than
+     ``HIGHLIGHT_RISE`` than the mean of the ``HIGHLIGHT_WINDOW`` px around them (a bright wall is no
+     highlight; a glint on a mug is). Needs ``rgb``.
    - thin parts: the pixels of an object that an opening of its mask with a disc ``thin_width`` px
      across removes (a mug's handle, a laptop's edge seen side-on) lose their reading with
      ``thin_dropout``: the sensor's correlation window cannot match them. Needs ``inst``.
@@ -33,6 +35,9 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+
+HIGHLIGHT_WINDOW = 31  # px: the neighbourhood a highlight stands out of
+HIGHLIGHT_RISE = 0.1  # luminance above the neighbourhood's mean
 
 
 def projector_shadow(depth: np.ndarray, bf: float) -> np.ndarray:
@@ -75,7 +80,8 @@ def unreadable(depth: np.ndarray, fx: float, cfg, rng: np.random.Generator, rgb:
             raise ValueError(f"rgb must be (H, W, 3) = {(h, w, 3)}, got {rgb.shape}")
         lum = (np.asarray(rgb, np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)) / 255.0  # (H, W)
         p = cfg.dark_dropout * np.clip((cfg.dark_level - lum) / max(cfg.dark_level, 1e-6), 0.0, 1.0)
-        p = np.where(lum > cfg.specular_level, cfg.specular_dropout, p)
+        around = cv2.blur(lum, (HIGHLIGHT_WINDOW, HIGHLIGHT_WINDOW), borderType=cv2.BORDER_REFLECT)
+        p = np.where((lum > cfg.specular_level) & (lum > around + HIGHLIGHT_RISE), cfg.specular_dropout, p)
         out |= rng.random((h, w)) < p
     if inst is not None and cfg.thin_dropout > 0 and cfg.thin_width >= 2:
         if inst.shape != (h, w):

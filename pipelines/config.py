@@ -245,6 +245,7 @@ DETECTOR_BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101")
 class SegmentConfig:
     """The depth detector's proposals (pipelines/detection/segments.py): metres, pixels, fractions."""
 
+    fill_holes: int = 400  # px: holes in the depth up to this size are filled before segmenting (0: none)
     min_height: float = 0.006  # m above the support plane where the foreground starts
     max_height: float = 0.6  # m above it where it ends (walls and furniture beyond it)
     plane_threshold: float = 0.006  # m: RANSAC inlier distance of the support plane
@@ -271,6 +272,8 @@ class SegmentConfig:
             raise ValueError(f"{p}plane_borders must be in [0, 4], got {self.plane_borders}")
         if self.merge_step < 0 or self.max_unions < 0:
             raise ValueError(f"{p}merge_step and {p}max_unions must be >= 0")
+        if self.fill_holes < 0:
+            raise ValueError(f"{p}fill_holes must be >= 0, got {self.fill_holes}")
         for key in ("plane_iters", "min_pixels", "max_segments"):
             if getattr(self, key) < 1:
                 raise ValueError(f"{p}{key} must be at least 1, got {getattr(self, key)}")

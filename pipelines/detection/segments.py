@@ -5,6 +5,12 @@ where the sensor has no reading; intrinsics K = (fx, fy, cx, cy) in pixels.
 
 Method (a table-top segmentation, as robots segment unseen objects on a support):
 
+0. Small holes filled: a real sensor reads nothing on dark or shiny patches and in thin bands at edges,
+   and those holes cut an object into pieces. Each hole (4-connected pixels with no reading) of at most
+   ``fill_holes`` pixels takes, ring by ring from its border, the median depth of its filled 8-neighbours (of
+   an even count the larger middle one): a hole takes the surface that surrounds it most, and one inside an
+   object stays the object's where it touches the background. Segmentation runs on the filled depth, so a mask
+   covers the object's holes; the holes themselves stay without a reading for what comes after.
 1. The support plane: RANSAC over a grid subsample of the back-projected points, refined by least
    squares on its inliers, its normal turned towards the camera. A plane is accepted only when its
    inliers cover ``min_plane_fraction`` of the image and reach ``plane_borders`` of its four borders
@@ -37,6 +43,32 @@ import numpy as np
 from pipelines.config import SegmentConfig
 
 SCORE_POINTS = 2000  # RANSAC scores its hypotheses on this many points
+
+
+def fill_small_holes(depth: np.ndarray, max_pixels: int) -> np.ndarray:
+    """``depth`` (H, W) metres with every hole (4-connected zeros) of at most ``max_pixels`` pixels filled, ring by
+    ring, with the median depth of each pixel's filled 8-neighbours (step 0 of the module docstring)."""
+    holes = depth <= 0
+    if max_pixels < 1 or not holes.any():
+        return depth
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=4)
+    small = np.zeros(n, bool)
+    small[1:] = stats[1:, cv2.CC_STAT_AREA] <= max_pixels
+    todo = small[lab] & holes  # (H, W) the pixels to fill
+    out = depth.astype(np.float32).copy()
+    dy, dx = np.divmod(np.arange(9), 3)  # the 3 x 3 neighbourhood's offsets into the padded map
+    kernel = np.ones((3, 3), np.uint8)
+    while todo.any():
+        ring = todo & cv2.dilate((out > 0).astype(np.uint8), kernel).astype(bool)
+        if not ring.any():
+            break
+        ys, xs = np.nonzero(ring)
+        near = np.pad(out, 1)[ys[:, None] + dy, xs[:, None] + dx]  # (R, 9), 0 where there is no depth yet
+        near = np.sort(np.where(near > 0, near, np.inf), axis=1)  # the filled ones first
+        count = (near < np.inf).sum(1)
+        out[ys, xs] = near[np.arange(len(ys)), count // 2]
+        todo &= ~ring
+    return out
 
 
 class Plane:
@@ -140,6 +172,7 @@ def depth_segments(depth: np.ndarray, K: tuple[float, float, float, float], para
         raise ValueError(f"depth must be (H, W) metres, got {depth.shape}")
     rng = rng if rng is not None else np.random.default_rng(0)
     H, W = depth.shape
+    depth = fill_small_holes(depth, p.fill_holes)
     valid = depth > 0
     pts = back_project(depth, K)  # (H, W, 3)
     step = 4

@@ -11,7 +11,7 @@ from pipelines.config import DetectorConfig, SegmentConfig
 from pipelines.detection.classifier import N_CHANNELS, N_GEOMETRY, NUM_CLASSES, CropClassifier, geometry, segment_inputs
 from pipelines.detection.depth_detector import label_segments
 from pipelines.detection.schedule import detector_lr
-from pipelines.detection.segments import Plane, back_project, depth_segments, fit_plane
+from pipelines.detection.segments import Plane, back_project, depth_segments, fill_small_holes, fit_plane
 
 K = (300.0, 300.0, 159.5, 119.5)
 H, W = 240, 320
@@ -65,6 +65,62 @@ def test_segments_split_an_occluder_from_what_it_hides_and_drop_the_table():
     ious = [[(m & g).sum() / (m | g).sum() for g in (a, b)] for m in seg.masks]
     assert sorted(max(r) for r in ious)[0] > 0.97  # each box found whole (the far box's cut rim given back)
     assert not (seg.masks[0] & seg.masks[1]).any()
+
+
+def _fill_loop(depth: np.ndarray, max_pixels: int) -> np.ndarray:
+    """The hole filling by its definition: holes by flood fill, then rings of the filled 8-neighbours' median (of an
+    even count, the larger middle one)."""
+    h, w = depth.shape
+    out = depth.copy()
+    seen = np.zeros((h, w), bool)
+    todo = np.zeros((h, w), bool)
+    for y0, x0 in zip(*np.nonzero(depth <= 0)):
+        if seen[y0, x0]:
+            continue
+        stack, comp = [(y0, x0)], []
+        seen[y0, x0] = True
+        while stack:
+            y, x = stack.pop()
+            comp.append((y, x))
+            for yy, xx in ((y + 1, x), (y - 1, x), (y, x + 1), (y, x - 1)):
+                if 0 <= yy < h and 0 <= xx < w and not seen[yy, xx] and depth[yy, xx] <= 0:
+                    seen[yy, xx] = True
+                    stack.append((yy, xx))
+        if len(comp) <= max_pixels:
+            for y, x in comp:
+                todo[y, x] = True
+    while todo.any():
+        new = out.copy()
+        ring = np.zeros_like(todo)
+        for y, x in zip(*np.nonzero(todo)):
+            near = sorted(out[yy, xx] for yy in range(max(y - 1, 0), min(y + 2, h))
+                          for xx in range(max(x - 1, 0), min(x + 2, w)) if out[yy, xx] > 0)
+            if near:
+                new[y, x], ring[y, x] = near[len(near) // 2], True
+        if not ring.any():
+            break
+        out, todo = new, todo & ~ring
+    return out
+
+
+def test_small_holes_are_filled_from_their_border_and_a_hole_no_longer_splits_an_object():
+    depth, a, b = _scene()
+    rng = np.random.default_rng(1)
+    holey = depth.copy()
+    holey[90:170, 134:137] = 0.0  # a dark stripe across box A, 3 px wide: it cuts A in two
+    holey[rng.random((H, W)) < 0.01] = 0.0  # scattered dropouts
+    holey[:30, :40] = 0.0  # a large hole (1200 px): kept
+    filled = fill_small_holes(holey, 400)
+    np.testing.assert_array_equal(filled, _fill_loop(holey, 400))
+    assert np.all(filled[:30, :40] == 0) and np.all(filled[30:, 40:] > 0)
+    inner = a.copy()
+    inner[[90, 169], :] = False
+    inner[:, [80, 189]] = False
+    assert np.allclose(filled[inner], 0.60), "inside A a hole takes A's depth"
+    raw = depth_segments(holey, K, SegmentConfig(fill_holes=0), np.random.default_rng(0))
+    seg = depth_segments(holey, K, SegmentConfig(), np.random.default_rng(0))
+    best = lambda s: max(((m & a).sum() / (m | a).sum() for m in s.masks[: s.n_single]), default=0.0)  # noqa: E731
+    assert best(raw) < 0.6 < 0.95 < best(seg), "the stripe splits A unless the holes are filled"
 
 
 def test_without_a_support_every_valid_pixel_is_foreground():

@@ -132,12 +132,18 @@ def test_dark_and_specular_pixels_lose_readings_at_their_rates():
     d = np.full((200, 300), 1.0, np.float32)
     rgb = np.zeros((200, 300, 3), np.uint8)
     rgb[:, 100:200] = 128  # mid grey: always read
-    rgb[:, 200:] = 255  # a highlight
+    spots = np.zeros((200, 300), bool)
+    for y in range(10, 190, 12):  # glints: small white spots on the grey
+        for x in range(110, 190, 12):
+            spots[y:y + 3, x:x + 3] = True
+    rgb[spots] = 255
+    rgb[:, 200:] = 255  # a bright wall: no highlight
     cfg = dataclasses.replace(OFF, dark_dropout=0.8, specular_dropout=0.5)
-    out = apply_depth_noise(d, FX, cfg, _rng(), rgb=rgb)
+    out = apply_depth_noise(d, FX, cfg, _rng(), rgb=rgb, inst=None)
     assert 0.76 < (out[:, :100] == 0).mean() < 0.84
-    assert np.all(out[:, 100:200] > 0)
-    assert 0.46 < (out[:, 200:] == 0).mean() < 0.54
+    assert np.all(out[:, 100:200][~spots[:, 100:200]] > 0)
+    assert 0.4 < (out[spots] == 0).mean() < 0.6
+    assert np.all(out[:, 215:] > 0), "a bright surface is no highlight"
     assert np.array_equal(apply_depth_noise(d, FX, cfg, _rng()), d), "no colour: no dark surfaces"
 
 

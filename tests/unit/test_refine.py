@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from pipelines.pose.refine import (
-    centred_starts,
     MIN_POINTS,
+    centred_starts,
     full_search_pose,
     heading_hypotheses,
     kabsch_batched,
