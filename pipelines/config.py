@@ -330,6 +330,9 @@ class DetectorConfig:
     segments: SegmentConfig = field(default_factory=SegmentConfig)  # kind depth: the proposals
     crop: int = 64  # kind depth: side in px of the classifier's crops
     classifier_width: int = 32  # kind depth: channels of the classifier's first block (4 x in its last)
+    # kind depth: the share of the rendered training frames also cut into samples from their sensor copy (the run's
+    # data.noise model, pipelines/data/sensor.py): the segments and crops a real camera's depth gives
+    sensor: float = 0.0
 
     def __post_init__(self) -> None:
         for key in ("epochs", "batch_size", "lr_step_epochs", "width", "height", "max_detections",
@@ -341,6 +344,8 @@ class DetectorConfig:
                              f"got {self.width} x {self.height}")
         if self.iters_per_epoch < 0 or self.workers < 0 or self.warmup_iters < 0 or self.threads < 0:
             raise ValueError("detector.iters_per_epoch, workers, warmup_iters and threads must be >= 0")
+        if not 0 <= self.sensor <= 1:
+            raise ValueError(f"detector.sensor must be in [0, 1], got {self.sensor}")
         if not (self.lr > 0 and 0 < self.lr_gamma <= 1 and self.weight_decay >= 0 and 0 <= self.momentum < 1):
             raise ValueError("detector.lr must be > 0, lr_gamma in (0, 1], weight_decay >= 0, momentum in [0, 1)")
         if self.fpn_channels < 8 or min(self.anchor_sizes) < 4:

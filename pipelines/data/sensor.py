@@ -40,11 +40,17 @@ def frame_generator(seed: int, name: str) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), _STREAM, digest]))
 
 
+def sensor_depth(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, fx: float, noise, seed: int,
+                 name: str) -> np.ndarray:
+    """A frame's depth (H, W) float metres through the sensor model ``noise`` (a datagen NoiseConfig), given its
+    colour (H, W, 3) uint8 and mask (H, W) of instance ids (255 background)."""
+    inst = np.where(mask == 255, 0, mask)  # (H, W) ids, 0 background
+    return apply_depth_noise(depth, fx, noise, frame_generator(seed, name), rgb=rgb, inst=inst)
+
+
 def sensor_frame(frame: Frame, fx: float, noise, seed: int, name: str) -> Frame:
     """``frame`` with its depth (uint16 mm) through the sensor model ``noise`` (a datagen NoiseConfig)."""
-    depth = frame.depth.astype(np.float32) / 1000.0  # (H, W) metres
-    inst = np.where(frame.mask == 255, 0, frame.mask)  # (H, W) ids, 0 background
-    noisy = apply_depth_noise(depth, fx, noise, frame_generator(seed, name), rgb=frame.rgb, inst=inst)
+    noisy = sensor_depth(frame.rgb, frame.depth.astype(np.float32) / 1000.0, frame.mask, fx, noise, seed, name)
     depth_mm = np.clip(np.round(noisy * 1000.0), 0, 65535).astype(np.uint16)
     return Frame(frame.rgb, depth_mm, frame.mask, frame.coord, frame.label, frame.coord_bgr)
 

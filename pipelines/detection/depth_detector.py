@@ -4,9 +4,11 @@ RGB-D crops (classifier.py).
 Training samples, from every training frame: each segment, labelled with the category of the
 ground-truth instance it overlaps with mask IoU >= 0.5 and background (0) otherwise (distractors,
 clutter, merged or broken segments), and each ground-truth instance's own mask (>= 64 pixels) with
-its category, so that the classifier also sees whole objects where a segment is imperfect. The
-samples are built once, before the first step (``collect``); RANSAC draws from
-``np.random.default_rng((seed, frame index))``.
+its category, so that the classifier also sees whole objects where a segment is imperfect. With
+``sensor`` > 0 that share of the rendered frames (a draw keyed by the seed and the frame's name) gives
+the same again from its depth through the run's sensor model (``pipelines.data.sensor``): the broken
+and frayed segments a real camera's depth gives. The samples are built once, before the first step
+(``collect``); RANSAC draws from ``np.random.default_rng((seed, frame index))``.
 
 Training runs ``epochs * iters_per_epoch`` steps of ``batch_size`` samples (``iters_per_epoch`` 0:
 one pass over the samples per epoch), AdamW, the config's schedule (``schedule: cosine``: warm-up
@@ -46,10 +48,11 @@ from tqdm import tqdm
 from common.configtools import to_dict
 from common.errors import UserError
 from common.fileio import atomic_write, ensure_dir
-from datagen.nocs_io import read_color, read_depth
+from datagen.nocs_io import read_color, read_depth, read_mask
 from pipelines.checkpoints import TrainResult, history_minutes
 from pipelines.config import DetectorConfig, PipelineConfig
 from pipelines.data.frames import FrameSource
+from pipelines.data.sensor import frame_generator, sensor_depth, takes_sensor
 from pipelines.detection.checkpoint import read_detector_checkpoint
 from pipelines.detection.classifier import CropClassifier, segment_inputs, without_plane
 from pipelines.detection.data import check_frames, frame_instances, masks_to_boxes
@@ -100,13 +103,8 @@ def label_segments(seg_masks: np.ndarray, gt_masks: np.ndarray, gt_classes: np.n
     return labels
 
 
-def _frame_samples(args) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    prefix, K, dc, index, n_classes = args
-    try:
-        rgb, depth = read_rgbd(prefix)
-        inst = frame_instances(prefix, n_classes)
-    except (UserError, OSError, ValueError):
-        return None
+def _depth_samples(rgb: np.ndarray, depth: np.ndarray, inst, K, dc: DetectorConfig, index: int):
+    """The samples of one frame's depth: its segments, labelled, and its instances' own masks."""
     seg = frame_segments(depth, K, dc, index)
     gt = inst.masks.reshape(len(inst.masks), -1).sum(1) >= MIN_GT_PIXELS if len(inst.masks) else np.zeros(0, bool)
     masks = np.concatenate([seg.masks, inst.masks[gt]])
@@ -115,10 +113,27 @@ def _frame_samples(args) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     return x.images.astype(np.float16), x.geometry, labels
 
 
-def collect(sources: list[FrameSource], dc: DetectorConfig, workers: int = 0, progress: bool = True) -> Samples:
-    """The training samples of every frame of ``sources`` (see the module doc)."""
-    jobs = [(str(s.root / p), s.K, dc, i, len(s.categories)) for s in {id(s): s for s in sources}.values()
-            for i, p in enumerate(s.prefixes)]
+def _frame_samples(args) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    prefix, K, dc, index, n_classes, noise, name = args
+    try:
+        rgb, depth = read_rgbd(prefix)
+        inst = frame_instances(prefix, n_classes)
+    except (UserError, OSError, ValueError):
+        return None
+    out = _depth_samples(rgb, depth, inst, K, dc, index)
+    if noise is not None and frame_generator(dc.seed, "detector " + name).random() < dc.sensor:
+        noisy = sensor_depth(rgb, depth, read_mask(prefix + "_mask.png"), K[0], noise, dc.seed, name)
+        more = _depth_samples(rgb, noisy, inst, K, dc, index)
+        out = tuple(np.concatenate([a, b]) for a, b in zip(out, more))
+    return out
+
+
+def collect(sources: list[FrameSource], dc: DetectorConfig, workers: int = 0, progress: bool = True,
+            noise=None) -> Samples:
+    """The training samples of every frame of ``sources`` (see the module doc); with ``noise`` (a datagen
+    NoiseConfig) and ``dc.sensor`` > 0, that share of the rendered frames gives the samples of its sensor copy too."""
+    jobs = [(str(s.root / p), s.K, dc, i, len(s.categories), noise if dc.sensor > 0 and takes_sensor(s) else None, p)
+            for s in {id(s): s for s in sources}.values() for i, p in enumerate(s.prefixes)]
     if not jobs:
         raise UserError("the detector has no training frames")
     bar = tqdm(total=len(jobs), desc="detector samples", unit="frame", disable=not progress, leave=False)
@@ -203,7 +218,7 @@ def train_depth_detector(cfg: PipelineConfig, run_dir: str | Path, sources: list
             raise UserError(f"detector training: {len(missing)} frames of {s.name} lack a depth image, first "
                             f"{s.root / missing[0]}_depth.png (detector.kind depth needs _depth.png)")
     t0 = time.perf_counter()
-    data = collect(sources, dc, workers=dc.workers, progress=progress)
+    data = collect(sources, dc, workers=dc.workers, progress=progress, noise=cfg.data.noise)
     collect_s = time.perf_counter() - t0
     if progress:
         counts = np.bincount(data.labels, minlength=num_classes)

@@ -49,6 +49,26 @@ def test_segments_of_rendered_frames_cover_the_objects(tiny_world):
     assert total >= 20 and found / total >= 0.9, (found, total)
 
 
+def test_sensor_copies_add_the_samples_of_each_frames_noisy_depth(tiny_world):
+    import dataclasses
+
+    from pipelines.data.sources import train_sources
+    from pipelines.detection.depth_detector import collect
+
+    cfg = _cfg(tiny_world, sensor=1.0)
+    sources = train_sources(cfg)
+    plain = collect(sources, dataclasses.replace(cfg.detector, sensor=0.0), progress=False, noise=cfg.data.noise)
+    both = collect(sources, cfg.detector, progress=False, noise=cfg.data.noise)
+    again = collect(sources, cfg.detector, progress=False, noise=cfg.data.noise)
+    np.testing.assert_array_equal(both.images, again.images)  # the sensor's draw is keyed, not global
+    n_gt = lambda d: int((d.labels > 0).sum())  # noqa: E731
+    assert 1.6 * n_gt(plain) <= n_gt(both) <= 2 * n_gt(plain)  # each frame's instances again (64 px or more)
+    assert len(both.labels) > 1.5 * len(plain.labels)
+    seen = {x.tobytes() for x in plain.images}
+    new = [x for x in both.images if x.tobytes() not in seen]  # the crops of the noisy depth
+    assert len(new) >= 0.8 * len(plain.labels)
+
+
 def test_trains_by_steps_and_writes_detections_and_coco_ap(depth_run, tmp_path):
     from pipelines.data.frames import detections_path, read_detections
     from pipelines.run import _eval_source, run_detector
