@@ -210,6 +210,9 @@ class TrainConfig:
     # (the NOCS protocol scores it as symmetric; SPD and the paper train it as seen)
     hidden_mugs_symmetric: bool = False
     sensor: SensorAugment = field(default_factory=SensorAugment)
+    # the probability that a sample's crop shows a dead-leaves image around its object in place of its scene
+    # (pipelines/data/backdrop.py): the look of an object over another background than the training rooms'
+    backdrop: float = 0.0
     workers: int = 2
     threads: int = 0  # torch intra-op threads in the main process (0: torch's default)
     device: Literal["auto", "cpu", "cuda"] = "auto"  # auto: CUDA when available
@@ -234,6 +237,8 @@ class TrainConfig:
                              ">= 0")
         if not 0 < self.final_lr_ratio <= 1:
             raise ValueError(f"train.final_lr_ratio must be in (0, 1], got {self.final_lr_ratio}")
+        if not 0 <= self.backdrop <= 1:
+            raise ValueError(f"train.backdrop must be in [0, 1], got {self.backdrop}")
         if not (self.lr > 0 and 0 < self.lr_gamma <= 1 and self.weight_decay >= 0):
             raise ValueError("train.lr must be > 0, train.lr_gamma in (0, 1], train.weight_decay >= 0")
 

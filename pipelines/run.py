@@ -130,6 +130,8 @@ def _train_dict(cfg: PipelineConfig) -> dict:
     out = to_dict(cfg.train)
     if cfg.train.sensor.depth == 0 and cfg.train.sensor.colour == 0:
         out.pop("sensor")
+    if cfg.train.backdrop == 0:
+        out.pop("backdrop")
     return out
 
 

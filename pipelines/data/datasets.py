@@ -41,12 +41,13 @@ class TrainDataset(torch.utils.data.Dataset):
     sensor: a ``config.SensorAugment`` (None: none), and noise the datagen NoiseConfig its depth draws use: a
     sample of a rendered frame takes the frame's sensor depth with probability ``sensor.depth`` (the cache's
     copy, or ``sensor.sensor_frame`` made here, the same), a real camera's colour with ``sensor.colour``.
+    backdrop: the probability of a dead-leaves image around the object (``backdrop.swap_backdrop``).
     """
 
     def __init__(self, sources: list[FrameSource], priors: np.ndarray, img_size: int = 256, n_pts: int = 1024,
                  augment: bool = True, seed: int = 0, length: int | None = None, cache=None,
                  category_weights: tuple[float, ...] | None = None, hidden_mugs_symmetric: bool = False,
-                 sensor=None, noise=None):
+                 sensor=None, noise=None, backdrop: float = 0.0):
         if not sources:
             raise UserError("no training sources")
         cats = sources[0].categories
@@ -71,6 +72,9 @@ class TrainDataset(torch.utils.data.Dataset):
         if self.p_depth > 0 and cache is not None and not cache.info.get("sensor"):
             raise ValueError("the instance cache holds no sensor depth (build it with the noise parameters)")
         self.noise = noise
+        if not 0 <= backdrop <= 1:
+            raise ValueError(f"backdrop must be a probability, got {backdrop}")
+        self.backdrop = backdrop
         self.length = length or len(self.items)
         self.cache = cache
         if cache is not None:
@@ -108,7 +112,7 @@ class TrainDataset(torch.utils.data.Dataset):
                     if int(idx) in stored:
                         inst = self.cache.instance(stored[int(idx)], sensor=self._sensor(source, rng))
                         return instance_sample(inst, source, self.priors, self.n_pts, rng, self.augment,
-                                               self.hidden_mugs_symmetric, self.p_colour)
+                                               self.hidden_mugs_symmetric, self.p_colour, self.backdrop)
                 return None
             frame = read_frame(str(source.root / prefix), self.n_classes)
             cats = {} if self.category_weights is None else \
@@ -122,7 +126,7 @@ class TrainDataset(torch.utils.data.Dataset):
                     noisy = sensor_frame(frame, source.K[0], self.noise, self.seed, prefix)
                     inst = decode_instance(noisy, int(idx), self.img_size, frame.coord_bgr) or inst
                 return instance_sample(inst, source, self.priors, self.n_pts, rng, self.augment,
-                                       self.hidden_mugs_symmetric, self.p_colour)
+                                       self.hidden_mugs_symmetric, self.p_colour, self.backdrop)
         except (UserError, OSError, ValueError, KeyError, pickle.UnpicklingError, EOFError):
             return None
         return None

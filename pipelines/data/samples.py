@@ -28,6 +28,7 @@ import numpy as np
 from common.errors import UserError
 from datagen.labels import to_mug_frame
 from datagen.nocs_io import decode_coord
+from pipelines.data.backdrop import object_mask, swap_backdrop
 from pipelines.data.frames import Frame, FrameSource
 from pipelines.data.frayed import frayed_edge
 from pipelines.data.sensor import camera_colour
@@ -166,12 +167,13 @@ def crop_instance(rgb: np.ndarray, depth: np.ndarray, inst_mask: np.ndarray, bbo
 
 
 def crop_sample(crop: Crop, K: tuple[float, float, float, float], n_pts: int, rng: np.random.Generator | None,
-                augment: bool, colour: float = 0.0) -> dict[str, np.ndarray]:
+                augment: bool, colour: float = 0.0, backdrop: float = 0.0) -> dict[str, np.ndarray]:
     """The network inputs drawn from a crop: rgb (3, S, S) normalised, points (N, 3) metres, choose (N,)
     into the resized crop, raw_choose (N,) into the window, sel (N,) positions into ``crop.pixels``, window.
 
     As SPD: a random subset of n_pts valid pixels (wrap-padded if fewer), then colour jitter of the
-    resized crop (training); with probability ``colour`` (training) a real camera's colour effects after it
+    resized crop (training); with probability ``backdrop`` (training) a dead-leaves image around the object
+    (``backdrop.swap_backdrop``), then with probability ``colour`` a real camera's colour effects
     (``sensor.camera_colour``).
     """
     sel = _subset(len(crop.pixels), n_pts, rng)
@@ -184,6 +186,8 @@ def crop_sample(crop: Crop, K: tuple[float, float, float, float], n_pts: int, rn
     z = crop.depth[sel].astype(np.float32) / 1000.0
     points = np.stack([(cols - cx) * z / fx, (rows - cy) * z / fy, z], axis=1).astype(np.float32)  # (N, 3)
     img = color_jitter(crop.rgb, rng) if augment else crop.rgb
+    if augment and backdrop > 0 and rng.random() < backdrop:
+        img = swap_backdrop(img, object_mask(crop.pixels, side, img_size), rng)
     if augment and colour > 0 and rng.random() < colour:
         img = camera_colour(img, rng)
     img = ((img.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)  # (3, S, S)
@@ -251,10 +255,12 @@ def decode_instance(frame: Frame, idx: int, img_size: int, coord_bgr: np.ndarray
 
 def instance_sample(inst: Instance, source: FrameSource, priors: np.ndarray, n_pts: int,
                     rng: np.random.Generator | None, augment: bool,
-                    hidden_mugs_symmetric: bool = False, colour: float = 0.0) -> dict[str, np.ndarray]:
-    """SPD's training / evaluation sample drawn from a decoded instance (see the module docstring); ``colour``:
-    the probability of a real camera's colour effects (training)."""
-    smp = crop_sample(inst.crop, source.K, n_pts, rng, augment, colour)
+                    hidden_mugs_symmetric: bool = False, colour: float = 0.0,
+                    backdrop: float = 0.0) -> dict[str, np.ndarray]:
+    """SPD's training / evaluation sample drawn from a decoded instance (see the module docstring); ``colour``
+    and ``backdrop``: the probabilities of a real camera's colour effects and of another scene around the
+    object (training)."""
+    smp = crop_sample(inst.crop, source.K, n_pts, rng, augment, colour, backdrop)
     smp.pop("window")
     sel = smp.pop("sel")
     coord = inst.coord[sel]

@@ -125,7 +125,8 @@ def train(cfg: PipelineConfig, run_dir: str | Path, priors: np.ndarray, resume: 
             cache = ensure_cache(sources, cfg.model.img_size, tc.cache_dir, build_it=False, sensor=draw)
     ds = TrainDataset(sources, priors, cfg.model.img_size, cfg.model.n_pts, augment=True, seed=tc.seed,
                       length=length, cache=cache, category_weights=tc.category_weights.as_tuple(cfg.categories.names),
-                      hidden_mugs_symmetric=tc.hidden_mugs_symmetric, sensor=tc.sensor, noise=cfg.data.noise)
+                      hidden_mugs_symmetric=tc.hidden_mugs_symmetric, sensor=tc.sensor, noise=cfg.data.noise,
+                      backdrop=tc.backdrop)
     # The budget covers earlier invocations too (their epochs' step time, from the checkpoint), so
     # a resumed run stops where an uninterrupted one would, give or take their validation time.
     spent_min = history_minutes(history)

@@ -63,8 +63,9 @@ def test_sensor_samples_from_the_cache_equal_the_ones_made_from_the_files(tiny_w
     cache = ensure_cache(sources, 32, tmp_path / "cache", progress=False, sensor=draw)
     assert cache.info["sensor"] and cache.folder.name != f"instances-{cache_key(sources, 32)}"
     sensor = SensorAugment(depth=0.5, colour=0.5)
-    plain = TrainDataset(sources, priors, 32, 64, seed=3, length=40, sensor=sensor, noise=draw.noise)
-    cached = TrainDataset(sources, priors, 32, 64, seed=3, length=40, cache=cache, sensor=sensor, noise=draw.noise)
+    plain = TrainDataset(sources, priors, 32, 64, seed=3, length=40, sensor=sensor, noise=draw.noise, backdrop=0.5)
+    cached = TrainDataset(sources, priors, 32, 64, seed=3, length=40, cache=cache, sensor=sensor, noise=draw.noise,
+                          backdrop=0.5)
     clean = TrainDataset(sources, priors, 32, 64, seed=3, length=40, cache=cache)
     differ = 0
     for i in range(40):

@@ -96,3 +96,20 @@ def test_the_frayed_edge_is_the_boundary_whose_depth_lies_off_the_object():
     assert not frayed_edge(depth, mask).any(), "exact depth: nothing frayed"
     with pytest.raises(ValueError, match="same"):
         frayed_edge(depth, mask[:10])
+
+
+def test_a_backdrop_replaces_the_scene_around_the_object_and_keeps_the_object():
+    from pipelines.data.backdrop import dead_leaves, object_mask, swap_backdrop
+
+    a = dead_leaves(64, np.random.default_rng(0))
+    assert a.shape == (64, 64, 3) and a.dtype == np.uint8 and len(np.unique(a.reshape(-1, 3), axis=0)) > 10
+    assert np.array_equal(a, dead_leaves(64, np.random.default_rng(0)))
+    side = 128  # a window of 128 px resized to 64: the object's valid pixels are a 40 x 40 square in it
+    rows, cols = np.mgrid[30:70, 50:90]
+    inside = object_mask((rows * side + cols).ravel(), side, 64)
+    assert inside[15:35, 25:45].all() and not inside[:10].any() and inside.sum() <= 22 * 22
+    rgb = np.full((64, 64, 3), 77, np.uint8)
+    out = swap_backdrop(rgb, inside, np.random.default_rng(1))
+    assert np.array_equal(out[inside], rgb[inside]) and (out[~inside] != 77).any(axis=1).mean() > 0.9
+    with pytest.raises(ValueError, match="inside"):
+        swap_backdrop(rgb, inside[:10], np.random.default_rng(1))
