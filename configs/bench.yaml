@@ -37,7 +37,7 @@ detector:
   workers: 2
   min_score: 0.5
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
-       refine: true, refine_span_deg: {laptop: 90}}
+       refine: true, refine_span_deg: {laptop: 90}, reject_frayed: true}
 data:
   meshes: data/bench-meshes
   seed: 1

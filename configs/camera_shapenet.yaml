@@ -42,7 +42,7 @@ detector:
 # and ICP against the observed points, about the support plane's normal for the upright categories
 # (eval.refine_support, on by default); the laptop's search within a quarter turn (docs/recipes.md)
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
-       refine: true, refine_span_deg: {laptop: 90}}
+       refine: true, refine_span_deg: {laptop: 90}, reject_frayed: true}
 data:
   meshes: data/meshes_shapenet # the library of these instances: never the procedural one (one source a name)
   seed: 0

@@ -36,9 +36,10 @@ detector:
   min_score: 0.5              # detections below it do not reach the pose network
 # scale_check: Umeyama's scale checked against the depth, within the training sizes; refine: a heading search
 # and ICP against the observed points, about the support plane's normal for the upright categories
-# (eval.refine_support, on by default); the laptop's search within a quarter turn (docs/recipes.md)
+# (eval.refine_support, on by default); the laptop's search within a quarter turn; reject_frayed: the masks'
+# frayed edges (depth the sensor took from behind the object) left out of the pose network's points (docs/recipes.md)
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
-       refine: true, refine_span_deg: {laptop: 90}}
+       refine: true, refine_span_deg: {laptop: 90}, reject_frayed: true}
 data:
   meshes: data/meshes          # datagen meshes --out data/meshes (train and val instances)
   seed: 0
