@@ -144,7 +144,8 @@ def heading_hypotheses(est: PoseEstimate, points: np.ndarray, model: np.ndarray,
                        span_deg: float = 180.0, centre: bool = CENTRE) -> Hypotheses | None:
     """The start rotations of ``est`` (module docstring: ``headings`` about its up axis, those within
     ``span_deg`` of its own), each refined by ICP against the observed ``points`` (N, 3) with the scale kept,
-    and their costs. ``model`` (Nc, 3): the reconstructed model. ``trim`` < 1: each ICP step fits only that
+    and their costs (with ``centre``, every heading twice: the estimate's translation, then centred).
+    ``model`` (Nc, 3): the reconstructed model. ``trim`` < 1: each ICP step fits only that
     fraction of the pairs, the nearest (measured worse, kept for the benchmark). None for a failed estimate or
     fewer than MIN_POINTS distinct finite points."""
     points = np.asarray(points, dtype=np.float64)
@@ -282,7 +283,8 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
     degrees (``spans``; None: 180). Failed estimates and those with fewer than MIN_POINTS distinct finite points
     come back as they are; scale and size are kept. ``ups``: per instance None or an up axis (3,) in the camera
     frame (its support's normal, ``pipelines.pose.support``): the instance's starts then turn about that axis,
-    from the estimate turned onto it, in place of the estimate's own.
+    from the estimate turned onto it, in place of the estimate's own. ``centre``: each heading starts twice,
+    from the estimate's translation and from it centred (module docstring, "Starts").
 
     Coarse to fine: an instance with more than ``keep`` starts fits every start to ``coarse_points`` of its
     observed points (evenly strided through them) for ``coarse_iterations`` steps; the ``keep`` of least cost
