@@ -55,7 +55,8 @@ def fill_small_holes(depth: np.ndarray, max_pixels: int) -> np.ndarray:
     small = np.zeros(n, bool)
     small[1:] = stats[1:, cv2.CC_STAT_AREA] <= max_pixels
     todo = small[lab] & holes  # (H, W) the pixels to fill
-    out = depth.astype(np.float32).copy()
+    padded = np.pad(depth.astype(np.float32), 1)  # (H + 2, W + 2), filled in place ring by ring
+    out = padded[1:-1, 1:-1]  # (H, W) a view of it
     dy, dx = np.divmod(np.arange(9), 3)  # the 3 x 3 neighbourhood's offsets into the padded map
     kernel = np.ones((3, 3), np.uint8)
     while todo.any():
@@ -63,12 +64,12 @@ def fill_small_holes(depth: np.ndarray, max_pixels: int) -> np.ndarray:
         if not ring.any():
             break
         ys, xs = np.nonzero(ring)
-        near = np.pad(out, 1)[ys[:, None] + dy, xs[:, None] + dx]  # (R, 9), 0 where there is no depth yet
+        near = padded[ys[:, None] + dy, xs[:, None] + dx]  # (R, 9), 0 where there is no depth yet
         near = np.sort(np.where(near > 0, near, np.inf), axis=1)  # the filled ones first
         count = (near < np.inf).sum(1)
         out[ys, xs] = near[np.arange(len(ys)), count // 2]
         todo &= ~ring
-    return out
+    return out.copy()
 
 
 class Plane:
