@@ -65,6 +65,7 @@ LOG_FIELDS = ("epoch", "loss", "accuracy", "lr", "steps", "seconds", "samples_pe
 MATCH_IOU = 0.5
 MIN_GT_PIXELS = 64
 MIN_SCORE = 0.05
+UNION_MARGIN = 0.1  # a union ranks before its detected part when it scores the part's class within this of it
 NO_PLANE_P = 0.25  # training samples shown as composites: no support plane, no depth and another colour around them
 
 
@@ -321,9 +322,10 @@ class DepthDetector:
         x = segment_inputs(rgb, depth, K, seg.masks, seg.plane, self.dc.crop)
         logits = self.net(torch.from_numpy(x.images).to(self.device), torch.from_numpy(x.geometry).to(self.device))
         probs = logits.float().softmax(1)[:, 1:].cpu().numpy()  # (N, K)
+        rank = union_ranks(probs, seg.n_single, seg.pairs, self.dc.min_score)
         seg_i, cls = np.nonzero(probs >= MIN_SCORE)
         scores = probs[seg_i, cls]
-        order = np.argsort(-scores, kind="stable")
+        order = np.argsort(-rank[seg_i, cls], kind="stable")
         seg_i, cls, scores = seg_i[order], cls[order], scores[order]
         keep = suppress_contained(seg.masks, seg_i, cls)[: self.dc.max_detections]
         seg_i, cls, scores = seg_i[keep], cls[keep], scores[keep]
@@ -332,6 +334,29 @@ class DepthDetector:
         masks = seg.masks[seg_i]
         return FrameDetections(prefix, masks_to_boxes(masks).astype(np.float64), (cls + 1).astype(np.int64),
                                scores.astype(np.float32), masks)
+
+
+def union_ranks(probs: np.ndarray, n_single: int, pairs: np.ndarray | None, min_score: float,
+                margin: float = UNION_MARGIN) -> np.ndarray:
+    """The order of the proposals' class scores ``probs`` (N, K), segments then unions: (N, K), their scores
+    except that a union of a part and a fragment that is no object (none of its scores reaches ``min_score``) ranks
+    just before the part, in the union's class, where it scores that class at least ``min_score`` and within
+    ``margin`` of the part. An object that depth edges cut into two segments (a mug's handle, a laptop's lid) is
+    then detected whole rather than as its larger part; ``suppress_contained`` drops the part."""
+    rank = probs.astype(np.float64)
+    if pairs is None or not len(pairs):
+        return rank
+    if probs.ndim != 2 or pairs.shape != (len(probs) - n_single, 2):
+        raise ValueError(f"union ranks: expected probs (N, K) and pairs (N - {n_single}, 2), got {probs.shape} "
+                         f"and {pairs.shape}")
+    objects = probs[:n_single].max(1) >= min_score  # (n_single,) segments that are an object themselves
+    for u, pair in enumerate(pairs):
+        row = n_single + u
+        c = int(probs[row].argmax())
+        for part, other in (pair, pair[::-1]):
+            if not objects[other] and probs[row, c] >= min_score and probs[row, c] >= probs[part, c] - margin:
+                rank[row, c] = max(rank[row, c], probs[part, c] + 1e-3)
+    return rank
 
 
 def suppress_contained(masks: np.ndarray, seg_i: np.ndarray, cls: np.ndarray, overlap: float = 0.5) -> np.ndarray:

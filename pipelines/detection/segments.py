@@ -91,6 +91,7 @@ class Segments:
     masks: np.ndarray  # (N, H, W) bool: the segments, largest first, then the unions of touching pairs
     plane: Plane | None  # the support, or None where none was found
     n_single: int = 0  # masks[:n_single] are segments, masks[n_single:] unions
+    pairs: np.ndarray | None = None  # (N - n_single, 2) int64: the two segments of each union (None: no unions)
 
 
 def back_project(depth: np.ndarray, K: tuple[float, float, float, float]) -> np.ndarray:
@@ -207,13 +208,14 @@ def depth_segments(depth: np.ndarray, K: tuple[float, float, float, float], para
         best[take], give[take] = dz[take], nl[take]
     lab = np.where(cut & (give > 0), give, lab)
     masks = np.stack([lab == k for k in range(1, len(keep) + 1)]) if keep else np.zeros((0, H, W), bool)
-    unions = touching_unions(masks, depth, p.merge_step, p.max_unions) if p.merge_step > 0 else masks[:0]
-    return Segments(np.concatenate([masks, unions]), plane, len(masks))
+    pairs = touching_pairs(masks, depth, p.merge_step, p.max_unions) if p.merge_step > 0 else np.zeros((0, 2), np.int64)
+    unions = masks[pairs[:, 0]] | masks[pairs[:, 1]]  # (U, H, W)
+    return Segments(np.concatenate([masks, unions]), plane, len(masks), pairs)
 
 
-def touching_unions(masks: np.ndarray, depth: np.ndarray, max_step: float, max_unions: int) -> np.ndarray:
-    """(U, H, W) unions of the pairs of masks (N, H, W) that touch (within 2 px) with a median depth step of at
-    most ``max_step`` metres across their common border, the longest borders first."""
+def touching_pairs(masks: np.ndarray, depth: np.ndarray, max_step: float, max_unions: int) -> np.ndarray:
+    """(U, 2) int64: the pairs (i < j) of masks (N, H, W) that touch (within 2 px) with a median depth step of at
+    most ``max_step`` metres across their common border, the longest borders first, at most ``max_unions``."""
     kernel = np.ones((5, 5), np.uint8)
     grown = [cv2.dilate(m.astype(np.uint8), kernel).astype(bool) for m in masks]
     pairs = []
@@ -226,5 +228,4 @@ def touching_unions(masks: np.ndarray, depth: np.ndarray, max_step: float, max_u
             if abs(float(np.median(za)) - float(np.median(zb))) <= max_step:
                 pairs.append((-(len(za) + len(zb)), i, j))
     pairs.sort()
-    out = [masks[i] | masks[j] for _, i, j in pairs[:max_unions]]
-    return np.stack(out) if out else np.zeros((0, *depth.shape), bool)
+    return np.array([(i, j) for _, i, j in pairs[:max_unions]], np.int64).reshape(-1, 2)
