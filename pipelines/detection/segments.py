@@ -27,7 +27,9 @@ Method (a table-top segmentation, as robots segment unseen objects on a support)
 5. Unions: two segments that touch in the image, with a depth step of at most ``merge_step``
    between them along their common border, also give their union as a proposal. One object that
    its own parts hide in places (an open laptop: its base in front of the lid's hinge) is then one
-   proposal too; the classifier calls a union of two objects background.
+   proposal too; the classifier calls a union of two objects background. A fragment (at most
+   ``fragment_ratio`` of the other's pixels) may lie up to ``fragment_step`` behind or before it: a mug's
+   handle that shows beside its body from behind is a segment of its own, several centimetres deeper.
 
 Each segment is one proposal; a classifier on its crop (classifier.py) says which category it is,
 or background (distractors, room clutter, merged or broken segments).
@@ -208,15 +210,19 @@ def depth_segments(depth: np.ndarray, K: tuple[float, float, float, float], para
         best[take], give[take] = dz[take], nl[take]
     lab = np.where(cut & (give > 0), give, lab)
     masks = np.stack([lab == k for k in range(1, len(keep) + 1)]) if keep else np.zeros((0, H, W), bool)
-    pairs = touching_pairs(masks, depth, p.merge_step, p.max_unions) if p.merge_step > 0 else np.zeros((0, 2), np.int64)
+    pairs = touching_pairs(masks, depth, p.merge_step, p.max_unions, p.fragment_step, p.fragment_ratio) \
+        if p.merge_step > 0 else np.zeros((0, 2), np.int64)
     unions = masks[pairs[:, 0]] | masks[pairs[:, 1]]  # (U, H, W)
     return Segments(np.concatenate([masks, unions]), plane, len(masks), pairs)
 
 
-def touching_pairs(masks: np.ndarray, depth: np.ndarray, max_step: float, max_unions: int) -> np.ndarray:
+def touching_pairs(masks: np.ndarray, depth: np.ndarray, max_step: float, max_unions: int,
+                   fragment_step: float = 0.0, fragment_ratio: float = 0.0) -> np.ndarray:
     """(U, 2) int64: the pairs (i < j) of masks (N, H, W) that touch (within 2 px) with a median depth step of at
-    most ``max_step`` metres across their common border, the longest borders first, at most ``max_unions``."""
+    most ``max_step`` metres across their common border, or of ``fragment_step`` where the smaller has at most
+    ``fragment_ratio`` of the larger's pixels; the longest borders first, at most ``max_unions``."""
     kernel = np.ones((5, 5), np.uint8)
+    area = masks.reshape(len(masks), -1).sum(1)
     grown = [cv2.dilate(m.astype(np.uint8), kernel).astype(bool) for m in masks]
     pairs = []
     for i in range(len(masks)):
@@ -225,7 +231,10 @@ def touching_pairs(masks: np.ndarray, depth: np.ndarray, max_step: float, max_un
             za, zb = depth[a & (depth > 0)], depth[b & (depth > 0)]
             if len(za) < 5 or len(zb) < 5:
                 continue
-            if abs(float(np.median(za)) - float(np.median(zb))) <= max_step:
+            step = max_step
+            if min(area[i], area[j]) <= fragment_ratio * max(area[i], area[j]):
+                step = max(step, fragment_step)
+            if abs(float(np.median(za)) - float(np.median(zb))) <= step:
                 pairs.append((-(len(za) + len(zb)), i, j))
     pairs.sort()
     return np.array([(i, j) for _, i, j in pairs[:max_unions]], np.int64).reshape(-1, 2)

@@ -205,7 +205,7 @@ def test_touching_segments_with_a_small_step_also_give_their_union():
     lid[60:120, 80:240] = True
     depth[base], depth[lid] = 0.60, 0.62
     seg = depth_segments(depth, K, SegmentConfig(), np.random.default_rng(0))
-    assert seg.n_single == 2 and len(seg.masks) == 3
+    assert seg.n_single == 2 and len(seg.masks) == 3 and seg.pairs.tolist() == [[0, 1]]
     assert (seg.masks[2] == (base | lid)).mean() > 0.99
     depth[lid] = 0.70
     seg = depth_segments(depth, K, SegmentConfig(), np.random.default_rng(0))
@@ -269,3 +269,31 @@ def test_a_plane_that_reaches_fewer_borders_than_asked_is_no_support():
     assert borders_reached(np.ones((10, 10), bool), grid.reshape(-1)) == 3
     with pytest.raises(ValueError, match="plane_borders must be in"):
         SegmentConfig(plane_borders=5)
+
+
+def test_a_union_with_a_fragment_that_is_no_object_ranks_before_its_part():
+    """Segments: a mug's body (0), its handle cut off by depth edges (1), a bowl (2); unions (3) = body + handle,
+    (4) = body + bowl. Classes: 0 bottle ... 5 mug (0-based columns of the scores)."""
+    from pipelines.detection.depth_detector import suppress_contained, union_ranks
+
+    probs = np.zeros((5, 6))
+    probs[0, 5], probs[1, 0], probs[2, 1], probs[3, 5], probs[4, 5] = 0.99, 0.2, 0.97, 0.95, 0.98
+    pairs = np.array([[0, 1], [0, 2]])
+    rank = union_ranks(probs, 3, pairs, 0.5)
+    assert rank[3, 5] > rank[0, 5]  # the whole mug first: the handle alone is no object
+    assert rank[4, 5] == probs[4, 5]  # not with the bowl, an object of its own: the scores' order stays
+    assert (np.delete(rank, [3], 0) == np.delete(probs, [3], 0)).all()
+    masks = np.zeros((5, 8, 8), bool)
+    masks[0, :, :4], masks[1, :, 4:5], masks[2, :, 6:] = True, True, True
+    masks[3], masks[4] = masks[0] | masks[1], masks[0] | masks[2]
+    seg_i, cls = np.nonzero(probs >= 0.5)
+    order = np.argsort(-rank[seg_i, cls], kind="stable")
+    kept = suppress_contained(masks, seg_i[order], cls[order])
+    assert [int(seg_i[order][k]) for k in kept] == [3, 2]  # the whole mug and the bowl
+    by_score = np.argsort(-probs[seg_i, cls], kind="stable")
+    kept = suppress_contained(masks, seg_i[by_score], cls[by_score])
+    assert [int(seg_i[by_score][k]) for k in kept] == [0, 2]  # by score alone: the body without its handle
+    probs[3, 5] = 0.85  # the union scores the mug 0.14 below its body: the body stays first
+    assert union_ranks(probs, 3, pairs, 0.5)[3, 5] == 0.85
+    with pytest.raises(ValueError, match="pairs"):
+        union_ranks(probs, 2, pairs, 0.5)
