@@ -95,11 +95,13 @@ def _train_eval(cfg: PipelineConfig, run_dir: Path, workers: int, progress: bool
     done_path = run_dir / "train_done.json"
     chash = config_hash(to_dict(cfg.model) | {"train": _train_dict(cfg), "data": content_dict(cfg.data)})
     done = json.loads(done_path.read_text()) if done_path.is_file() else {}
-    if done.get("config_hash") == chash and (run_dir / "checkpoints" / "last.pt").is_file():
+    last = run_dir / "checkpoints" / "last.pt"
+    if done.get("config_hash") == chash and done.get("complete", True) and last.is_file():
         stage("train: complete, skipped")
     else:
         from pipelines.training.loop import train
 
+        done = _begin(done_path, done, chash, last, "train")
         stage(f"train: {cfg.model.rgb} + {cfg.model.point} ({cfg.model.variant}), {cfg.train.epochs} epochs, "
               f"precision {cfg.train.precision}")
         t0 = time.perf_counter()
@@ -109,8 +111,8 @@ def _train_eval(cfg: PipelineConfig, run_dir: Path, workers: int, progress: bool
         from pipelines.checkpoints import history_minutes, read_checkpoint
 
         epochs_min = history_minutes(read_checkpoint(res.checkpoint)["history"])
-        done = {"config_hash": chash, "epochs": res.epochs, "stopped_by_budget": res.stopped_by_budget,
-                "minutes": max(minutes, epochs_min)}
+        done = {"config_hash": chash, "complete": True, "epochs": res.epochs,
+                "stopped_by_budget": res.stopped_by_budget, "minutes": max(minutes, epochs_min)}
         atomic_write_text(done_path, json.dumps(done, indent=1) + "\n")
 
     if cfg.detector is not None:
@@ -122,6 +124,20 @@ def _train_eval(cfg: PipelineConfig, run_dir: Path, workers: int, progress: bool
     evaluate_run(cfg, run_dir, priors, priors_how, done, progress=progress)
     stage(f"done in {(time.perf_counter() - t_all) / 60:.1f} min: {run_dir / 'report.md'}")
     return run_dir
+
+
+def _begin(done_path: Path, done: dict, chash: str, checkpoint: Path, what: str) -> dict:
+    """Before a training of config ``chash`` starts or resumes: a checkpoint that another config trained to the
+    end (``done`` says so) is not resumed but kept beside, as ``<name>-<its hash>.pt``; the done file then names
+    this config, not complete, so that an interruption resumes this training and no other. Returns it."""
+    if done and done.get("config_hash") != chash and checkpoint.is_file():
+        kept = checkpoint.with_name(f"{checkpoint.stem}-{str(done.get('config_hash'))[:8]}{checkpoint.suffix}")
+        os.replace(checkpoint, kept)
+        stage(f"{what}: {checkpoint} was trained with another config; kept as {kept.name}, training anew")
+    if done.get("config_hash") != chash or done.get("complete", True):
+        done = {"config_hash": chash, "complete": False}
+        atomic_write_text(done_path, json.dumps(done, indent=1) + "\n")
+    return done
 
 
 def _train_dict(cfg: PipelineConfig) -> dict:
@@ -145,16 +161,17 @@ def ensure_detector(cfg: PipelineConfig, run_dir: Path, progress: bool = True) -
     chash = config_hash({"detector": trained, "data": content_dict(cfg.data),
                          "sources": [to_dict(s) for s in cfg.train.sources]})
     done = json.loads(done_path.read_text()) if done_path.is_file() else {}
-    if done.get("config_hash") == chash and checkpoint_path(run_dir).is_file():
+    if done.get("config_hash") == chash and done.get("complete", True) and checkpoint_path(run_dir).is_file():
         stage("detector: complete, skipped")
         return done
+    done = _begin(done_path, done, chash, checkpoint_path(run_dir), "detector")
     d = cfg.detector
     what = f"Mask R-CNN {d.backbone}-FPN at {d.width} x {d.height}" if d.kind == "maskrcnn" else \
         f"depth segments + RGB-D crop classifier ({d.crop} px)"
     stage(f"detector: {what}, " + (f"{d.time_budget_min:g} min budget" if d.time_budget_min else f"{d.epochs} epochs"))
     t0 = time.perf_counter()
     res = train_detector(cfg, run_dir, resume=True, progress=progress)
-    done = {"config_hash": chash, "epochs": res.epochs, "stopped_by_budget": res.stopped_by_budget,
+    done = {"config_hash": chash, "complete": True, "epochs": res.epochs, "stopped_by_budget": res.stopped_by_budget,
             "minutes": done.get("minutes", 0.0) + (time.perf_counter() - t0) / 60}
     atomic_write_text(done_path, json.dumps(done, indent=1) + "\n")
     return done

@@ -426,3 +426,25 @@ def test_train_eval_after_training_elsewhere_reports_the_checkpoints_minutes(tin
     run_train_eval(cfg_path, out=run, progress=False)
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["run"]["train_minutes"] >= seconds / 60 > 0
+
+
+def test_a_changed_training_config_trains_anew_and_keeps_the_old_checkpoint(tiny_world, tmp_path):
+    """A run folder trained to the end with one recipe is not resumed by another: that checkpoint is kept beside
+    and the new recipe trains from its first step (it would otherwise find the old one complete)."""
+    from pipelines.run import run_train_eval
+
+    quick = {"epochs": 1, "iters_per_epoch": 1, "batch_size": 2, "val_frames": 0}
+    first = write_config(tiny_world, model={"img_size": 32, "n_pts": 64}, detector=None, train=quick)
+    run = tmp_path / "run"
+    run_train_eval(first, out=run, progress=False)
+    old_hash = json.loads((run / "train_done.json").read_text())["config_hash"]
+    old = read_checkpoint(run / "checkpoints" / "last.pt")["model"]
+    second = write_config(tiny_world, model={"img_size": 32, "n_pts": 64}, detector=None, train={**quick, "lr": 0.01})
+    run_train_eval(second, out=run, progress=False)
+    done = json.loads((run / "train_done.json").read_text())
+    assert done["complete"] and done["config_hash"] != old_hash
+    kept = run / "checkpoints" / f"last-{old_hash[:8]}.pt"
+    new = read_checkpoint(run / "checkpoints" / "last.pt")
+    assert all(torch.equal(v, old[k]) for k, v in read_checkpoint(kept)["model"].items())
+    assert not all(torch.equal(v, old[k]) for k, v in new["model"].items())
+    assert load_pipeline_config(second).train.lr == new["config"]["train"]["lr"]
