@@ -263,6 +263,7 @@ class SegmentConfig:
     max_segments: int = 40  # per frame, the largest kept
     merge_step: float = 0.05  # m: touching segments with at most this depth step also give their union (0: none)
     max_unions: int = 20  # per frame, the pairs with the longest common border
+    touch_px: int = 4  # px: segments this near each other touch (a laptop's lid and base across its hinge)
     fragment_step: float = 0.15  # m: ... or at most this step where one has at most fragment_ratio of the other's
     fragment_ratio: float = 0.3  # pixels (a mug's handle beside its body, behind it; 0: no such unions)
 
@@ -279,6 +280,8 @@ class SegmentConfig:
             raise ValueError(f"{p}plane_borders must be in [0, 4], got {self.plane_borders}")
         if self.merge_step < 0 or self.max_unions < 0 or self.fragment_step < 0:
             raise ValueError(f"{p}merge_step, {p}fragment_step and {p}max_unions must be >= 0")
+        if self.touch_px < 1:
+            raise ValueError(f"{p}touch_px must be >= 1, got {self.touch_px}")
         if not 0 <= self.fragment_ratio <= 1:
             raise ValueError(f"{p}fragment_ratio must be in [0, 1], got {self.fragment_ratio}")
         if self.fill_holes < 0:

@@ -24,7 +24,7 @@ Method (a table-top segmentation, as robots segment unseen objects on a support)
    object and what it hides fall apart.
 4. Connected components (4-connected) of what is left with at least ``min_pixels`` pixels; the cut
    pixels are given back to the neighbouring segment of the nearest depth.
-5. Unions: two segments that touch in the image, with a depth step of at most ``merge_step``
+5. Unions: two segments that touch in the image (within ``touch_px``), with a depth step of at most ``merge_step``
    between them along their common border, also give their union as a proposal. One object that
    its own parts hide in places (an open laptop: its base in front of the lid's hinge) is then one
    proposal too; the classifier calls a union of two objects background. A fragment (at most
@@ -210,19 +210,19 @@ def depth_segments(depth: np.ndarray, K: tuple[float, float, float, float], para
         best[take], give[take] = dz[take], nl[take]
     lab = np.where(cut & (give > 0), give, lab)
     masks = np.stack([lab == k for k in range(1, len(keep) + 1)]) if keep else np.zeros((0, H, W), bool)
-    pairs = touching_pairs(masks, depth, p.merge_step, p.max_unions, p.fragment_step, p.fragment_ratio) \
+    pairs = touching_pairs(masks, depth, p.merge_step, p.max_unions, p.fragment_step, p.fragment_ratio, p.touch_px) \
         if p.merge_step > 0 else np.zeros((0, 2), np.int64)
     unions = masks[pairs[:, 0]] | masks[pairs[:, 1]]  # (U, H, W)
     return Segments(np.concatenate([masks, unions]), plane, len(masks), pairs)
 
 
 def touching_pairs(masks: np.ndarray, depth: np.ndarray, max_step: float, max_unions: int,
-                   fragment_step: float = 0.0, fragment_ratio: float = 0.0) -> np.ndarray:
-    """(U, 2) int64: the pairs (i < j) of masks (N, H, W) that touch (within 2 px) with a median depth step of at
-    most ``max_step`` metres across their common border, or of ``fragment_step`` where the smaller has at most
-    ``fragment_ratio`` of the larger's pixels; the longest borders first, at most ``max_unions``."""
-    kernel = np.ones((5, 5), np.uint8)
-    area = masks.reshape(len(masks), -1).sum(1)
+                   fragment_step: float = 0.0, fragment_ratio: float = 0.0, touch_px: int = 2) -> np.ndarray:
+    """(U, 2) int64: the pairs (i < j) of masks (N, H, W) that touch (within ``touch_px``) with a median depth step
+    of at most ``max_step`` metres across their common border, or of ``fragment_step`` where the smaller has at
+    most ``fragment_ratio`` of the larger's pixels; the longest borders first, at most ``max_unions``."""
+    kernel = np.ones((2 * touch_px + 1, 2 * touch_px + 1), np.uint8)
+    area = masks.sum((1, 2)) if len(masks) else np.zeros(0, np.int64)
     grown = [cv2.dilate(m.astype(np.uint8), kernel).astype(bool) for m in masks]
     pairs = []
     for i in range(len(masks)):

@@ -89,6 +89,7 @@ COARSE_POINTS = 64  # observed points every start is first fitted to ...
 COARSE_ITERATIONS = 8  # ... for this many ICP steps, ...
 KEEP = 3  # ... before the best few of an instance go on with every point
 CENTRE = True  # each start's translation centred on the observed points (``centred_starts``)
+HOLD_UP = True  # ICP of a start turned onto the support turns about the support's normal only (``axis_fit``)
 PAIR_GUARD = 1e-9  # NOCS units: a pair stands only where it wins by more than rounding
 
 
@@ -205,9 +206,35 @@ def kabsch_weighted(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np
     return R, mu_d - np.einsum("hij,hj->hi", R, mu_s)
 
 
+def axis_fit(src: np.ndarray, dst: np.ndarray, w: np.ndarray, R: np.ndarray, axis: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted fits dst ~ A R src + t of H padded point-set pairs where A turns about the unit ``axis`` (H, 3)
+    alone: src, dst (H, N, 3), weights w (H, N), the rotations R (H, 3, 3) to turn -> A R (H, 3, 3), t (H, 3).
+
+    With a = R src and b = dst about their weighted means, the turn by theta about u maximises
+    sum w (A a) . b = const + cos(theta) sum w a_perp . b + sin(theta) sum w (u x a) . b, so
+    theta = atan2(sum w (u x a) . b, sum w a_perp . b)."""
+    u = axis / np.linalg.norm(axis, axis=1, keepdims=True)  # (H, 3)
+    a = np.einsum("hij,hnj->hni", R, src)  # (H, N, 3)
+    ws = w.sum(1)[:, None]  # (H, 1)
+    mu_a, mu_b = (w[:, None] @ a)[:, 0] / ws, (w[:, None] @ dst)[:, 0] / ws  # (H, 3)
+    a, b = a - mu_a[:, None], dst - mu_b[:, None]
+    a_perp = a - np.einsum("hni,hi->hn", a, u)[..., None] * u[:, None]
+    cos_part = np.einsum("hn,hni,hni->h", w, a_perp, b)
+    sin_part = np.einsum("hn,hni,hni->h", w, np.cross(u[:, None], a), b)
+    theta = np.arctan2(sin_part, cos_part)
+    c, sn = np.cos(theta)[:, None, None], np.sin(theta)[:, None, None]
+    Kx = np.zeros((len(u), 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -u[:, 2], u[:, 1], -u[:, 0]
+    Kx = Kx - Kx.transpose(0, 2, 1)  # [u]x
+    A = c * np.eye(3) + sn * Kx + (1 - c) * np.einsum("hi,hj->hij", u, u)  # (H, 3, 3) Rodrigues
+    return A @ R, mu_b - np.einsum("hij,hj->hi", A, mu_a)
+
+
 class _Batch(NamedTuple):
     """The hypotheses of several instances stacked: instance index (H,), observed points padded (H, N, 3) with
-    their weights (H, N), scale (H,), rotation (H, 3, 3), translation (H, 3)."""
+    their weights (H, N), scale (H,), rotation (H, 3, 3), translation (H, 3), and the axis each may turn about
+    alone (H, 3) (zeros: any rotation)."""
 
     inst: np.ndarray
     P: np.ndarray
@@ -215,6 +242,7 @@ class _Batch(NamedTuple):
     s: np.ndarray
     R: np.ndarray
     t: np.ndarray
+    axis: np.ndarray
 
 
 def _icp(b: _Batch, trees: dict, models: np.ndarray, steps: np.ndarray) -> tuple[_Batch, np.ndarray]:
@@ -268,7 +296,13 @@ def _icp(b: _Batch, trees: dict, models: np.ndarray, steps: np.ndarray) -> tuple
             d[h[done]] = np.sqrt(((q[done] - paired[done]) ** 2).sum(-1)) * valid[h[done]]
         fit = ~done
         if fit.any():
-            R[h[fit]], t[h[fit]] = kabsch_weighted(b.s[h[fit], None, None] * paired[fit], b.P[h[fit]], b.w[h[fit]])
+            held = (b.axis[h] != 0).any(1)
+            free, hold = h[fit & ~held], h[fit & held]
+            if len(free):
+                R[free], t[free] = kabsch_weighted(b.s[free, None, None] * paired[fit & ~held], b.P[free], b.w[free])
+            if len(hold):
+                R[hold], t[hold] = axis_fit(b.s[hold, None, None] * paired[fit & held], b.P[hold], b.w[hold],
+                                            R[hold], b.axis[hold])
     return b._replace(R=R, t=t), d
 
 
@@ -277,14 +311,15 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
                  free_weight: float = FREE_WEIGHT, margin: float = MARGIN_M, cap: float = CAP,
                  coarse_points: int = COARSE_POINTS, coarse_iterations: int = COARSE_ITERATIONS,
                  keep: int = KEEP, ups: list[np.ndarray | None] | None = None,
-                 centre: bool = CENTRE) -> list[PoseEstimate]:
+                 centre: bool = CENTRE, hold_up: bool = HOLD_UP) -> list[PoseEstimate]:
     """The refined poses of the instances of one frame, fitted as one batch (module docstring): estimates (I,),
     their observed points (I of (N_i, 3)), reconstructed models (I, Nc, 3), each instance's search span in
     degrees (``spans``; None: 180). Failed estimates and those with fewer than MIN_POINTS distinct finite points
     come back as they are; scale and size are kept. ``ups``: per instance None or an up axis (3,) in the camera
     frame (its support's normal, ``pipelines.pose.support``): the instance's starts then turn about that axis,
-    from the estimate turned onto it, in place of the estimate's own. ``centre``: each heading starts twice,
-    from the estimate's translation and from it centred (module docstring, "Starts").
+    from the estimate turned onto it, in place of the estimate's own, and with ``hold_up`` ICP turns them about
+    that axis alone (``axis_fit``: the model's y axis stays on the support's normal). ``centre``: each heading
+    starts twice, from the estimate's translation and from it centred (module docstring, "Starts").
 
     Coarse to fine: an instance with more than ``keep`` starts fits every start to ``coarse_points`` of its
     observed points (evenly strided through them) for ``coarse_iterations`` steps; the ``keep`` of least cost
@@ -309,6 +344,7 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
                          f"got {spans}")
     turn = (np.arange(headings) * 360.0 / headings + 180.0) % 360.0 - 180.0  # (H,) degrees in [-180, 180)
     rows, sets = [], []  # (instance, estimate, starts (h, 3, 3)); its distinct points in input order
+    axes = np.zeros((len(ests), 3))  # per instance the axis its ICP turns about alone (zeros: none)
     for i, (est, pts) in enumerate(zip(ests, points)):
         pts = np.asarray(pts, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3:
@@ -324,6 +360,8 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
         starts = R0[None] @ turns
         if ups is not None and ups[i] is not None:  # the support's up axis in place of the network's
             starts = turned_onto(R0, ups[i])[None] @ turns
+            if hold_up:
+                axes[i] = np.asarray(ups[i], np.float64) / np.linalg.norm(ups[i])
         rows.append((i, est, starts))
         sets.append(pts[first])
     if not rows:
@@ -362,7 +400,8 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
     if coarse.any():  # every start on a subset, then the best few on every point
         c = np.nonzero(coarse)[0]
         P, w = padded(owner[c], np.minimum(full, coarse_points))
-        b, d = _icp(_Batch(inst[c], P, w, s[c], R[c], t[c]), trees, models, np.full(len(c), coarse_iterations))
+        b, d = _icp(_Batch(inst[c], P, w, s[c], R[c], t[c], axes[inst[c]]), trees, models,
+                    np.full(len(c), coarse_iterations))
         R[c], t[c] = b.R, b.t
         cost = np.full(len(owner), np.inf)
         cost[c] = costs(b, d)
@@ -372,7 +411,7 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
         sel = ~coarse | (rank < keep)
         owner, inst, s, R, t, steps = owner[sel], inst[sel], s[sel], R[sel], t[sel], steps[sel]
     P, w = padded(owner, full)
-    b, d = _icp(_Batch(inst, P, w, s, R, t), trees, models, steps)
+    b, d = _icp(_Batch(inst, P, w, s, R, t, axes[inst]), trees, models, steps)
     cost = costs(b, d)
     out = list(ests)
     for r, (i, est, _) in enumerate(rows):

@@ -130,6 +130,8 @@ def test_without_a_support_every_valid_pixel_is_foreground():
     seg = depth_segments(depth, K, SegmentConfig(), np.random.default_rng(0))
     assert seg.plane is None and len(seg.masks) == 2
     assert seg.masks.sum() == 50 * 70 + 50 * 60
+    empty = depth_segments(np.zeros((H, W), np.float32), K, SegmentConfig(), np.random.default_rng(0))
+    assert empty.masks.shape == (0, H, W) and empty.pairs.shape == (0, 2)  # no reading at all: no proposal
 
 
 def test_small_segments_are_dropped():

@@ -241,7 +241,7 @@ def test_icp_keeps_a_pair_only_where_it_must_stand() -> None:
     w[::2, 100:] = 0.0  # padding
     P[w == 0] = 0.0
     turn = np.stack([y_rotations(12)[k] for k in rng.integers(0, 12, H)])  # starts up to half a turn off
-    b = _Batch(inst, P, w, s, R_true @ turn, t_true + rng.normal(0, 0.01, (H, 3)))
+    b = _Batch(inst, P, w, s, R_true @ turn, t_true + rng.normal(0, 0.01, (H, 3)), np.zeros((H, 3)))
     steps = np.array([0, 1, 3, 8, 25, 25, 40, 40, 40])
     trees = {i: cKDTree(models[i]) for i in range(3)}
     got, d = _icp(b, trees, models, steps)
@@ -267,3 +267,47 @@ def test_centred_starts_put_the_camera_facing_half_on_the_points_centroid() -> N
     near = t - 0.03 * t / np.linalg.norm(t)
     back = centred_starts(R[None], near[None], np.array([s]), model[None], seen.mean(0)[None])[0]
     assert np.linalg.norm(back - t) < 0.01 < np.linalg.norm(near - t)
+
+
+def _turn_about(u: np.ndarray, theta: float) -> np.ndarray:
+    u = u / np.linalg.norm(u)
+    K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * K @ K
+
+
+def test_axis_fit_turns_about_the_axis_alone_and_finds_the_least_squares_turn():
+    """Against a loop over a fine grid of turns (each with its optimal translation, the weighted means'
+    difference); noise-free pairs give back the true turn and translation exactly."""
+    from pipelines.pose.refine import axis_fit
+    from pipelines.pose.support import turned_onto
+
+    rng = np.random.default_rng(7)
+    H, N = 4, 50
+    u = rng.normal(size=(H, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    Q = np.linalg.qr(rng.normal(size=(H, 3, 3)))[0]
+    Q[:, :, 0] *= np.sign(np.linalg.det(Q))[:, None]  # proper rotations
+    R = np.stack([turned_onto(q, uu) for q, uu in zip(Q, u)])  # their y axes on u
+    src = rng.normal(0, 0.05, (H, N, 3))
+    w = rng.uniform(0.2, 1.0, (H, N))
+    w[0, 30:] = 0.0  # padding
+    dst = rng.normal(0, 0.05, (H, N, 3))  # unrelated pairs: the least-squares turn is whatever it is
+    got_R, got_t = axis_fit(src, dst, w, R, u)
+    np.testing.assert_allclose(got_R[:, :, 1], R[:, :, 1], atol=1e-12)  # the y axis stays on the axis
+    for h in range(H):
+        best, best_cost = None, np.inf
+        for theta in np.linspace(-np.pi, np.pi, 20001):
+            A = _turn_about(u[h], theta)
+            a = src[h] @ (A @ R[h]).T
+            t = (w[h] @ (dst[h] - a)) / w[h].sum()
+            cost = (w[h] * ((a + t - dst[h]) ** 2).sum(1)).sum()
+            if cost < best_cost:
+                best, best_cost = (A @ R[h], t), cost
+        np.testing.assert_allclose(got_R[h], best[0], atol=1e-3)
+        np.testing.assert_allclose(got_t[h], best[1], atol=1e-3)
+    A = np.stack([_turn_about(u[h], 0.3 + h) for h in range(H)])
+    t_true = rng.normal(0, 0.5, (H, 3))
+    exact = np.einsum("hij,hnj->hni", A @ R, src) + t_true[:, None]
+    got_R, got_t = axis_fit(src, exact, w, R, u)
+    np.testing.assert_allclose(got_R, A @ R, atol=1e-10)
+    np.testing.assert_allclose(got_t, t_true, atol=1e-10)
