@@ -99,7 +99,8 @@ def main() -> None:
         t1 = time.perf_counter()
         checked = check_scales(job)
         t2 = time.perf_counter()
-        ups = up_axes(depth, job.points, job.upright) or [None] * len(samples)  # as the depth stages fit it
+        ups = up_axes(depth, job.points, job.upright, job.lying, [e.sRT[:3, 1] for e in checked]) \
+            or [None] * len(samples)  # as the depth stages fit it
         batch = refine_poses(checked, list(job.points), model, depth, span, ups=ups)
         t3 = time.perf_counter()
         loop = []

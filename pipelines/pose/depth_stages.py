@@ -69,6 +69,7 @@ class DepthJob(NamedTuple):
     refine: bool = False
     spans: Sequence[float] | None = None
     upright: Sequence[bool] | None = None  # per instance: its category stands upright (the refinement's support)
+    lying: Sequence[bool] | None = None  # per instance: ... or may lie on its side (``support.up_axes``)
 
 
 class DepthResult(NamedTuple):
@@ -95,7 +96,8 @@ def run_depth_stages(job: DepthJob) -> DepthResult:
     final = checked
     if job.refine and n:  # the frame's instances in one batch
         spans = [180.0] * n if job.spans is None else [float(x) for x in job.spans]
-        ups = up_axes(job.depth, job.points, job.upright)  # the frame's support, once for its instances
+        axes = [e.sRT[:3, 1] for e in checked]  # the estimates' up axes (unit up to the scale)
+        ups = up_axes(job.depth, job.points, job.upright, job.lying, axes)  # the frame's support, once
         final = refine_poses(checked, list(job.points), np.asarray(job.models), job.depth, spans, ups=ups)
     return DepthResult(checked, final)
 

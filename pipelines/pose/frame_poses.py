@@ -114,10 +114,11 @@ def depth_job(samples: list[dict], found: NetworkEstimates, depth: FrameDepth | 
     the frame's support plane for the categories that stand upright (``pipelines.pose.support``)."""
     _check_stages(depth, refine, spans, categories)
     cats = [int(smp["cat_id"]) for smp in samples]
-    upright = [not categories[categories.names[c]].can_lie for c in cats] if support else None
+    upright = [True] * len(cats) if support else None
+    lying = [categories[categories.names[c]].can_lie for c in cats] if support else None
     return DepthJob(found.estimates, found.nocs, [smp["points"] for smp in samples],
                     [smp["raw_choose"] for smp in samples], cats, found.models, depth, size_range, scale_check,
-                    refine, None if spans is None else [float(spans[c]) for c in cats], upright)
+                    refine, None if spans is None else [float(spans[c]) for c in cats], upright, lying)
 
 
 def pose_outputs(found: NetworkEstimates, done: DepthResult, cat_ids: Sequence[int],

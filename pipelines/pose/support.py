@@ -13,7 +13,8 @@ The plane: the depth detector's table-top fit (``pipelines.detection.segments``:
 the back-projected depth, least squares on its inliers, the camera on its positive side), accepted under the
 same rule (its inliers cover ``min_plane_fraction`` of the image and reach ``plane_borders`` of its borders), so
 that a composite over a background without depth gives none. A category that may lie on its side
-(``Category.can_lie``: bottles, cans) takes no up axis from it.
+(``Category.can_lie``: bottles, cans) takes the up axis from it only where its estimate stands within
+``LIE_DEG`` of the normal: a standing can, not one on its side.
 
 An instance stands on the plane when its observed points lie above it (their median height above
 ``ABOVE_M``) and reach down to it (their lowest within ``REACH_M``): the up axis is then the plane's normal.
@@ -35,6 +36,7 @@ from pipelines.pose.scale_check import FrameDepth
 GRID = 4  # pixels between the plane fit's samples
 ABOVE_M = 0.0  # an instance's points lie above the plane: their median height is above this
 REACH_M = 0.12  # ... and they reach down to it: their lowest is within this of the plane (a top view sees the top)
+LIE_DEG = 30.0  # a category that may lie takes the support's up axis where its estimate's is within this of it
 BELOW_M = 0.03  # no point of the instance lies further below the plane than this (noise, a mask's stray pixels)
 
 
@@ -77,14 +79,27 @@ def standing_up(plane: Plane | None, points: np.ndarray) -> np.ndarray | None:
     return None
 
 
-def up_axes(frame: FrameDepth, points: Sequence[np.ndarray], upright: Sequence[bool] | None
+def up_axes(frame: FrameDepth, points: Sequence[np.ndarray], upright: Sequence[bool] | None,
+            lying: Sequence[bool] | None = None, axes: Sequence[np.ndarray] | None = None
             ) -> list[np.ndarray | None] | None:
     """Per instance of a frame the up axis its support gives (``standing_up``) where its category stands upright,
-    else None; None for the frame when no instance is upright (the plane is then not fitted)."""
+    else None; None for the frame when no instance is upright (the plane is then not fitted). ``lying``: per
+    instance whether its category may lie on its side, and then it takes the support's axis only where its
+    estimate's up axis (``axes``, (3,) each) lies within ``LIE_DEG`` of it."""
     if upright is None or not any(upright):
         return None
+    if lying is not None and (axes is None or not len(lying) == len(axes) == len(upright)):
+        raise ValueError("up axes: expected an estimate's axis for each instance with lying")
     plane = support_plane(frame)
-    return [standing_up(plane, p) if u else None for u, p in zip(upright, points)]
+    out = []
+    for i, (u, p) in enumerate(zip(upright, points)):
+        up = standing_up(plane, p) if u else None
+        if up is not None and lying is not None and lying[i]:
+            a = np.asarray(axes[i], np.float64)
+            cos = float(a @ up) / max(float(np.linalg.norm(a)), 1e-12)
+            up = up if cos >= np.cos(np.radians(LIE_DEG)) else None
+        out.append(up)
+    return out
 
 
 def turned_onto(R: np.ndarray, up: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ import pytest
 
 from pipelines.pose.refine import refine_poses, rotation_change, y_rotations
 from pipelines.pose.scale_check import FrameDepth
-from pipelines.pose.support import standing_up, support_plane, turned_onto
+from pipelines.pose.support import LIE_DEG, standing_up, support_plane, turned_onto, up_axes
 from pipelines.pose.umeyama_ransac import PoseEstimate, similarity_matrix
 from tests.helpers import SCENE_K, mug_scene
 
@@ -54,6 +54,16 @@ def test_who_stands_on_the_support() -> None:
     assert standing_up(plane, standing - 0.1 * n) is None  # below it
     assert standing_up(None, standing) is None
     assert standing_up(plane, np.zeros((0, 3))) is None
+    # a category that may lie on its side takes the support's axis only where its estimate stands near it
+    frame = FrameDepth(_table_depth(n, 0.6).astype(np.float32), K)
+    tilt = lambda deg: _rotation_x(deg) @ n  # noqa: E731 - an estimate's up axis this far from the normal
+    got = up_axes(frame, [standing] * 4, [True, True, True, False], [False, True, True, True],
+                  [tilt(80.0), tilt(LIE_DEG - 5), tilt(LIE_DEG + 5), n])
+    np.testing.assert_allclose(got[0], n, atol=1e-3)  # upright: whatever its estimate says
+    np.testing.assert_allclose(got[1], n, atol=1e-3)  # may lie, stands: its estimate is near the normal
+    assert got[2] is None and got[3] is None  # may lie and lies (its estimate across the normal); not upright
+    with pytest.raises(ValueError, match="axis"):
+        up_axes(frame, [standing], [True], [True])
 
 
 def test_turned_onto_takes_the_y_axis_onto_up_and_keeps_the_heading() -> None:
