@@ -48,6 +48,14 @@ has not always reached its fixed point, so the two searches' refined poses can d
 in either direction; ``keep`` 0 gives the full search (``heading_hypotheses``, the per-instance reference)
 within rounding.
 
+About the support (``ups``, ``eval.refine_support``). An instance that stands on the frame's support plane
+(``pipelines.pose.support``) starts from its estimate turned onto the plane's normal, and with ``hold_up`` every
+ICP step of those starts turns about that normal alone (``axis_fit``, the closed-form least-squares turn about
+an axis) instead of a free rotation: the fitted plane's normal lies within a tenth of a degree of an upright
+object's up axis, and ICP left free tilts it towards the reconstruction's errors (a bowl's up axis 3.7 degrees
+off, median) and searches the heading about a tilted axis. Held, the demo's bowls reach 5 degrees in 96-100 %
+and its cameras 10 degrees and 5 cm in 64-72 % (docs/experiments.md, "ICP about the support's normal").
+
 Symmetric categories go through the same search; their heading does not matter, but the 12 starts are
 12 tries of ICP, and the least cost among them finds the up axis better than one.
 
