@@ -62,7 +62,9 @@ def test_sensor_copies_add_the_samples_of_each_frames_noisy_depth(tiny_world):
     again = collect(sources, cfg.detector, progress=False, noise=cfg.data.noise)
     np.testing.assert_array_equal(both.images, again.images)  # the sensor's draw is keyed, not global
     n_gt = lambda d: int((d.labels > 0).sum())  # noqa: E731
-    assert 1.6 * n_gt(plain) <= n_gt(both) <= 2 * n_gt(plain)  # each frame's instances again (64 px or more)
+    # each frame's instances again (64 px or more); the noisy depth cuts a few more fragments off, whose unions with
+    # their object also match it
+    assert 1.6 * n_gt(plain) <= n_gt(both) <= 2.25 * n_gt(plain)
     assert len(both.labels) > 1.5 * len(plain.labels)
     seen = {x.tobytes() for x in plain.images}
     new = [x for x in both.images if x.tobytes() not in seen]  # the crops of the noisy depth
