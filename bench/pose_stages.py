@@ -8,7 +8,9 @@ outputs, each stage is timed over the frames: Umeyama + RANSAC (``recover_pose``
 in one batch, coarse to fine (``refine_poses``, what ``pipeline predict`` and the evaluation run), and the
 per-instance search of every start on every point (``full_search_pose``, the refinement before the batch); with
 the run's ``eval.refine_support`` (the default) the upright categories' starts turn about the support plane's
-normal in both, its fit counted in the refinement's time.
+normal in both, its fit counted in the refinement's time. The batch's ICP about the normal alone
+(``refine.HOLD_UP``, what the pipeline runs) has no per-instance counterpart, so the two refinements' poses
+differ there: the agreement printed is of every instance, the held ones included.
 Prints seconds and frames/s of each, the pose stages' frames/s with either refinement, and how far the two
 refinements' poses lie apart; appends a row to BENCHMARKS.md.
 """

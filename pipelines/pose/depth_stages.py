@@ -54,7 +54,8 @@ class DepthJob(NamedTuple):
     (I, N, 3), the observed points (I, N, 3) and their pixel indices (I, N) (``raw_choose``: repeats count once),
     category indices (I,), reconstructed models (I, Nc, 3), the frame's depth, the
     categories' size range (K, 2) or None, which stages run, each instance's heading span in degrees (I,), and
-    whether the refinement may turn it onto the frame's support plane (I,) (``pipelines.pose.support``; None: no).
+    whether the refinement may turn it onto the frame's support plane (I,) (``pipelines.pose.support``; None: no)
+    and whether its category may lie on its side (I,) (then only where it stands near the plane's normal).
     The depth: a ``FrameDepth``, or the ``DepthMM`` it is made from (None: neither stage runs)."""
 
     estimates: list[PoseEstimate]
@@ -68,8 +69,8 @@ class DepthJob(NamedTuple):
     scale_check: bool = True
     refine: bool = False
     spans: Sequence[float] | None = None
-    upright: Sequence[bool] | None = None  # per instance: its category stands upright (the refinement's support)
-    lying: Sequence[bool] | None = None  # per instance: ... or may lie on its side (``support.up_axes``)
+    upright: Sequence[bool] | None = None  # per instance: it may take the support's up axis (None: no support)
+    lying: Sequence[bool] | None = None  # per instance: its category may lie on its side (``support.up_axes``)
 
 
 class DepthResult(NamedTuple):
