@@ -9,8 +9,9 @@ in one batch, coarse to fine (``refine_poses``, what ``pipeline predict`` and th
 per-instance search of every start on every point (``full_search_pose``, the refinement before the batch); with
 the run's ``eval.refine_support`` (the default) the upright categories' starts turn about the support plane's
 normal in both, its fit counted in the refinement's time. The batch's ICP about the normal alone
-(``refine.HOLD_UP``, what the pipeline runs) has no per-instance counterpart, so the two refinements' poses
-differ there: the agreement printed is of every instance, the held ones included.
+(``refine.HOLD_UP``, what the pipeline runs) and its starts of a bottle or can laid on its side (``sides``) have
+no per-instance counterpart, so the two refinements' poses differ there: the agreement printed is of every
+instance, the held ones included.
 Prints seconds and frames/s of each, the pose stages' frames/s with either refinement, and how far the two
 refinements' poses lie apart; appends a row to BENCHMARKS.md.
 """
@@ -37,7 +38,7 @@ from pipelines.pose.frame_poses import NetworkEstimates, depth_job
 from pipelines.pose.geometry import pose_errors
 from pipelines.pose.refine import full_search_pose, refine_poses  # noqa: E402
 from pipelines.pose.scale_check import FrameDepth  # noqa: E402
-from pipelines.pose.support import turned_onto, up_axes
+from pipelines.pose.support import support_axes, turned_onto
 from pipelines.pose.umeyama_ransac import PoseEstimate, recover_pose, similarity_matrix  # noqa: E402
 
 
@@ -101,9 +102,10 @@ def main() -> None:
         t1 = time.perf_counter()
         checked = check_scales(job)
         t2 = time.perf_counter()
-        ups = up_axes(depth, job.points, job.upright, job.lying, [e.sRT[:3, 1] for e in checked]) \
-            or [None] * len(samples)  # as the depth stages fit it
-        batch = refine_poses(checked, list(job.points), model, depth, span, ups=ups)
+        sup = support_axes(depth, job.points, job.upright, job.lying)  # as the depth stages fit it
+        ups = [None] * len(samples) if sup is None else sup.up
+        batch = refine_poses(checked, list(job.points), model, depth, span, ups=ups,
+                             sides=None if sup is None else sup.side)
         t3 = time.perf_counter()
         loop = []
         for e, s, m, sp, up in zip(checked, samples, model, span, ups):

@@ -33,7 +33,7 @@ import numpy as np
 from pipelines.data.size_prior import admissible
 from pipelines.pose.refine import refine_poses
 from pipelines.pose.scale_check import FrameDepth, check_scale
-from pipelines.pose.support import up_axes
+from pipelines.pose.support import support_axes
 from pipelines.pose.umeyama_ransac import PoseEstimate
 
 MAX_AUTO_WORKERS = 8
@@ -70,7 +70,7 @@ class DepthJob(NamedTuple):
     refine: bool = False
     spans: Sequence[float] | None = None
     upright: Sequence[bool] | None = None  # per instance: it may take the support's up axis (None: no support)
-    lying: Sequence[bool] | None = None  # per instance: its category may lie on its side (``support.up_axes``)
+    lying: Sequence[bool] | None = None  # per instance: its category may lie on its side (``support.support_axes``)
 
 
 class DepthResult(NamedTuple):
@@ -97,9 +97,9 @@ def run_depth_stages(job: DepthJob) -> DepthResult:
     final = checked
     if job.refine and n:  # the frame's instances in one batch
         spans = [180.0] * n if job.spans is None else [float(x) for x in job.spans]
-        axes = [e.sRT[:3, 1] for e in checked]  # the estimates' up axes (unit up to the scale)
-        ups = up_axes(job.depth, job.points, job.upright, job.lying, axes)  # the frame's support, once
-        final = refine_poses(checked, list(job.points), np.asarray(job.models), job.depth, spans, ups=ups)
+        sup = support_axes(job.depth, job.points, job.upright, job.lying)  # the frame's support, once
+        final = refine_poses(checked, list(job.points), np.asarray(job.models), job.depth, spans,
+                             ups=None if sup is None else sup.up, sides=None if sup is None else sup.side)
     return DepthResult(checked, final)
 
 

@@ -84,7 +84,7 @@ from scipy.spatial import cKDTree
 
 from pipelines.pose.geometry import pose_errors
 from pipelines.pose.scale_check import FrameDepth, seen_through
-from pipelines.pose.support import turned_onto
+from pipelines.pose.support import laid_onto, turned_onto
 from pipelines.pose.umeyama_ransac import PoseEstimate, rotation_from_covariance, similarity_matrix, umeyama_batched
 
 HEADINGS = 12  # start headings, 30 degrees apart
@@ -108,6 +108,14 @@ def y_rotations(n: int) -> np.ndarray:
     out = np.zeros((n, 3, 3))
     out[:, 0, 0], out[:, 0, 2], out[:, 1, 1], out[:, 2, 0], out[:, 2, 2] = c, s, 1.0, -s, c
     return out
+
+
+def axis_rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotations about the unit ``axis`` (3,) by ``angles`` (n,) radians (Rodrigues)."""
+    k = np.asarray(axis, np.float64)
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = np.asarray(angles, np.float64)[:, None, None]
+    return np.eye(3) + np.sin(a) * Kx + (1 - np.cos(a)) * (Kx @ Kx)
 
 
 def kabsch_batched(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -319,14 +327,18 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
                  free_weight: float = FREE_WEIGHT, margin: float = MARGIN_M, cap: float = CAP,
                  coarse_points: int = COARSE_POINTS, coarse_iterations: int = COARSE_ITERATIONS,
                  keep: int = KEEP, ups: list[np.ndarray | None] | None = None,
-                 centre: bool = CENTRE, hold_up: bool = HOLD_UP) -> list[PoseEstimate]:
+                 centre: bool = CENTRE, hold_up: bool = HOLD_UP,
+                 sides: list[np.ndarray | None] | None = None) -> list[PoseEstimate]:
     """The refined poses of the instances of one frame, fitted as one batch (module docstring): estimates (I,),
     their observed points (I of (N_i, 3)), reconstructed models (I, Nc, 3), each instance's search span in
     degrees (``spans``; None: 180). Failed estimates and those with fewer than MIN_POINTS distinct finite points
     come back as they are; scale and size are kept. ``ups``: per instance None or an up axis (3,) in the camera
     frame (its support's normal, ``pipelines.pose.support``): the instance's starts then turn about that axis,
     from the estimate turned onto it, in place of the estimate's own, and with ``hold_up`` ICP turns them about
-    that axis alone (``axis_fit``: the model's y axis stays on the support's normal). ``centre``: each heading
+    that axis alone (``axis_fit``: the model's y axis stays on the support's normal). ``sides``: likewise per
+    instance None or the support's normal, about which the instance also starts from its estimate laid on its
+    side (``support.laid_onto``: a bottle or can lying on the table), after the ``ups`` starts where it has
+    both; ICP turns those about the normal alone too. ``centre``: each heading
     starts twice, from the estimate's translation and from it centred (module docstring, "Starts").
 
     Coarse to fine: an instance with more than ``keep`` starts fits every start to ``coarse_points`` of its
@@ -345,8 +357,10 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
                          f"coarse_points >= 3 and 0 <= coarse_iterations <= iterations; got {headings}, {iterations}, "
                          f"{keep}, {coarse_points} and {coarse_iterations}")
     spans = [180.0] * len(ests) if spans is None else [float(x) for x in spans]
-    if ups is not None and len(ups) != len(ests):
-        raise ValueError(f"refine: expected an up axis or None for each of the {len(ests)} instances, got {len(ups)}")
+    for name, given in (("an up", ups), ("a side", sides)):
+        if given is not None and len(given) != len(ests):
+            raise ValueError(f"refine: expected {name} axis or None for each of the {len(ests)} instances, got "
+                             f"{len(given)}")
     if len(spans) != len(ests) or not all(0 <= x <= 180 for x in spans):
         raise ValueError(f"refine: expected a span in [0, 180] degrees for each of the {len(ests)} instances, "
                          f"got {spans}")
@@ -364,12 +378,20 @@ def refine_poses(ests: list[PoseEstimate], points: list[np.ndarray], models: np.
         if len(first) < MIN_POINTS:
             continue
         R0 = est.sRT[:3, :3] / est.scale
-        turns = y_rotations(headings)[np.abs(turn) <= spans[i] + 1e-9]  # (h, 3, 3) about the model's own y
+        within = np.abs(turn) <= spans[i] + 1e-9
+        turns = y_rotations(headings)[within]  # (h, 3, 3) about the model's own y
         starts = R0[None] @ turns
-        if ups is not None and ups[i] is not None:  # the support's up axis in place of the network's
-            starts = turned_onto(R0, ups[i])[None] @ turns
+        up = ups[i] if ups is not None else None
+        side = sides[i] if sides is not None else None
+        if up is not None or side is not None:  # the support's normal in place of the network's up axis
+            n = np.asarray(up if up is not None else side, np.float64)
+            n = n / np.linalg.norm(n)
+            parts = [turned_onto(R0, n)[None] @ turns] if up is not None else []  # about the model's y, = n
+            if side is not None:
+                parts.append(axis_rotations(n, np.radians(turn[within])) @ laid_onto(R0, n))  # (h, 3, 3)
+            starts = np.concatenate(parts)
             if hold_up:
-                axes[i] = np.asarray(ups[i], np.float64) / np.linalg.norm(ups[i])
+                axes[i] = n
         rows.append((i, est, starts))
         sets.append(pts[first])
     if not rows:

@@ -13,8 +13,11 @@ The plane: the depth detector's table-top fit (``pipelines.detection.segments``:
 the back-projected depth, least squares on its inliers, the camera on its positive side), accepted under the
 same rule (its inliers cover ``min_plane_fraction`` of the image and reach ``plane_borders`` of its borders), so
 that a composite over a background without depth gives none. A category that may lie on its side
-(``Category.can_lie``: bottles, cans) takes the up axis from it only where its estimate stands within
-``LIE_DEG`` of the normal: a standing can, not one on its side.
+(``Category.can_lie``: bottles, cans) also starts from its estimate laid on its side on the support
+(``laid_onto``: its y axis into the plane, turned about the normal), so that the search tries both ends of a
+lying bottle: the network's NOCS give a lying bottle's axis tens of degrees off and often end for end, and
+turning about its own axis, as the upright starts do, never turns it over (docs/experiments.md, "A bottle or can
+on its side"). The least cost among both sets decides whether it stands or lies.
 
 An instance stands on the plane when its observed points lie above it (their median height above
 ``ABOVE_M``) and reach down to it (their lowest within ``REACH_M``): the up axis is then the plane's normal.
@@ -26,6 +29,7 @@ valid depth within two pixels: on a table the plane's own depth to within millim
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,7 +40,6 @@ from pipelines.pose.scale_check import FrameDepth
 GRID = 4  # pixels between the plane fit's samples
 ABOVE_M = 0.0  # an instance's points lie above the plane: their median height is above this
 REACH_M = 0.12  # ... and they reach down to it: their lowest is within this of the plane (a top view sees the top)
-LIE_DEG = 30.0  # a category that may lie takes the support's up axis where its estimate's is within this of it
 BELOW_M = 0.03  # no point of the instance lies further below the plane than this (noise, a mask's stray pixels)
 
 
@@ -79,27 +82,46 @@ def standing_up(plane: Plane | None, points: np.ndarray) -> np.ndarray | None:
     return None
 
 
-def up_axes(frame: FrameDepth, points: Sequence[np.ndarray], upright: Sequence[bool] | None,
-            lying: Sequence[bool] | None = None, axes: Sequence[np.ndarray] | None = None
-            ) -> list[np.ndarray | None] | None:
-    """Per instance of a frame the up axis its support gives (``standing_up``) where its category stands upright,
-    else None; None for the frame when no instance is upright (the plane is then not fitted). ``lying``: per
-    instance whether its category may lie on its side, and then it takes the support's axis only where its
-    estimate's up axis (``axes``, (3,) each) lies within ``LIE_DEG`` of it."""
+class SupportAxes(NamedTuple):
+    """Per instance of a frame, the support's normal where the refinement starts from it (else None): ``up``, the
+    pose turned to stand on it (its y axis onto the normal); ``side``, the pose laid on its side on it (its y
+    axis into the plane); both turn about the normal."""
+
+    up: list[np.ndarray | None]
+    side: list[np.ndarray | None]
+
+
+def support_axes(frame: FrameDepth, points: Sequence[np.ndarray], upright: Sequence[bool] | None,
+                 lying: Sequence[bool] | None = None) -> SupportAxes | None:
+    """The support's starts of a frame's instances: an instance on the support (``standing_up``) whose category
+    stands upright gets ``up``, and also ``side`` where its category may lie on its side (``lying``, per instance);
+    None for the frame when no instance is upright (the plane is then not fitted)."""
     if upright is None or not any(upright):
         return None
-    if lying is not None and (axes is None or not len(lying) == len(axes) == len(upright)):
-        raise ValueError("up axes: expected an estimate's axis for each instance with lying")
+    if lying is not None and len(lying) != len(upright):
+        raise ValueError(f"support axes: expected {len(upright)} lying flags, got {len(lying)}")
     plane = support_plane(frame)
-    out = []
-    for i, (u, p) in enumerate(zip(upright, points)):
-        up = standing_up(plane, p) if u else None
-        if up is not None and lying is not None and lying[i]:
-            a = np.asarray(axes[i], np.float64)
-            cos = float(a @ up) / max(float(np.linalg.norm(a)), 1e-12)
-            up = up if cos >= np.cos(np.radians(LIE_DEG)) else None
-        out.append(up)
-    return out
+    ups = [standing_up(plane, p) if u else None for u, p in zip(upright, points)]
+    sides = [up if up is not None and lying is not None and lying[i] else None for i, up in enumerate(ups)]
+    return SupportAxes(ups, sides)
+
+
+def up_axes(frame: FrameDepth, points: Sequence[np.ndarray], upright: Sequence[bool] | None
+            ) -> list[np.ndarray | None] | None:
+    """``support_axes``' standing starts alone: per instance the up axis its support gives, or None."""
+    found = support_axes(frame, points, upright)
+    return None if found is None else found.up
+
+
+def laid_onto(R: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """``R`` (3, 3) turned by the least rotation that lays its y axis into the plane orthogonal to ``up`` (3,):
+    the pose of an object on its side on a support with that normal (its x axis laid there where y is the normal)."""
+    u = np.asarray(up, np.float64) / np.linalg.norm(up)
+    y = R[:, 1] / np.linalg.norm(R[:, 1])
+    flat = y - (y @ u) * u
+    if np.linalg.norm(flat) < 1e-9:  # standing on it: y laid along the model's z axis (in the plane then)
+        return turned_onto(R, R[:, 2] - (R[:, 2] @ u) * u)
+    return turned_onto(R, flat)
 
 
 def turned_onto(R: np.ndarray, up: np.ndarray) -> np.ndarray:

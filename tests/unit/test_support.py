@@ -8,7 +8,7 @@ import pytest
 
 from pipelines.pose.refine import refine_poses, rotation_change, y_rotations
 from pipelines.pose.scale_check import FrameDepth
-from pipelines.pose.support import LIE_DEG, standing_up, support_plane, turned_onto, up_axes
+from pipelines.pose.support import laid_onto, standing_up, support_axes, support_plane, turned_onto, up_axes
 from pipelines.pose.umeyama_ransac import PoseEstimate, similarity_matrix
 from tests.helpers import SCENE_K, mug_scene
 
@@ -54,16 +54,19 @@ def test_who_stands_on_the_support() -> None:
     assert standing_up(plane, standing - 0.1 * n) is None  # below it
     assert standing_up(None, standing) is None
     assert standing_up(plane, np.zeros((0, 3))) is None
-    # a category that may lie on its side takes the support's axis only where its estimate stands near it
+    # on the support every upright category starts standing; one that may lie also starts on its side
     frame = FrameDepth(_table_depth(n, 0.6).astype(np.float32), K)
-    tilt = lambda deg: _rotation_x(deg) @ n  # noqa: E731 - an estimate's up axis this far from the normal
-    got = up_axes(frame, [standing] * 4, [True, True, True, False], [False, True, True, True],
-                  [tilt(80.0), tilt(LIE_DEG - 5), tilt(LIE_DEG + 5), n])
-    np.testing.assert_allclose(got[0], n, atol=1e-3)  # upright: whatever its estimate says
-    np.testing.assert_allclose(got[1], n, atol=1e-3)  # may lie, stands: its estimate is near the normal
-    assert got[2] is None and got[3] is None  # may lie and lies (its estimate across the normal); not upright
-    with pytest.raises(ValueError, match="axis"):
-        up_axes(frame, [standing], [True], [True])
+    got = support_axes(frame, [standing] * 3 + [standing + 0.3 * n], [True, True, False, True],
+                       [False, True, True, True])
+    np.testing.assert_allclose(got.up[0], n, atol=1e-3)
+    assert got.side[0] is None  # upright only: never on its side
+    np.testing.assert_allclose(got.up[1], n, atol=1e-3)
+    np.testing.assert_allclose(got.side[1], n, atol=1e-3)  # a bottle or can: both
+    assert got.up[2] is None and got.side[2] is None  # not an upright category
+    assert got.up[3] is None and got.side[3] is None  # off the support
+    assert up_axes(frame, [standing], [True])[0] is not None and up_axes(frame, [standing], [False]) is None
+    with pytest.raises(ValueError, match="lying flags"):
+        support_axes(frame, [standing], [True], [True, False])
 
 
 def test_turned_onto_takes_the_y_axis_onto_up_and_keeps_the_heading() -> None:
@@ -86,6 +89,63 @@ def test_turned_onto_takes_the_y_axis_onto_up_and_keeps_the_heading() -> None:
     flipped = turned_onto(R, -R[:, 1])
     np.testing.assert_allclose(flipped[:, 1], -R[:, 1], atol=1e-12)
     np.testing.assert_allclose(flipped @ flipped.T, np.eye(3), atol=1e-12)
+
+
+def test_laid_onto_lays_the_y_axis_into_the_plane_by_the_least_turn() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+        R = q * np.sign(np.diag(r))
+        R = R if np.linalg.det(R) > 0 else -R
+        up = rng.normal(size=3)
+        up /= np.linalg.norm(up)
+        L = laid_onto(R, up)
+        np.testing.assert_allclose(L @ L.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(L) == pytest.approx(1.0)
+        assert abs(L[:, 1] @ up) < 1e-12  # y in the plane ...
+        assert L[:, 1] @ R[:, 1] > 0  # ... on the side of the plane's axis it was: the least turn keeps its end
+        flat = R[:, 1] - (R[:, 1] @ up) * up
+        np.testing.assert_allclose(L[:, 1], flat / np.linalg.norm(flat), atol=1e-12)
+    R = y_rotations(5)[2]
+    L = laid_onto(R, R[:, 1])  # standing on it: laid along its own z axis
+    np.testing.assert_allclose(L[:, 1], R[:, 2], atol=1e-12)
+
+
+def _bottle_points(rng: np.random.Generator, n: int = 1200) -> np.ndarray:
+    """A bottle-like model in NOCS units: a body of radius 0.25 for y in [-0.5, 0.1], a neck of 0.08 above."""
+    y = rng.uniform(-0.5, 0.5, n)
+    r = np.where(y < 0.1, 0.25, 0.08)
+    a = rng.uniform(0, 2 * np.pi, n)
+    return np.stack([r * np.cos(a), y, r * np.sin(a)], 1)
+
+
+def test_the_search_on_its_side_turns_a_lying_bottle_end_for_end() -> None:
+    """A bottle lying on the table, the network's pose tilted 25° off the table and end for end: standing starts
+    and those about its own axis keep the wrong end, the starts laid on the support find it."""
+    rng = np.random.default_rng(4)
+    model = _bottle_points(rng)
+    n = _rotation_x(35.0) @ np.array([0.0, -1.0, 0.0])  # the table's up
+    y = np.cross(n, [0.0, 0.0, 1.0])
+    y /= np.linalg.norm(y)
+    R = np.stack([n, y, np.cross(n, y)], 1)  # lying: y along the table, x up from it
+    s, t = 0.25, np.array([0.0, 0.02, 0.7])
+    X = s * model @ R.T + t
+    seen = X[((X - t) * X).sum(1) < 0]  # the half facing the camera
+    frame = FrameDepth.from_mm(np.zeros((48, 64), np.uint16), SCENE_K)  # no depth: the points alone decide
+    points = seen[rng.choice(len(seen), 256, replace=False)]
+    flip = R @ np.diag([-1.0, -1.0, 1.0])  # end for end: a half turn about its z axis
+    start = _rotation_x(25.0) @ flip
+    est = PoseEstimate(similarity_matrix(s, start, t), s, np.ones(3), True)
+    true = PoseEstimate(similarity_matrix(s, R, t), s, np.ones(3), True)
+    got = refine_poses([est], [points], model[None], frame, ups=[n], sides=[n])[0]
+    assert rotation_change(got, true, symmetric=True) < 3.0
+    assert abs(got.sRT[:3, 1] @ n) / s < 0.01  # held in the plane
+    plain = refine_poses([est], [points], model[None], frame)[0]
+    assert rotation_change(plain, true, symmetric=True) > 90.0
+    standing = refine_poses([est], [points], model[None], frame, ups=[n])[0]
+    assert rotation_change(standing, true, symmetric=True) > 45.0
+    with pytest.raises(ValueError, match="a side axis or None for each of the 1 instances"):
+        refine_poses([est], [points], model[None], frame, sides=[None, None])
 
 
 def test_the_heading_search_about_the_support_finds_a_tilted_pose() -> None:
