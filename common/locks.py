@@ -8,6 +8,9 @@ start time and command, for the one line a second writer stops with::
     run folder runs/default is being written by pid 4242 on host ws1 since 2026-12-22 10:00:01
     (pipeline run train-eval ...); wait for it to end or stop it (lock file runs/default/.lock)
 
+With ``wait`` a second process waits for the holder instead (a reader that needs what the holder
+writes: a training run whose frames another run is checking or rendering), saying so once.
+
 Release removes the file. One left by a process that was killed names a pid that is no longer alive on
 this host: it is stale, and the next writer takes it over (and says so). A forked child (a DataLoader or
 pose worker) shares its parent's lock and never takes or releases one itself. ``flock`` needs a local
@@ -31,10 +34,11 @@ LOCK_FILE = ".lock"
 class FolderLock:
     """An exclusive writer's lock on a folder (see the module doc); a context manager."""
 
-    def __init__(self, folder: str | Path, what: str = "folder", name: str = LOCK_FILE):
+    def __init__(self, folder: str | Path, what: str = "folder", name: str = LOCK_FILE, wait: bool = False):
         self.folder = Path(folder)
         self.path = self.folder / name
         self.what = what
+        self.wait = wait  # a held lock: wait for its holder to end (saying so once) instead of stopping
         self._fd: int | None = None
 
     def acquire(self) -> FolderLock:
@@ -47,9 +51,13 @@ class FolderLock:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 holder = _read(fd)
-                os.close(fd)
-                raise UserError(f"{self.what} {self.folder} is being written by {_describe(holder)}; wait for it to "
-                                f"end or stop it (lock file {self.path})") from None
+                if not self.wait:
+                    os.close(fd)
+                    raise UserError(f"{self.what} {self.folder} is being written by {_describe(holder)}; wait for it "
+                                    f"to end or stop it (lock file {self.path})") from None
+                print(f"{self.what} {self.folder} is being written by {_describe(holder)}: waiting for it",
+                      file=sys.stderr, flush=True)
+                fcntl.flock(fd, fcntl.LOCK_EX)
             try:  # the holder before may have removed the file between our open and flock: lock the one there now
                 same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
             except FileNotFoundError:

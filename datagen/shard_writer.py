@@ -314,12 +314,13 @@ def resolve_config(config: str | Path | DatasetConfig, frames: int | None = None
 
 def render_shard(config: str | Path | DatasetConfig, shard: int, num_shards: int, out: str | Path,
                  frames: int | None = None, workers: int = 1, seed: int | None = None,
-                 split: str | None = None) -> list[dict]:
+                 split: str | None = None, wait: bool = False) -> list[dict]:
     """Renders shard ``shard`` of ``num_shards`` of the dataset ``config`` describes into ``out``.
 
     config: a YAML file (its ``data:`` section) or a DatasetConfig. frames: overrides every
     split's frame count. workers: rendering processes. seed: overrides the config's seed.
-    split: render only this split. Returns the manifests written (one per split).
+    split: render only this split. wait: where another process holds the shard, wait for it to end (then
+    skip what it completed) instead of stopping. Returns the manifests written (one per split).
     """
     if num_shards < 1 or not 0 <= shard < num_shards:
         raise UserError(f"--shard must be in [0, --num-shards = {num_shards}), got {shard}")
@@ -337,9 +338,9 @@ def render_shard(config: str | Path | DatasetConfig, shard: int, num_shards: int
 
         list_backgrounds(cfg.background.images)
     root = ensure_dir(out)
-    # one writer a shard: shards render side by side, a second process on the same shard stops at once
+    # one writer a shard: shards render side by side, a second process on the same shard stops at once (or waits)
     with FolderLock(root, f"shard {shard} of {num_shards} of the dataset",
-                    name=f".lock-shard-{shard:04d}-of-{num_shards:04d}"):
+                    name=f".lock-shard-{shard:04d}-of-{num_shards:04d}", wait=wait):
         return _render_owned(cfg, root, library, pools, splits, shard, num_shards, workers)
 
 

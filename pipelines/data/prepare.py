@@ -73,5 +73,6 @@ def _priors_file(cfg: PipelineConfig) -> tuple[np.ndarray, str]:
 def ensure_dataset(cfg: PipelineConfig, workers: int) -> None:
     from datagen.shard_writer import render_shard
 
+    # runs side by side on one dataset (bench/accuracy.py's two networks) each check it: one at a time
     render_shard(config=cfg.data, shard=0, num_shards=1, out=cfg.dataset_root, frames=None, workers=workers,
-                 seed=None, split=None)
+                 seed=None, split=None, wait=True)

@@ -54,7 +54,10 @@ ICP step of those starts turns about that normal alone (``axis_fit``, the closed
 an axis) instead of a free rotation: the fitted plane's normal lies within a tenth of a degree of an upright
 object's up axis, and ICP left free tilts it towards the reconstruction's errors (a bowl's up axis 3.7 degrees
 off, median) and searches the heading about a tilted axis. Held, the demo's bowls reach 5 degrees in 96-100 %
-and its cameras 10 degrees and 5 cm in 64-72 % (docs/experiments.md, "ICP about the support's normal").
+and its cameras 10 degrees and 5 cm in 64-72 % (docs/experiments.md, "ICP about the support's normal"). A
+bottle or can on the support (``sides``) also starts from its estimate laid on its side there, every heading
+about the normal, and is held about it the same way: the least cost decides whether it stands or lies, and the
+headings about the normal turn a lying one end for end, which turns about its own axis never do.
 
 Symmetric categories go through the same search; their heading does not matter, but the 12 starts are
 12 tries of ICP, and the least cost among them finds the up axis better than one.
