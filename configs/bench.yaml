@@ -35,7 +35,7 @@ detector:
   weight_decay: 1.0e-4
   schedule: cosine
   workers: 2
-  min_score: 0.5
+  min_score: 0.3
 eval: {split: val, source: {kind: synthetic, split: val}, batch_size: 32, box_images: 6, scale_check: true,
        refine: true, refine_span_deg: {laptop: 90}, reject_frayed: true}
 data:

@@ -33,7 +33,7 @@ detector:
   weight_decay: 1.0e-4
   schedule: cosine            # warm-up over 5 % of the steps, then a cosine decay that ends with them
   workers: 2                  # processes that cut the training frames into samples
-  min_score: 0.5              # detections below it do not reach the pose network
+  min_score: 0.3              # detections below it do not reach the pose network (the mAP ranks the rest)
 # scale_check: Umeyama's scale checked against the depth, within the training sizes; refine: a heading search
 # and ICP against the observed points, about the support plane's normal for the upright categories
 # (eval.refine_support, on by default); the laptop's search within a quarter turn; reject_frayed: the masks'
