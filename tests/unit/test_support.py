@@ -69,17 +69,25 @@ def test_who_stands_on_the_support() -> None:
         support_axes(frame, [standing], [True], [True, False])
 
 
+def _rotation_and_axis(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A random rotation (3, 3) and a random unit axis (3,)."""
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    R = q * np.sign(np.diag(r))
+    up = rng.normal(size=3)
+    return (R if np.linalg.det(R) > 0 else -R), up / np.linalg.norm(up)
+
+
+def _assert_rotation(M: np.ndarray) -> None:
+    np.testing.assert_allclose(M @ M.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(M) == pytest.approx(1.0)
+
+
 def test_turned_onto_takes_the_y_axis_onto_up_and_keeps_the_heading() -> None:
     rng = np.random.default_rng(1)
     for _ in range(20):
-        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-        R = q * np.sign(np.diag(r))
-        R = R if np.linalg.det(R) > 0 else -R
-        up = rng.normal(size=3)
-        up /= np.linalg.norm(up)
+        R, up = _rotation_and_axis(rng)
         T = turned_onto(R, up)
-        np.testing.assert_allclose(T @ T.T, np.eye(3), atol=1e-12)
-        assert np.linalg.det(T) == pytest.approx(1.0)
+        _assert_rotation(T)
         np.testing.assert_allclose(T[:, 1], up, atol=1e-12)
         # the least turn: T R^T turns about an axis orthogonal to both y axes
         axis = np.cross(R[:, 1], up)
@@ -93,15 +101,9 @@ def test_turned_onto_takes_the_y_axis_onto_up_and_keeps_the_heading() -> None:
 
 def test_laid_onto_lays_the_y_axis_into_the_plane_by_the_least_turn() -> None:
     rng = np.random.default_rng(3)
-    for _ in range(20):
-        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-        R = q * np.sign(np.diag(r))
-        R = R if np.linalg.det(R) > 0 else -R
-        up = rng.normal(size=3)
-        up /= np.linalg.norm(up)
+    for R, up in (_rotation_and_axis(rng) for _ in range(20)):
         L = laid_onto(R, up)
-        np.testing.assert_allclose(L @ L.T, np.eye(3), atol=1e-12)
-        assert np.linalg.det(L) == pytest.approx(1.0)
+        _assert_rotation(L)
         assert abs(L[:, 1] @ up) < 1e-12  # y in the plane ...
         assert L[:, 1] @ R[:, 1] > 0  # ... on the side of the plane's axis it was: the least turn keeps its end
         flat = R[:, 1] - (R[:, 1] @ up) * up
