@@ -48,6 +48,14 @@ def transform_points(sRT: np.ndarray, points: np.ndarray) -> np.ndarray:
     return h[..., :3] / h[..., 3:]
 
 
+def axis_rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotations about the unit ``axis`` (3,) by ``angles`` (n,) radians (Rodrigues)."""
+    k = np.asarray(axis, np.float64)
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = np.asarray(angles, np.float64)[:, None, None]
+    return np.eye(3) + np.sin(a) * Kx + (1 - np.cos(a)) * (Kx @ Kx)
+
+
 def y_rotation(theta: np.ndarray) -> np.ndarray:
     """4x4 rotations about y by ``theta`` radians: (...) -> (..., 4, 4)."""
     theta = np.asarray(theta, dtype=np.float64)

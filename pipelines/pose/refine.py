@@ -85,7 +85,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipelines.pose.geometry import pose_errors
+from pipelines.pose.geometry import axis_rotations, pose_errors
 from pipelines.pose.scale_check import FrameDepth, seen_through
 from pipelines.pose.support import laid_onto, turned_onto
 from pipelines.pose.umeyama_ransac import PoseEstimate, rotation_from_covariance, similarity_matrix, umeyama_batched
@@ -111,14 +111,6 @@ def y_rotations(n: int) -> np.ndarray:
     out = np.zeros((n, 3, 3))
     out[:, 0, 0], out[:, 0, 2], out[:, 1, 1], out[:, 2, 0], out[:, 2, 2] = c, s, 1.0, -s, c
     return out
-
-
-def axis_rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotations about the unit ``axis`` (3,) by ``angles`` (n,) radians (Rodrigues)."""
-    k = np.asarray(axis, np.float64)
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    a = np.asarray(angles, np.float64)[:, None, None]
-    return np.eye(3) + np.sin(a) * Kx + (1 - np.cos(a)) * (Kx @ Kx)
 
 
 def kabsch_batched(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pipelines.pose.geometry import axis_rotations
 from pipelines.pose.refine import refine_poses, rotation_change, y_rotations
 from pipelines.pose.scale_check import FrameDepth
 from pipelines.pose.support import laid_onto, standing_up, support_axes, support_plane, turned_onto, up_axes
@@ -111,6 +112,16 @@ def test_laid_onto_lays_the_y_axis_into_the_plane_by_the_least_turn() -> None:
     R = y_rotations(5)[2]
     L = laid_onto(R, R[:, 1])  # standing on it: laid along its own z axis
     np.testing.assert_allclose(L[:, 1], R[:, 2], atol=1e-12)
+
+
+def test_axis_rotations_about_y_are_the_heading_turns() -> None:
+    np.testing.assert_allclose(axis_rotations(np.array([0.0, 1.0, 0.0]), 2 * np.pi * np.arange(5) / 5),
+                               y_rotations(5), atol=1e-12)
+    R, up = _rotation_and_axis(np.random.default_rng(5))
+    A = axis_rotations(up, np.array([0.7]))[0]
+    _assert_rotation(A)
+    np.testing.assert_allclose(A @ up, up, atol=1e-12)  # the axis stays
+    assert np.degrees(np.arccos((np.trace(A) - 1) / 2)) == pytest.approx(np.degrees(0.7))
 
 
 def _bottle_points(rng: np.random.Generator, n: int = 1200) -> np.ndarray:
