@@ -55,7 +55,7 @@ class DepthJob(NamedTuple):
     category indices (I,), reconstructed models (I, Nc, 3), the frame's depth, the
     categories' size range (K, 2) or None, which stages run, each instance's heading span in degrees (I,), and
     whether the refinement may turn it onto the frame's support plane (I,) (``pipelines.pose.support``; None: no)
-    and whether its category may lie on its side (I,) (then only where it stands near the plane's normal).
+    and whether its category may lie on its side (I,) (then it also starts laid on its side on the plane).
     The depth: a ``FrameDepth``, or the ``DepthMM`` it is made from (None: neither stage runs)."""
 
     estimates: list[PoseEstimate]

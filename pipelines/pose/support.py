@@ -115,7 +115,8 @@ def up_axes(frame: FrameDepth, points: Sequence[np.ndarray], upright: Sequence[b
 
 def laid_onto(R: np.ndarray, up: np.ndarray) -> np.ndarray:
     """``R`` (3, 3) turned by the least rotation that lays its y axis into the plane orthogonal to ``up`` (3,):
-    the pose of an object on its side on a support with that normal (its x axis laid there where y is the normal)."""
+    the pose of an object on its side on a support with that normal (its y axis laid along its z where y is the
+    normal)."""
     u = np.asarray(up, np.float64) / np.linalg.norm(up)
     y = R[:, 1] / np.linalg.norm(R[:, 1])
     flat = y - (y @ u) * u
